@@ -1,0 +1,5 @@
+"""``python -m tools`` runs the ``youbot-hil`` CLI."""
+
+from tools.cli import main
+
+raise SystemExit(main())

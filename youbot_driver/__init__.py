@@ -1,0 +1,1 @@
+"""youbot_driver package."""
