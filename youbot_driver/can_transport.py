@@ -1,0 +1,169 @@
+"""The youBot process image over a python-can bus (``can_layout`` mapping).
+
+Status frames of a node are merged into its last :class:`JointStatus`: FLAGS, TARGETS and
+RAMP update their fields, and STATUS completes the update (the controller sends it last).
+Frames that are not ours, or do not decode, are counted and ignored.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Collection, Mapping
+from dataclasses import replace
+
+import can
+
+from youbot_common.errors import BusError, FrameError, MailboxError
+from youbot_driver.can_codec import (
+    FlagsFrame,
+    MailboxReplyFrame,
+    RampFrame,
+    StatusFrame,
+    TargetsFrame,
+    decode_frame,
+    encode_command,
+    encode_mailbox_request,
+)
+from youbot_driver.can_layout import frame_bits
+from youbot_driver.process_image import JointCommand, JointStatus
+from youbot_driver.tmcl import MailboxReply, MailboxRequest, TmclStatus
+from youbot_driver.transport import Transport
+
+_EMPTY = JointStatus(0, 0, 0, 0)
+
+
+class CanTransport(Transport):
+    """A :class:`Transport` over one python-can bus.
+
+    Args:
+        bus: an open python-can bus (see ``youbot_driver.bus.open_bus``).
+        owns_bus: shut the bus down on :meth:`close`.
+        send_timeout: how long ``bus.send`` may block [s].
+    """
+
+    def __init__(self, bus: can.BusABC, owns_bus: bool = True, send_timeout: float = 0.01) -> None:
+        super().__init__()
+        self.bus = bus
+        self._owns_bus = owns_bus
+        self._send_timeout = send_timeout
+        self._latest: dict[int, JointStatus] = {}
+        self._fresh: dict[int, JointStatus] = {}
+        self._replies: dict[int, MailboxReply] = {}
+
+    # --- output ------------------------------------------------------------------
+    def _send(self, arbitration_id: int, data: bytes) -> None:
+        msg = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
+        try:
+            self.bus.send(msg, timeout=self._send_timeout)
+        except (can.CanError, OSError) as exc:
+            self.stats.send_errors += 1
+            raise BusError(f"send 0x{arbitration_id:03x} failed: {exc}") from exc
+        self.stats.frames_sent += 1
+        self.stats.bits_sent += frame_bits(len(data))
+
+    def send_commands(self, commands: Mapping[int, JointCommand]) -> None:
+        """Send one COMMAND frame per node."""
+        for node, command in commands.items():
+            self._send(*encode_command(node, command))
+
+    # --- input -------------------------------------------------------------------
+    def _handle(self, msg: can.Message) -> None:
+        if msg.is_error_frame:
+            self.stats.bus_errors += 1
+            return
+        self.stats.frames_received += 1
+        self.stats.bits_received += frame_bits(msg.dlc)
+        if msg.is_extended_id or msg.is_remote_frame:
+            self.stats.foreign_frames += 1
+            return
+        try:
+            frame = decode_frame(msg.arbitration_id, msg.data)
+        except FrameError:
+            self.stats.decode_errors += 1
+            return
+        node = frame.node
+        last = self._latest.get(node, _EMPTY)
+        if isinstance(frame, StatusFrame):
+            status = replace(
+                last, position=frame.position, velocity=frame.velocity, current=frame.current
+            )
+            self._fresh[node] = status
+        elif isinstance(frame, FlagsFrame):
+            status = replace(last, flags=frame.flags)
+        elif isinstance(frame, TargetsFrame):
+            status = replace(
+                last, target_position=frame.target_position, target_velocity=frame.target_velocity
+            )
+        elif isinstance(frame, RampFrame):
+            status = replace(
+                last, target_current=frame.target_current, ramp_velocity=frame.ramp_velocity
+            )
+        elif isinstance(frame, MailboxReplyFrame):
+            self._replies[node] = frame.reply
+            return
+        else:  # commands and requests of another master on the bus
+            return
+        self._latest[node] = status
+
+    def _recv_one(self, timeout: float) -> bool:
+        try:
+            msg = self.bus.recv(timeout=timeout)
+        except (can.CanError, OSError) as exc:
+            self.stats.bus_errors += 1
+            raise BusError(f"receive failed: {exc}") from exc
+        if msg is None:
+            return False
+        self._handle(msg)
+        return True
+
+    def receive(self, expect: Collection[int] = (), timeout: float = 0.0) -> dict[int, JointStatus]:
+        """Drain the bus; wait up to ``timeout`` [s] for every node in ``expect``."""
+        deadline = time.monotonic() + timeout
+        while self._recv_one(0.0):
+            pass
+        while not all(n in self._fresh for n in expect):
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not self._recv_one(remaining):
+                break
+        fresh, self._fresh = self._fresh, {}
+        return fresh
+
+    def latest(self, node: int) -> JointStatus | None:
+        """The last status of ``node`` seen so far (fresh or not)."""
+        return self._latest.get(node)
+
+    # --- mailbox -------------------------------------------------------------------
+    def mailbox(self, node: int, request: MailboxRequest, timeout: float = 0.1) -> MailboxReply:
+        """Send a TMCL request over MBX_REQ and wait for the MBX_REPLY of ``node``."""
+        self._replies.pop(node, None)
+        self._send(*encode_mailbox_request(node, request))
+        deadline = time.monotonic() + timeout
+        while node not in self._replies:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not self._recv_one(remaining):
+                if node in self._replies:
+                    break
+                self.stats.mailbox_timeouts += 1
+                raise MailboxError(
+                    f"node {node}: no reply to TMCL command {request.command} type "
+                    f"{request.type} within {timeout * 1000:.0f} ms"
+                )
+        reply = self._replies.pop(node)
+        if not reply.ok:
+            try:
+                status = TmclStatus(reply.status).name
+            except ValueError:
+                status = str(reply.status)
+            raise MailboxError(
+                f"node {node}: TMCL command {request.command} type {request.type} "
+                f"refused with status {status}"
+            )
+        return reply
+
+    def close(self) -> None:
+        """Shut the bus down (if owned); never raises."""
+        if not self._owns_bus:
+            return
+        with contextlib.suppress(Exception):  # the stop path must not raise
+            self.bus.shutdown()
