@@ -40,6 +40,8 @@ BASE_LENGTH = 0.58  # [m] along x (user manual)
 BASE_WIDTH = 0.376  # [m] along y
 BASE_BOTTOM_Z = 0.014  # [m] height of the base box bottom above the floor
 
+READY_POSE = (2.95, 1.0, -2.0, 2.4, 2.92)  # [rad] arm bent forward, tool ahead of the base
+
 # q (ours) -> q_pin: q_pin = q[_PIN_FROM_OURS]
 _PIN_FROM_OURS = np.array([5, 6, 7, 0, 1, 2, 3, 4])
 
@@ -102,6 +104,8 @@ class YoubotModel:
         self.data: pin.Data = self.model.createData()
         self._scratch: pin.Data = self.model.createData()
         self._q = np.zeros(N_DOF)
+        self._q_view = self._q.view()
+        self._q_view.flags.writeable = False
         self._q_pin = np.zeros(N_DOF)
         self._base_map = np.eye(3)
         self.update(self.neutral())
@@ -135,9 +139,10 @@ class YoubotModel:
         return np.concatenate([v[3:], v[:3]])
 
     def neutral(self) -> FloatArray:
-        """A safe folded arm pose inside the limits, base at the origin: q, shape (8,)."""
+        """The ready pose (READY_POSE, well inside the limits, far from singularities) with
+        the base at the world origin: q, shape (8,)."""
         q = np.zeros(N_DOF)
-        q[:ARM_DOF] = 0.5 * (self.arm_lower + self.arm_upper)
+        q[:ARM_DOF] = READY_POSE
         return q
 
     # --- tool frame ----------------------------------------------------------------------
@@ -151,6 +156,11 @@ class YoubotModel:
     def q(self) -> FloatArray:
         """Configuration of the last :meth:`update` (a copy), shape (8,)."""
         return self._q.copy()
+
+    @property
+    def q_view(self) -> FloatArray:
+        """Read-only view of the configuration of the last :meth:`update` (no copy)."""
+        return self._q_view
 
     def to_pinocchio(self, q: FloatArray) -> FloatArray:
         """Our q = [arm; x, y, yaw] -> Pinocchio's q = [x, y, yaw; arm]."""

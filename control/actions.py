@@ -1,0 +1,232 @@
+"""Actions (named prioritized lists of task levels), smooth action transitions, missions.
+
+An :class:`Action` lists :class:`Level` objects in priority order; a level is a named tuple
+of tasks that share one priority. Several actions may share levels (by object). The
+:class:`ActionManager` merges all actions into one unified hierarchy (a priority order that
+agrees with every action's order, else ConfigError), and gives each level an action
+activation a_p(t) in [0, 1] (eq. 3): when the current action changes at time t0, each
+level's a_p moves from its value at t0 to 1 (level in the new action) or 0 (not in it)
+along the raised cosine ``increasing(t; t0, t0 + transition_time)``. A transition that
+interrupts another starts from the current values, so nothing jumps.
+
+:meth:`ActionManager.levels` stacks the tasks into :class:`control.levels.TaskLevel`
+views of preallocated buffers (no allocation per step beyond the TaskLevel objects),
+skipping levels whose a_p is 0 (an all-zero activation level changes nothing in iCAT).
+
+A :class:`MissionManager` sequences actions on events or conditions
+(e.g. idle -> transport -> stop).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from control.activation import increasing
+from control.levels import N_DOF, FloatArray, TaskLevel
+from control.model import YoubotModel
+from control.tasks.base import Task
+from youbot_common.errors import ConfigError, SolverError
+
+
+class Level:
+    """One priority level: a name and its tasks (stacked in this order)."""
+
+    def __init__(self, name: str, tasks: Sequence[Task]) -> None:
+        if not tasks:
+            raise ConfigError(f"level {name!r} has no tasks")
+        self.name = name
+        self.tasks = tuple(tasks)
+        self.dim = sum(t.dim for t in self.tasks)
+
+    def __repr__(self) -> str:
+        return f"Level({self.name!r}, {[t.name for t in self.tasks]})"
+
+
+@dataclass(frozen=True)
+class Action:
+    """A named, prioritized list of levels (highest priority first)."""
+
+    name: str
+    levels: tuple[Level, ...]
+
+
+def merge_priorities(actions: Sequence[Action]) -> list[Level]:
+    """A single priority order of all levels that agrees with every action's order."""
+    order: list[Level] = []
+    for action in actions:
+        last = -1
+        for level in action.levels:
+            if level in order:
+                idx = order.index(level)
+                if idx < last:
+                    raise ConfigError(
+                        f"action {action.name!r} orders level {level.name!r} against "
+                        f"another action: {[lv.name for lv in order]}"
+                    )
+                last = idx
+            else:
+                last += 1
+                order.insert(last, level)
+    return order
+
+
+class LevelStack:
+    """Preallocated buffers for the stacked J, x_dot and A of a list of levels."""
+
+    def __init__(self, levels: Sequence[Level]) -> None:
+        self.levels = list(levels)
+        rows = sum(lv.dim for lv in self.levels)
+        self.J = np.zeros((rows, N_DOF))
+        self.xdot = np.zeros(rows)
+        self.A = np.zeros(rows)
+        self.slices: list[slice] = []
+        r = 0
+        for lv in self.levels:
+            self.slices.append(slice(r, r + lv.dim))
+            r += lv.dim
+
+    def fill(self, model: YoubotModel, a_p: FloatArray) -> list[TaskLevel]:
+        """Update the tasks of levels with a_p > 0 and return the TaskLevels of those with
+        some activation (a level with all A = 0 changes nothing in the hierarchy: it is
+        left out). Raises SolverError on a non-finite Jacobian or reference rate."""
+        out: list[TaskLevel] = []
+        for lv, sl, ap in zip(self.levels, self.slices, a_p, strict=True):
+            if ap <= 0.0:
+                continue
+            r = sl.start
+            for task in lv.tasks:
+                task.update(model)
+                e = r + task.dim
+                self.J[r:e] = task.J
+                self.xdot[r:e] = task.xdot
+                np.multiply(task.a_int, ap, out=self.A[r:e])
+                r = e
+            if self.A[sl].any():
+                out.append(_level(lv.name, self.J[sl], self.xdot[sl], self.A[sl]))
+        if not (np.isfinite(self.J).all() and np.isfinite(self.xdot).all()):
+            bad = [
+                lv.name
+                for lv, sl in zip(self.levels, self.slices, strict=True)
+                if not (np.isfinite(self.J[sl]).all() and np.isfinite(self.xdot[sl]).all())
+            ]
+            raise SolverError(f"levels {bad}: non-finite Jacobian or reference rate")
+        return out
+
+
+def _level(name: str, j: FloatArray, xdot: FloatArray, a: FloatArray) -> TaskLevel:
+    """A TaskLevel over buffer views. Its checks are done once for the whole stack by
+    :meth:`LevelStack.fill` (activations lie in [0, 1] by construction)."""
+    lv = TaskLevel.__new__(TaskLevel)
+    lv.name, lv.J, lv.xdot, lv.A = name, j, xdot, a
+    return lv
+
+
+class ActionManager:
+    """The unified hierarchy of all actions, and the action activations a_p(t).
+
+    Args:
+        actions: every action the mission may run.
+        initial: name of the action active at start (its levels at a_p = 1).
+        transition_time: duration of a smooth action change [s].
+    """
+
+    def __init__(
+        self, actions: Sequence[Action], initial: str, transition_time: float = 1.0
+    ) -> None:
+        if transition_time <= 0.0 or not np.isfinite(transition_time):
+            raise ConfigError(f"transition_time must be > 0 s, got {transition_time}")
+        self.actions = {a.name: a for a in actions}
+        if initial not in self.actions:
+            raise ConfigError(f"unknown action {initial!r}; actions: {list(self.actions)}")
+        self.hierarchy = merge_priorities(actions)
+        self.transition_time = float(transition_time)
+        self.current = initial
+        self._t0 = -np.inf
+        target = self._targets(initial)
+        self._from = target.copy()
+        self._to = target
+
+    def _targets(self, name: str) -> FloatArray:
+        members = self.actions[name].levels
+        return np.array([1.0 if lv in members else 0.0 for lv in self.hierarchy])
+
+    def request(self, name: str, t: float) -> None:
+        """Start the smooth change to action ``name`` at time ``t`` [s]."""
+        if name not in self.actions:
+            raise ConfigError(f"unknown action {name!r}; actions: {list(self.actions)}")
+        if name == self.current:
+            return
+        self._from = self.activations(t)
+        self._to = self._targets(name)
+        self._t0 = t
+        self.current = name
+
+    def activations(self, t: float) -> FloatArray:
+        """a_p of every hierarchy level at time ``t`` [s]."""
+        if t >= self._t0 + self.transition_time:
+            return self._to.copy()
+        s = increasing(float(t), self._t0, self._t0 + self.transition_time)
+        out: FloatArray = self._from + (self._to - self._from) * s
+        return out
+
+    def in_transition(self, t: float) -> bool:
+        """True while an action change is still blending."""
+        return bool(t < self._t0 + self.transition_time)
+
+
+@dataclass(frozen=True)
+class MissionStep:
+    """Run ``action`` until ``event`` is posted or ``done(t_in_step)`` is true (either)."""
+
+    action: str
+    event: str | None = None
+    done: Callable[[float], bool] | None = None
+
+
+class MissionManager:
+    """Sequences actions: step i runs until its event or condition, then step i + 1.
+
+    The last step runs forever. :meth:`tick` returns the current action name.
+    """
+
+    def __init__(self, actions: ActionManager, steps: Sequence[MissionStep]) -> None:
+        if not steps:
+            raise ConfigError("a mission needs at least one step")
+        for st in steps:
+            if st.action not in actions.actions:
+                raise ConfigError(f"mission step uses unknown action {st.action!r}")
+        self.actions = actions
+        self.steps = list(steps)
+        self.index = 0
+        self._events: set[str] = set()
+        self._t_step: float | None = None
+
+    def post(self, event: str) -> None:
+        """Deliver an event (consumed by the step that waits for it)."""
+        self._events.add(event)
+
+    def tick(self, t: float) -> str:
+        """Advance the mission at time ``t`` [s]; returns the current action's name."""
+        if self._t_step is None:
+            self._t_step = t
+            self.actions.request(self.steps[0].action, t)
+        step = self.steps[self.index]
+        if self.index < len(self.steps) - 1 and self._finished(step, t - self._t_step):
+            self.index += 1
+            self._t_step = t
+            self.actions.request(self.steps[self.index].action, t)
+        return self.steps[self.index].action
+
+    def _finished(self, step: MissionStep, elapsed: float) -> bool:
+        if step.event is not None and step.event in self._events:
+            self._events.discard(step.event)
+            return True
+        return step.done is not None and step.done(elapsed)
+
+    @property
+    def finished(self) -> bool:
+        """True once the last step is running."""
+        return self.index == len(self.steps) - 1

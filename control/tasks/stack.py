@@ -1,0 +1,81 @@
+"""The default task stack of one youBot and its actions (idle, reach).
+
+Priority (highest first), after the seed: physical constraints (joint limits, base
+velocity limits), obstacle avoidance (joint frames, link segments, base footprint), arm
+manipulability, tool pose, arm preferred shape, damping. ``reach`` has them all; ``idle``
+drops the tool pose (the robot holds still, keeping its safety tasks).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from control.actions import Action, ActionManager, Level
+from control.model import READY_POSE, YoubotModel
+from control.tasks.limits import ArmShapeTask, JointLimitsTask
+from control.tasks.manipulability import ManipulabilityTask
+from control.tasks.obstacle import BaseObstacleTask, Hemisphere, JointObstacleTask, LinkObstacleTask
+from control.tasks.tool import ToolPoseTask
+from control.tasks.velocity import BaseVelocityLimitTask, DampingTask
+
+
+@dataclass
+class DefaultStack:
+    """The tasks and levels of the default hierarchy (kept for tuning and telemetry)."""
+
+    joint_limits: JointLimitsTask
+    base_limits: BaseVelocityLimitTask
+    obstacles: list[JointObstacleTask | LinkObstacleTask | BaseObstacleTask]
+    manipulability: ManipulabilityTask
+    tool: ToolPoseTask
+    shape: ArmShapeTask
+    damping: DampingTask
+    levels: dict[str, Level]
+    manager: ActionManager
+
+
+def default_stack(
+    model: YoubotModel,
+    target: pin.SE3 | None = None,
+    obstacles: Sequence[Hemisphere] = (),
+    initial: str = "reach",
+    transition_time: float = 1.0,
+) -> DefaultStack:
+    """Build the default tasks, levels and the ``idle`` / ``reach`` actions.
+
+    Args:
+        model: the robot model (limits).
+        target: tool target (world); default the tool placement at the model's current q.
+        obstacles: hemispheres; without any the obstacle level is left out.
+        initial: the action active at start. transition_time: [s].
+    """
+    joint_limits = JointLimitsTask(model.arm_lower, model.arm_upper)
+    base_limits = BaseVelocityLimitTask()
+    obs: list[JointObstacleTask | LinkObstacleTask | BaseObstacleTask] = []
+    if obstacles:
+        obs = [
+            JointObstacleTask(obstacles),
+            LinkObstacleTask(obstacles),
+            BaseObstacleTask(obstacles),
+        ]
+    manip = ManipulabilityTask()
+    tool = ToolPoseTask(target if target is not None else model.tool_placement())
+    shape = ArmShapeTask(np.array(READY_POSE))
+    damping = DampingTask()
+    levels = {"physical": Level("physical", [joint_limits, base_limits])}
+    if obs:
+        levels["obstacles"] = Level("obstacles", obs)
+    levels["manipulability"] = Level("manipulability", [manip])
+    levels["tool"] = Level("tool", [tool])
+    levels["shape"] = Level("shape", [shape])
+    levels["damping"] = Level("damping", [damping])
+    reach = Action("reach", tuple(levels.values()))
+    idle = Action("idle", tuple(lv for k, lv in levels.items() if k != "tool"))
+    manager = ActionManager([reach, idle], initial, transition_time)
+    return DefaultStack(
+        joint_limits, base_limits, obs, manip, tool, shape, damping, levels, manager
+    )
