@@ -1,0 +1,406 @@
+"""NatNet client: talks to Motive (or the simulated Motive) and hands out robot poses.
+
+Unicast: one socket; commands go to the server's command port and Motive sends
+the frames back to that socket (kept alive by periodic NAT_KEEPALIVE). Multicast:
+frames arrive on the data port, joined to the group on ``local_address``.
+
+Every datagram goes through :meth:`NatNetClient.handle_datagram`, which is also
+the in-process entry for lockstep runs (feed it the simulated server's packets,
+no sockets needed). Malformed datagrams are counted and logged, never raised:
+a bad packet must not stop the loop; the staleness check stops the robot.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+import select
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from mocap.client_config import BodyMapping, ClientConfig
+from mocap.natnet import (
+    ConnectRequest,
+    FrameOfData,
+    MessageId,
+    ModelDefinitions,
+    ServerInfo,
+    Version,
+    decode_packet,
+    encode_connect,
+    encode_empty,
+)
+from mocap.transform import Quat, Vec3, quat_norm, yaw_of
+from youbot_common.clock import Clock
+from youbot_common.errors import MocapError, MocapTimeout, NatNetDecodeError
+
+log = logging.getLogger(__name__)
+
+RECV_BUFFER = 65536
+#: A frame number this far behind the last one means Motive restarted, not a reorder.
+RESTART_GAP = 1000
+#: Latency EWMA weight of each new frame.
+LATENCY_ALPHA = 0.1
+
+
+@dataclass(frozen=True)
+class PlanarFix:
+    """A planar base pose measurement: capture time on the local clock [s], x, y [m], yaw [rad]."""
+
+    time: float
+    x: float
+    y: float
+    yaw: float
+
+
+@dataclass(frozen=True)
+class RigidBodyPose:
+    """One robot's pose from one MoCap frame, in the world frame.
+
+    Attributes:
+        position: (x, y, z) [m]; orientation: (qx, qy, qz, qw).
+        mean_error: Motive's mean marker error [m].
+        capture_time: local-clock time the cameras exposed this frame [s]
+            (received_at - latency).
+        received_at: local-clock time the datagram was handled [s].
+        latency: estimated exposure-to-arrival delay [s].
+    """
+
+    robot: str
+    rigid_body_id: int
+    frame_number: int
+    position: Vec3
+    orientation: Quat
+    mean_error: float
+    capture_time: float
+    received_at: float
+    latency: float
+
+    @property
+    def yaw(self) -> float:
+        """Heading [rad] in the z-up world."""
+        return yaw_of(self.orientation)
+
+    def planar(self) -> PlanarFix:
+        """The (time, x, y, yaw) measurement the estimator fuses."""
+        return PlanarFix(self.capture_time, self.position[0], self.position[1], self.yaw)
+
+
+@dataclass(frozen=True)
+class MocapStatus:
+    """Freshness of one robot's MoCap pose: age [s] since the last valid pose (None: never)."""
+
+    robot: str
+    age: float | None
+    stale: bool
+
+
+@dataclass
+class ClientStats:
+    """Counters since the client started."""
+
+    datagrams: int = 0
+    frames: int = 0
+    decode_errors: int = 0
+    dropped_before_server_info: int = 0
+    untracked: int = 0
+    invalid_poses: int = 0
+    out_of_order: int = 0
+    missed_frames: int = 0
+    last_error: str = ""
+    per_robot: dict[str, int] = field(default_factory=dict)
+
+
+class NatNetClient:
+    """A NatNet client for one or more robots' rigid bodies.
+
+    Args:
+        config: where the server is and which body is which robot.
+        clock: the time base for receive times, staleness and keep-alives.
+    """
+
+    def __init__(self, config: ClientConfig, clock: Clock) -> None:
+        self.config = config
+        self.clock = clock
+        self.stats = ClientStats()
+        self.server_info: ServerInfo | None = None
+        self.model_definitions: ModelDefinitions | None = None
+        self.version: Version | None = config.natnet_version
+        self.latency_estimate: float | None = None
+        self._by_id: dict[int, str] = {}
+        self._pending_names: dict[str, BodyMapping] = {}
+        self._latest: dict[str, RigidBodyPose] = {}
+        self._last_frame: int | None = None
+        self._command_sock: socket.socket | None = None
+        self._data_sock: socket.socket | None = None
+        self._last_keepalive = -math.inf
+        #: Called with (frame, received_at) for every in-order frame, mapped or not.
+        self.frame_listeners: list[Callable[[FrameOfData, float], None]] = []
+        for body in config.bodies:
+            if body.rigid_body_id is not None:
+                self._by_id[body.rigid_body_id] = body.robot
+            else:
+                self._pending_names[str(body.name)] = body
+
+    # --- sockets ---------------------------------------------------------------------
+
+    def open(self) -> None:
+        """Open the sockets (unicast command socket; multicast data socket too)."""
+        if self._command_sock is not None:
+            return
+        try:
+            cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+            cmd.bind((self.config.local_address, 0))
+            cmd.setblocking(False)
+            self._command_sock = cmd
+            if not self.config.unicast:
+                self._data_sock = self._open_multicast()
+        except OSError as exc:
+            self.close()
+            raise MocapError(f"mocap: cannot open NatNet sockets: {exc}") from exc
+
+    def _open_multicast(self) -> socket.socket:
+        group = str(self.config.multicast_group)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(("", self.config.data_port))
+        membership = socket.inet_aton(group) + socket.inet_aton(self.config.local_address)
+        sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, membership)
+        sock.setblocking(False)
+        return sock
+
+    def close(self) -> None:
+        """Send NAT_DISCONNECT (unicast) and close the sockets; never raises."""
+        if self._command_sock is not None and self.config.unicast:
+            with contextlib.suppress(OSError):
+                self._send(encode_empty(MessageId.DISCONNECT))
+        for sock in (self._command_sock, self._data_sock):
+            if sock is not None:
+                sock.close()
+        self._command_sock = self._data_sock = None
+
+    def __enter__(self) -> NatNetClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _send(self, packet: bytes) -> None:
+        if self._command_sock is None:
+            raise MocapError("mocap: client is not open")
+        self._command_sock.sendto(packet, (self.config.server_address, self.config.command_port))
+
+    def connect(self, timeout: float = 2.0) -> ServerInfo:
+        """Open, send NAT_CONNECT and wait for server info (and model defs if names are
+        mapped); raises MocapTimeout if the server does not answer within ``timeout`` [s]."""
+        self.open()
+        self._send(encode_connect(ConnectRequest()))
+        self._wait(lambda: self.server_info is not None, timeout, "server info")
+        if self._pending_names:
+            self.request_model_definitions(timeout)
+        return self.server_info  # type: ignore[return-value]
+
+    def request_model_definitions(self, timeout: float = 2.0) -> ModelDefinitions:
+        """Ask for NAT_MODELDEF and wait for it; resolves rigid body names to ids."""
+        self.model_definitions = None
+        self._send(encode_empty(MessageId.REQUEST_MODELDEF))
+        self._wait(lambda: self.model_definitions is not None, timeout, "model definitions")
+        defs = self._received_model_definitions()
+        missing = sorted(self._pending_names)
+        if missing:
+            known = sorted(defs.rigid_body_ids())
+            raise MocapError(f"mocap: rigid bodies {missing} not in the model; known: {known}")
+        return defs
+
+    def _received_model_definitions(self) -> ModelDefinitions:
+        if self.model_definitions is None:
+            raise MocapError("mocap: no model definitions received")
+        return self.model_definitions
+
+    def _wait(self, done: Callable[[], bool], timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while not done():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise MocapTimeout(
+                    f"mocap: no {what} from {self.config.server_address}:"
+                    f"{self.config.command_port} within {timeout} s"
+                )
+            self.poll(min(left, 0.05))
+
+    def poll(self, timeout: float = 0.0) -> list[RigidBodyPose]:
+        """Handle every datagram waiting (block up to ``timeout`` [s] for the first one),
+        send a keep-alive when due; returns the new valid poses."""
+        socks = [s for s in (self._command_sock, self._data_sock) if s is not None]
+        if not socks:
+            raise MocapError("mocap: client is not open")
+        self._keepalive()
+        poses: list[RigidBodyPose] = []
+        ready, _, _ = select.select(socks, [], [], max(timeout, 0.0))
+        while ready:
+            for sock in ready:
+                poses += self._drain(sock)
+            ready, _, _ = select.select(socks, [], [], 0.0)
+        return poses
+
+    def _drain(self, sock: socket.socket) -> list[RigidBodyPose]:
+        poses: list[RigidBodyPose] = []
+        while True:
+            try:
+                data = sock.recv(RECV_BUFFER)
+            except (BlockingIOError, InterruptedError):
+                return poses
+            except OSError as exc:  # e.g. ICMP port unreachable on unicast
+                self._count_error(f"socket: {exc}")
+                return poses
+            poses += self.handle_datagram(data, self.clock.now())
+
+    def _keepalive(self) -> None:
+        if not self.config.unicast or self.server_info is None:
+            return
+        now = self.clock.now()
+        if now - self._last_keepalive >= self.config.keepalive_period:
+            self._last_keepalive = now
+            self._send(encode_empty(MessageId.KEEPALIVE))
+
+    # --- datagrams -------------------------------------------------------------------
+
+    def handle_datagram(self, data: bytes, received_at: float) -> list[RigidBodyPose]:
+        """Decode one datagram received at ``received_at`` [s]; returns new valid poses."""
+        self.stats.datagrams += 1
+        is_frame = len(data) >= 2 and data[0] == MessageId.FRAMEOFDATA and data[1] == 0
+        if is_frame and self.version is None:
+            self.stats.dropped_before_server_info += 1
+            return []
+        try:
+            message = decode_packet(data, self.version or Version(4, 1))
+        except NatNetDecodeError as exc:
+            self._count_error(str(exc))
+            return []
+        if isinstance(message, FrameOfData):
+            return self._handle_frame(message, received_at)
+        if isinstance(message, ServerInfo):
+            self._set_server_info(message)
+        elif isinstance(message, ModelDefinitions):
+            self._set_model_definitions(message)
+        return []
+
+    def _count_error(self, message: str) -> None:
+        self.stats.decode_errors += 1
+        self.stats.last_error = message
+        log.warning("mocap: dropped datagram: %s", message)
+
+    def _set_server_info(self, info: ServerInfo) -> None:
+        self.server_info = info
+        self.version = info.natnet_version
+        log.info("mocap: %s %s streams NatNet %s", info.application_name,
+                 info.server_version, info.natnet_version)  # fmt: skip
+
+    def _set_model_definitions(self, defs: ModelDefinitions) -> None:
+        self.model_definitions = defs
+        for name, body_id in defs.rigid_body_ids().items():
+            mapping = self._pending_names.pop(name, None)
+            if mapping is not None:
+                self._by_id[body_id] = mapping.robot
+
+    def _handle_frame(self, frame: FrameOfData, received_at: float) -> list[RigidBodyPose]:
+        if not self._frame_in_order(frame.frame_number):
+            return []
+        self.stats.frames += 1
+        latency = self._latency(frame)
+        for listener in self.frame_listeners:
+            listener(frame, received_at)
+        poses = []
+        for body in frame.rigid_bodies:
+            robot = self._by_id.get(body.id)
+            if robot is None:
+                continue
+            if not body.tracking_valid:
+                self.stats.untracked += 1
+                continue
+            pose = self._pose(robot, body.id, frame.frame_number, body.position,
+                              body.orientation, body.mean_error, received_at, latency)  # fmt: skip
+            if pose is not None:
+                self._latest[robot] = pose
+                self.stats.per_robot[robot] = self.stats.per_robot.get(robot, 0) + 1
+                poses.append(pose)
+        return poses
+
+    def _frame_in_order(self, number: int) -> bool:
+        last = self._last_frame
+        if last is not None and number <= last and last - number < RESTART_GAP:
+            self.stats.out_of_order += 1
+            return False
+        if last is not None and number > last + 1:
+            self.stats.missed_frames += number - last - 1
+        self._last_frame = number
+        return True
+
+    def _latency(self, frame: FrameOfData) -> float:
+        frequency = self.server_info.high_res_clock_frequency if self.server_info else 0
+        server = 0.0
+        if frequency > 0 and frame.stamp_transmit >= frame.stamp_camera_mid_exposure > 0:
+            server = min((frame.stamp_transmit - frame.stamp_camera_mid_exposure) / frequency, 1.0)
+        latency = server + self.config.network_latency
+        if self.latency_estimate is None:
+            self.latency_estimate = latency
+        else:
+            self.latency_estimate += LATENCY_ALPHA * (latency - self.latency_estimate)
+        return latency
+
+    def _pose(
+        self,
+        robot: str,
+        body_id: int,
+        frame_number: int,
+        position: Vec3,
+        orientation: Quat,
+        mean_error: float,
+        received_at: float,
+        latency: float,
+    ) -> RigidBodyPose | None:
+        values = (*position, *orientation, mean_error)
+        if not all(math.isfinite(v) for v in values) or abs(quat_norm(orientation) - 1) > 0.01:
+            self.stats.invalid_poses += 1
+            return None
+        world_p, world_q = self.config.transform.apply(position, orientation)
+        return RigidBodyPose(robot, body_id, frame_number, world_p, world_q,
+                             mean_error * self.config.transform.scale,
+                             received_at - latency, received_at, latency)  # fmt: skip
+
+    # --- queries ---------------------------------------------------------------------
+
+    @property
+    def robots(self) -> tuple[str, ...]:
+        """The robots this client tracks."""
+        return tuple(b.robot for b in self.config.bodies)
+
+    def latest(self, robot: str) -> RigidBodyPose | None:
+        """The last valid pose of ``robot``, however old."""
+        self._check_robot(robot)
+        return self._latest.get(robot)
+
+    def status(self, robot: str, now: float | None = None) -> MocapStatus:
+        """How fresh ``robot``'s pose is at ``now`` [s] (default: the clock's now)."""
+        pose = self.latest(robot)
+        if pose is None:
+            return MocapStatus(robot, None, True)
+        age = (self.clock.now() if now is None else now) - pose.received_at
+        return MocapStatus(robot, age, age > self.config.stale_after)
+
+    def fresh_pose(self, robot: str) -> RigidBodyPose:
+        """The last pose of ``robot``; raises MocapTimeout if it is missing or stale."""
+        state = self.status(robot)
+        if state.stale:
+            age = "never received" if state.age is None else f"{state.age:.3f} s old"
+            raise MocapTimeout(
+                f"mocap: pose of {robot} is stale ({age}, limit {self.config.stale_after} s)"
+            )
+        return self._latest[robot]
+
+    def _check_robot(self, robot: str) -> None:
+        if robot not in self.robots:
+            raise MocapError(f"mocap: unknown robot {robot!r}; configured: {list(self.robots)}")
