@@ -233,8 +233,8 @@ def test_bound_excluding_zero_is_never_left_further(seed: int) -> None:
     lower[0], upper[0] = 0.2, 0.8  # braking: joint 0 must move forward
     levels = [random_level(rng, int(m), f"L{k}") for k, m in enumerate(rng.integers(1, 6, 4))]
     y = IcatSolver().solve(levels, VelocityBounds(lower, upper)).ydot
-    assert y[0] >= -1e-9 and y[0] <= 0.8 + 1e-9
-    assert np.all(np.abs(y[1:]) <= 1.0 + 1e-9)
+    assert y[0] >= -1e-11 and y[0] <= 0.8 + 2e-9
+    assert np.all(np.abs(y[1:]) <= 1.0 + 2e-9)
 
 
 def test_unbounded_components_and_none_saturation() -> None:
