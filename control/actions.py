@@ -74,38 +74,57 @@ def merge_priorities(actions: Sequence[Action]) -> list[Level]:
 
 
 class LevelStack:
-    """Preallocated buffers for the stacked J, x_dot and A of a list of levels."""
+    """Preallocated stacked J, x_dot and A of a list of levels, shared with the tasks.
+
+    At construction every task's ``J``, ``xdot``, ``x``-independent ``a_int`` arrays are
+    rebound to views of this stack's buffers (tasks always write in place), so a step
+    copies nothing: the tasks update straight into the stacked matrices. A task can
+    therefore belong to ONE stack (ConfigError otherwise); the vehicle-arm controller uses
+    one stack for both TPIK1 and TPIK2.
+    """
 
     def __init__(self, levels: Sequence[Level]) -> None:
         self.levels = list(levels)
         rows = sum(lv.dim for lv in self.levels)
         self.J = np.zeros((rows, N_DOF))
         self.xdot = np.zeros(rows)
+        self.a_int = np.zeros(rows)
         self.A = np.zeros(rows)
         self.slices: list[slice] = []
+        self._task_levels: list[TaskLevel] = []
         r = 0
         for lv in self.levels:
-            self.slices.append(slice(r, r + lv.dim))
-            r += lv.dim
+            sl = slice(r, r + lv.dim)
+            for task in lv.tasks:
+                r = self._adopt(task, r)
+            self.slices.append(sl)
+            self._task_levels.append(_level(lv.name, self.J[sl], self.xdot[sl], self.A[sl]))
+
+    def _adopt(self, task: Task, r: int) -> int:
+        if getattr(task, "_stack", None) is not None:
+            raise ConfigError(f"task {task.name!r} already belongs to another level stack")
+        e = r + task.dim
+        self.J[r:e] = task.J
+        self.xdot[r:e] = task.xdot
+        self.a_int[r:e] = task.a_int
+        task.J, task.xdot, task.a_int = self.J[r:e], self.xdot[r:e], self.a_int[r:e]
+        task._stack = self  # type: ignore[attr-defined]
+        return e
 
     def fill(self, model: YoubotModel, a_p: FloatArray) -> list[TaskLevel]:
         """Update the tasks of levels with a_p > 0 and return the TaskLevels of those with
         some activation (a level with all A = 0 changes nothing in the hierarchy: it is
         left out). Raises SolverError on a non-finite Jacobian or reference rate."""
         out: list[TaskLevel] = []
-        for lv, sl, ap in zip(self.levels, self.slices, a_p, strict=True):
+        for lv, sl, ap, tl in zip(self.levels, self.slices, a_p, self._task_levels, strict=True):
             if ap <= 0.0:
                 continue
-            r = sl.start
             for task in lv.tasks:
                 task.update(model)
-                e = r + task.dim
-                self.J[r:e] = task.J
-                self.xdot[r:e] = task.xdot
-                np.multiply(task.a_int, ap, out=self.A[r:e])
-                r = e
-            if self.A[sl].any():
-                out.append(_level(lv.name, self.J[sl], self.xdot[sl], self.A[sl]))
+            a = self.A[sl]
+            np.multiply(self.a_int[sl], ap, out=a)
+            if a.any():
+                out.append(tl)
         if not (np.isfinite(self.J).all() and np.isfinite(self.xdot).all()):
             bad = [
                 lv.name

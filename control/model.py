@@ -92,6 +92,10 @@ class YoubotModel:
             if name not in names:
                 raise ModelError(f"URDF {path} lacks joint {name!r}; joints: {names}")
         self._arm_jids = [self.model.getJointId(n) for n in ARM_JOINTS]
+        self.arm_lower_view: FloatArray = np.array(self.model.lowerPositionLimit[3:], dtype=float)
+        self.arm_upper_view: FloatArray = np.array(self.model.upperPositionLimit[3:], dtype=float)
+        self.arm_lower_view.flags.writeable = False
+        self.arm_upper_view.flags.writeable = False
         self._yaw_jid = self.model.getJointId("base_yaw")
         parent = self.model.frames[self.model.getFrameId(TOOL_LINK)]
         placement = parent.placement * (
@@ -108,6 +112,8 @@ class YoubotModel:
         self._q_view.flags.writeable = False
         self._q_pin = np.zeros(N_DOF)
         self._base_map = np.eye(3)
+        self._joint_pos = np.zeros((ARM_DOF + 1, 3))  # 5 arm joint frames + tool origin
+        self._joint_pos_valid = False
         self.update(self.neutral())
 
     @staticmethod
@@ -124,13 +130,13 @@ class YoubotModel:
     # --- limits ------------------------------------------------------------------------
     @property
     def arm_lower(self) -> FloatArray:
-        """Arm joint lower position limits [rad], shape (5,)."""
-        return np.asarray(self.model.lowerPositionLimit[3:], dtype=float).copy()
+        """Arm joint lower position limits [rad], shape (5,) (a copy)."""
+        return self.arm_lower_view.copy()
 
     @property
     def arm_upper(self) -> FloatArray:
-        """Arm joint upper position limits [rad], shape (5,)."""
-        return np.asarray(self.model.upperPositionLimit[3:], dtype=float).copy()
+        """Arm joint upper position limits [rad], shape (5,) (a copy)."""
+        return self.arm_upper_view.copy()
 
     @property
     def velocity_limit(self) -> FloatArray:
@@ -150,6 +156,7 @@ class YoubotModel:
         """Move the ``tool`` frame to ``offset`` relative to ``tool_link`` (takes effect now)."""
         self.model.frames[self.tool_frame_id].placement = self._tool_link_placement * offset
         pin.updateFramePlacement(self.model, self.data, self.tool_frame_id)
+        self._joint_pos_valid = False
 
     # --- configuration ---------------------------------------------------------------------
     @property
@@ -182,6 +189,7 @@ class YoubotModel:
         self._base_map[1, 1] = c
         pin.computeJointJacobians(self.model, self.data, self._q_pin)
         pin.updateFramePlacements(self.model, self.data)
+        self._joint_pos_valid = False
 
     def _to_ydot(self, j_pin: FloatArray) -> FloatArray:
         out = np.empty_like(j_pin)
@@ -206,12 +214,22 @@ class YoubotModel:
         j = pin.getFrameJacobian(self.model, self.data, self.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)
         return self._to_ydot(j)
 
+    def chain_points(self) -> FloatArray:
+        """World positions [m] of the 5 arm joint frames then the tool frame origin,
+        shape (6, 3): a cached read-only array, valid until the next :meth:`update`."""
+        if not self._joint_pos_valid:
+            pts = self._joint_pos
+            pts.flags.writeable = True
+            for i, jid in enumerate(self._arm_jids):
+                pts[i] = self.data.oMi[jid].translation
+            pts[ARM_DOF] = self.data.oMf[self.tool_frame_id].translation
+            pts.flags.writeable = False
+            self._joint_pos_valid = True
+        return self._joint_pos
+
     def joint_positions(self) -> FloatArray:
-        """World positions of the 5 arm joint frames [m], shape (5, 3)."""
-        out = np.empty((ARM_DOF, 3))
-        for i, jid in enumerate(self._arm_jids):
-            out[i] = self.data.oMi[jid].translation
-        return out
+        """World positions of the 5 arm joint frames [m], shape (5, 3) (a copy)."""
+        return self.chain_points()[:ARM_DOF].copy()
 
     def joint_jacobian(self, i: int) -> FloatArray:
         """Jacobian (6, 8) of arm joint frame ``i`` (0..4), LOCAL_WORLD_ALIGNED, y_dot columns."""
@@ -234,10 +252,13 @@ class YoubotModel:
 
     def link_segments(self) -> list[Segment]:
         """The 5 arm link segments: J1-J2, J2-J3, J3-J4, J4-J5, J5-tool (world) [m]."""
-        p = self.joint_positions()
-        tool = self.data.oMf[self.tool_frame_id].translation.copy()
-        ends = [*p[1:], tool]
-        return [Segment(p[i].copy(), ends[i], i) for i in range(ARM_DOF)]
+        p = self.chain_points()
+        return [Segment(p[i].copy(), p[i + 1].copy(), i) for i in range(ARM_DOF)]
+
+    def base_rotation2(self) -> FloatArray:
+        """The 2x2 base-to-world rotation R(yaw) of the last update (a view, do not modify)."""
+        out: FloatArray = self._base_map[:2, :2]
+        return out
 
     def base_footprint_points(self) -> FloatArray:
         """World positions [m] of the 4 base corners at the box bottom, shape (4, 3).

@@ -141,8 +141,12 @@ class VehicleArmController:
         self.cooperative = CooperativeVelocityTask()
         coop = Level("cooperative_velocity", [self.cooperative])
         top = Level("vehicle_velocity", [self.vehicle])
-        self._stack1 = LevelStack([coop, *actions.hierarchy])
-        self._stack2 = LevelStack([top, coop, *actions.hierarchy])
+        names = [lv.name for lv in (top, coop, *actions.hierarchy)]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"level names must be unique: {names}")
+        self._level_index = {name: i for i, name in enumerate(names)}
+        # one stack for both solves: TPIK1 leaves the vehicle level out (a_p = 0)
+        self._stack = LevelStack([top, coop, *actions.hierarchy])
         self._tool_index = next(
             i for i, lv in enumerate(actions.hierarchy) if tool_task in lv.tasks
         )
@@ -151,8 +155,11 @@ class VehicleArmController:
         ]
         self._lower = np.zeros(N_DOF)
         self._upper = np.zeros(N_DOF)
-        self._ap1 = np.zeros(len(self._stack1.levels))
-        self._ap2 = np.zeros(len(self._stack2.levels))
+        self._ap1 = np.zeros(len(self._stack.levels))
+        self._ap2 = np.zeros(len(self._stack.levels))
+        self._base_limit = np.asarray(self.limits.base_velocity, dtype=float)
+        self._bounds_obj = VelocityBounds.__new__(VelocityBounds)
+        self._bounds_obj.lower, self._bounds_obj.upper = self._lower, self._upper
         self.last_base_twist = np.zeros(BASE_DOF)
 
     # --- bounds --------------------------------------------------------------------------
@@ -160,18 +167,20 @@ class VehicleArmController:
         lim = self.limits
         q = self.model.q_view[:ARM_DOF]
         vmax = lim.arm_velocity
-        up = np.clip(lim.brake_gain * (self.model.arm_upper - q), -vmax, vmax)
-        lo = np.clip(lim.brake_gain * (self.model.arm_lower - q), -vmax, vmax)
-        self._upper[ARM_SLICE] = up
-        self._lower[ARM_SLICE] = np.minimum(lo, up)
-        vb = np.asarray(lim.base_velocity)
+        up, lo = self._upper[ARM_SLICE], self._lower[ARM_SLICE]
+        np.subtract(self.model.arm_upper_view, q, out=up)
+        np.subtract(self.model.arm_lower_view, q, out=lo)
+        for arr in (up, lo):
+            np.multiply(arr, lim.brake_gain, out=arr)
+            np.minimum(arr, vmax, out=arr)
+            np.maximum(arr, -vmax, out=arr)
+        np.minimum(lo, up, out=lo)
+        vb = self._upper[BASE_SLICE]
+        vb[:] = self._base_limit
         if base_extra is not None:
-            vb = np.maximum(vb, np.abs(base_extra) + 1e-6)
-        self._upper[BASE_SLICE] = vb
-        self._lower[BASE_SLICE] = -vb
-        b = VelocityBounds.__new__(VelocityBounds)
-        b.lower, b.upper = self._lower, self._upper
-        return b
+            np.maximum(vb, np.abs(base_extra) + 1e-6, out=vb)
+        np.negative(vb, out=self._lower[BASE_SLICE])
+        return self._bounds_obj
 
     def bounds(self) -> VelocityBounds:
         """The TPIK1 bounds at the model's current configuration (copies)."""
@@ -196,9 +205,9 @@ class VehicleArmController:
             report: also compute x_dot_t and H (the cooperation report).
         """
         self.model.update(q)
-        self._ap1[1:] = self.actions.activations(t)
-        self._set_cooperative(x_tilde, self._ap1, 0)
-        levels = self._stack1.fill(self.model, self._ap1)
+        self._ap1[2:] = self.actions.activations(t)
+        self._set_cooperative(x_tilde, self._ap1, 1)
+        levels = self._stack.fill(self.model, self._ap1)
         result = self.solver.solve(levels, self._bounds(None))
         ydot = _checked(result.ydot, "TPIK1")
         base = ydot[BASE_SLICE].copy()
@@ -209,7 +218,7 @@ class VehicleArmController:
         if report:
             j_t = self.model.tool_jacobian()
             out.tool_velocity = j_t @ ydot
-            out.admissible = self._admissible(result, j_t)
+            out.admissible = self._admissible(result, j_t, levels)
         return out
 
     def tpik2(
@@ -228,16 +237,19 @@ class VehicleArmController:
         self._ap2[0] = 1.0
         self._ap2[2:] = self.actions.activations(t)
         self._set_cooperative(x_tilde, self._ap2, 1)
-        levels = self._stack2.fill(self.model, self._ap2)
+        levels = self._stack.fill(self.model, self._ap2)
         result = self.solver.solve(levels, self._bounds(v))
         ydot = _checked(result.ydot, "TPIK2")
         arm: FloatArray = ydot[ARM_SLICE].copy()
         return arm
 
     # --- cooperation -----------------------------------------------------------------------
-    def _admissible(self, result: SolveResult, j_t: FloatArray) -> FloatArray:
+    def _admissible(
+        self, result: SolveResult, j_t: FloatArray, levels: Sequence[TaskLevel]
+    ) -> FloatArray:
         """H = (J_t Q)(J_t Q)^# with Q the projector after the levels above the tool level."""
-        solved_above = int(np.count_nonzero(self._ap1[: self._tool_index + 1] > 0.0))
+        tool_at = self._tool_index + 2  # stack index: vehicle, cooperative, hierarchy...
+        solved_above = sum(1 for lv in levels if self._level_index[lv.name] < tool_at)
         if solved_above == 0 or not result.projectors:
             proj = np.eye(N_DOF)
         else:

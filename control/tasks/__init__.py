@@ -4,13 +4,7 @@ columns, a saturated reference rate and its internal activation at each update."
 from control.tasks.base import Task, saturate
 from control.tasks.limits import ArmShapeTask, JointLimitsTask
 from control.tasks.manipulability import ManipulabilityTask
-from control.tasks.obstacle import (
-    BaseObstacleTask,
-    Hemisphere,
-    JointObstacleTask,
-    LinkObstacleTask,
-    closest_on_segment,
-)
+from control.tasks.obstacle import Hemisphere, ObstacleTask, closest_on_segment
 from control.tasks.tool import ToolPoseTask
 from control.tasks.velocity import (
     BaseVelocityLimitTask,
@@ -21,15 +15,13 @@ from control.tasks.velocity import (
 
 __all__ = [
     "ArmShapeTask",
-    "BaseObstacleTask",
     "BaseVelocityLimitTask",
     "CooperativeVelocityTask",
     "DampingTask",
     "Hemisphere",
     "JointLimitsTask",
-    "JointObstacleTask",
-    "LinkObstacleTask",
     "ManipulabilityTask",
+    "ObstacleTask",
     "Task",
     "ToolPoseTask",
     "VehicleVelocityTask",

@@ -51,6 +51,10 @@ class JointLimitsTask(Task):
     def update(self, model: YoubotModel) -> None:
         q = model.q_view[:ARM_DOF]
         self.x[:] = q
+        if (q >= self._lo_in).all() and (q <= self._hi_in).all():  # all outside the bands
+            self.a_int[:] = 0.0
+            self.xdot[:] = 0.0
+            return
         bell_into(q, self._lo_in, -self._inv, self.a_int)  # decreasing on [lo, lo + band]
         bell_into(q, self._hi_in, self._inv, self._a_hi)  # increasing on [hi - band, hi]
         near_lo = self.a_int > 0.0

@@ -5,15 +5,20 @@ For a robot point p: d = p - c, x = ||d||, inequality x > r + margin, active (a 
 falls from r + margin + delta to r + margin, reference gain * ((r + margin + delta) - x),
 Jacobian n^T J_pos(p) with n = d / ||d|| (a velocity away from the obstacle).
 
-With ``margin = 0`` this is exactly eqs. 13-14 of the seed (Delta_ja = delta); the default
-margin leaves room for the link thickness (the arm links are ~0.04 m in radius), since
-the points are on the link axes.
+With ``margin = 0`` and only the joint points this is exactly eqs. 13-14 of the seed
+(Delta_ja = delta); the default margin leaves room for the link thickness (the arm links
+are ~0.04 m in radius), since the points lie on the link axes.
 
-Three tasks share this: :class:`JointObstacleTask` (the seed's 5 arm joint frames),
-:class:`LinkObstacleTask` (the closest point of each of the 5 link segments between joint
-frames, J1-J2 .. J5-tool) and :class:`BaseObstacleTask` (the closest point of the base
-footprint rectangle). Rows are obstacle-major: row = obstacle * points + point.
-Jacobians of inactive rows are not computed (their rows are zero and their a is 0).
+:class:`ObstacleTask` stacks, per obstacle (obstacle-major rows):
+
+* ``joints``: the seed's 5 arm joint frames (rows 0..4),
+* ``links``: the closest point of each of the 5 link segments J1-J2, J2-J3, J3-J4, J4-J5,
+  J5-tool (rows 5..9),
+* ``base``: the closest point of the base footprint rectangle (0.58 x 0.376 m, at the box
+  bottom 0.014 m above the floor) (row 10),
+
+each family optional. Jacobians of inactive rows are not computed (their rows are zero, a = 0);
+a broad phase skips everything while every obstacle is out of the robot's reach.
 """
 
 from __future__ import annotations
@@ -29,88 +34,16 @@ from control.model import BASE_BOTTOM_Z, BASE_LENGTH, BASE_WIDTH, YoubotModel
 from control.tasks.base import Task, check_positive
 from youbot_common.errors import ConfigError
 
+ROBOT_REACH = 1.0  # [m] every robot point lies within this planar distance of the base centre
+# (arm base 0.143 m ahead + stretched arm ~0.66 m; base half-diagonal 0.34 m)
+_HALF = np.array([BASE_LENGTH / 2, BASE_WIDTH / 2])
+
 
 class Hemisphere(NamedTuple):
     """A hemisphere obstacle: centre [m] (world, on the floor) and radius [m]."""
 
     center: tuple[float, float, float]
     radius: float
-
-
-class _ObstacleTask(Task):
-    points_per_obstacle = 1
-
-    def __init__(
-        self,
-        obstacles: Sequence[Hemisphere],
-        name: str,
-        margin: float = 0.06,
-        delta: float = 0.15,
-        gain: float = 1.0,
-        max_rate: float = 0.3,
-    ) -> None:
-        if not obstacles:
-            raise ConfigError(f"task {name!r}: needs at least one obstacle")
-        super().__init__(name, len(obstacles) * self.points_per_obstacle, gain, max_rate)
-        check_positive(name, delta=delta)
-        if margin < 0.0:
-            raise ConfigError(f"task {name!r}: margin must be >= 0, got {margin}")
-        self.margin = float(margin)
-        self.delta = float(delta)
-        self.set_obstacles(obstacles)
-
-    def set_obstacles(self, obstacles: Sequence[Hemisphere]) -> None:
-        """Replace the obstacles (same count as at construction)."""
-        if len(obstacles) * self.points_per_obstacle != self.dim:
-            raise ConfigError(f"task {self.name!r}: obstacle count cannot change")
-        for ob in obstacles:
-            check_positive(self.name, radius=ob.radius)
-        self.centers = np.array([ob.center for ob in obstacles], dtype=float)
-        self.radii = np.array([ob.radius for ob in obstacles], dtype=float)
-        self._lo = np.repeat(self.radii + self.margin, self.points_per_obstacle)
-        self._hi = self._lo + self.delta
-        self._inv = np.full(self.dim, -1.0 / self.delta)
-        self._centers_rep = np.repeat(self.centers, self.points_per_obstacle, axis=0)
-
-    def _points(self, model: YoubotModel) -> FloatArray:
-        """The robot points, shape (points_per_obstacle * obstacles, 3), obstacle-major."""
-        raise NotImplementedError
-
-    def _point_jacobian(self, model: YoubotModel, row: int, point: FloatArray) -> FloatArray:
-        raise NotImplementedError
-
-    def update(self, model: YoubotModel) -> None:
-        pts = self._points(model)
-        d = pts - self._centers_rep
-        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
-        self.x[:] = dist
-        a = self.a_int
-        bell_into(dist, self._hi, self._inv, a)  # decreasing on [lo, lo + delta]
-        np.subtract(self._hi, dist, out=self.xdot)
-        self.xdot *= self.gain
-        np.minimum(self.xdot, self.max_rate, out=self.xdot)
-        np.maximum(self.xdot, -self.max_rate, out=self.xdot)
-        self.J[:] = 0.0
-        for row in np.flatnonzero(a > 0.0):
-            n = d[row] / max(dist[row], 1e-9)
-            self.J[row] = n @ self._point_jacobian(model, int(row), pts[row])
-
-
-class JointObstacleTask(_ObstacleTask):
-    """The seed's task (eqs. 13-14): the 5 arm joint frames against each obstacle."""
-
-    points_per_obstacle = ARM_DOF
-
-    def __init__(
-        self, obstacles: Sequence[Hemisphere], name: str = "obstacle_joints", **kw: float
-    ) -> None:
-        super().__init__(obstacles, name, **kw)
-
-    def _points(self, model: YoubotModel) -> FloatArray:
-        return np.tile(model.joint_positions(), (len(self.radii), 1))
-
-    def _point_jacobian(self, model: YoubotModel, row: int, point: FloatArray) -> FloatArray:
-        return model.joint_jacobian(row % ARM_DOF)[:3]
 
 
 def closest_on_segment(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
@@ -122,59 +55,119 @@ def closest_on_segment(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArra
     return out
 
 
-class LinkObstacleTask(_ObstacleTask):
-    """Closest points of the 5 link segments (J1-J2, .., J5-tool) against each obstacle."""
+class ObstacleTask(Task):
+    """Keep the joint frames, link segments and base footprint out of hemispheres.
 
-    points_per_obstacle = ARM_DOF
-
-    def __init__(
-        self, obstacles: Sequence[Hemisphere], name: str = "obstacle_links", **kw: float
-    ) -> None:
-        super().__init__(obstacles, name, **kw)
-
-    def _points(self, model: YoubotModel) -> FloatArray:
-        segs = model.link_segments()
-        out = np.empty((self.dim, 3))
-        for k, c in enumerate(self.centers):
-            for i, seg in enumerate(segs):
-                out[k * ARM_DOF + i] = closest_on_segment(seg.start, seg.end, c)
-        return out
-
-    def _point_jacobian(self, model: YoubotModel, row: int, point: FloatArray) -> FloatArray:
-        return model.point_jacobian(row % ARM_DOF, point)
-
-
-class BaseObstacleTask(_ObstacleTask):
-    """The closest point of the base footprint (rectangle 0.58 x 0.376 m at the box
-    bottom, 0.014 m above the floor) against each obstacle."""
+    Args:
+        obstacles: one or more hemispheres (the count is fixed; positions may change).
+        joints, links, base: which point families to include (see module docstring).
+        margin [m] (>= 0), delta [m] (> 0): inequality x > r + margin, band delta.
+        gain [1/s], max_rate [m/s].
+    """
 
     def __init__(
-        self, obstacles: Sequence[Hemisphere], name: str = "obstacle_base", **kw: float
+        self,
+        obstacles: Sequence[Hemisphere],
+        name: str = "obstacles",
+        joints: bool = True,
+        links: bool = True,
+        base: bool = True,
+        margin: float = 0.06,
+        delta: float = 0.15,
+        gain: float = 1.0,
+        max_rate: float = 0.3,
     ) -> None:
-        super().__init__(obstacles, name, **kw)
+        bodies = [*(range(ARM_DOF) if joints else ()), *(range(ARM_DOF) if links else ())]
+        bodies += [-1] if base else []
+        if not obstacles or not bodies:
+            raise ConfigError(f"task {name!r}: needs obstacles and at least one point family")
+        self.per = len(bodies)
+        super().__init__(name, len(obstacles) * self.per, gain, max_rate)
+        check_positive(name, delta=delta)
+        if margin < 0.0:
+            raise ConfigError(f"task {name!r}: margin must be >= 0, got {margin}")
+        self.margin, self.delta = float(margin), float(delta)
+        self.families = (joints, links, base)
+        self.bodies = np.tile(bodies, len(obstacles))  # body of each row (-1: base)
+        self.points = np.zeros((self.dim, 3))
+        self._idle = False
+        self.set_obstacles(obstacles)
 
-    def _points(self, model: YoubotModel) -> FloatArray:
+    def set_obstacles(self, obstacles: Sequence[Hemisphere]) -> None:
+        """Replace the obstacles (same count as at construction)."""
+        if len(obstacles) * self.per != self.dim:
+            raise ConfigError(f"task {self.name!r}: obstacle count cannot change")
+        for ob in obstacles:
+            check_positive(self.name, radius=ob.radius)
+        self.centers = np.array([ob.center for ob in obstacles], dtype=float).reshape(-1, 3)
+        self.radii = np.array([ob.radius for ob in obstacles], dtype=float)
+        self._hi = np.repeat(self.radii + self.margin + self.delta, self.per)
+        self._inv = np.full(self.dim, -1.0 / self.delta)
+        self._c_rep = np.repeat(self.centers, self.per, axis=0)
+        self._far2 = (ROBOT_REACH + self.radii + self.margin + self.delta) ** 2
+        self._idle = False
+
+    def update(self, model: YoubotModel) -> None:
+        if self._far(model):
+            return
+        self._fill_points(model)
+        d = self.points - self._c_rep
+        dist = np.sqrt(np.einsum("ij,ij->i", d, d))
+        self.x[:] = dist
+        np.subtract(self._hi, dist, out=self.xdot)
+        self.J[:] = 0.0
+        if (self.xdot <= 0.0).all():  # every point beyond its band: inactive
+            self.a_int[:] = 0.0
+            return
+        bell_into(dist, self._hi, self._inv, self.a_int)  # decreasing on [hi - delta, hi]
+        self.xdot *= self.gain
+        np.minimum(self.xdot, self.max_rate, out=self.xdot)
+        np.maximum(self.xdot, -self.max_rate, out=self.xdot)
+        for row in np.flatnonzero(self.a_int > 0.0):
+            n = d[row] / max(dist[row], 1e-9)
+            self.J[row] = n @ model.point_jacobian(int(self.bodies[row]), self.points[row])
+
+    def _far(self, model: YoubotModel) -> bool:
+        """Broad phase: all obstacles farther (in the plane) from the base centre than the
+        robot's reach plus their activation distance -> all rows inactive, True."""
         q = model.q_view
-        c, s = np.cos(q[7]), np.sin(q[7])
-        rot = np.array([[c, -s], [s, c]])
-        rel = (self.centers[:, :2] - q[ARM_DOF : ARM_DOF + 2]) @ rot  # base frame
-        half = np.array([BASE_LENGTH / 2, BASE_WIDTH / 2])
-        local = np.clip(rel, -half, half)
-        out = np.empty((self.dim, 3))
-        out[:, :2] = q[ARM_DOF : ARM_DOF + 2] + local @ rot.T
-        out[:, 2] = BASE_BOTTOM_Z
-        return out
+        dx = self.centers[:, 0] - q[ARM_DOF]
+        dy = self.centers[:, 1] - q[ARM_DOF + 1]
+        if not np.all(dx * dx + dy * dy > self._far2):
+            self._idle = False
+            return False
+        if not self._idle:
+            self.a_int[:] = 0.0
+            self.J[:] = 0.0
+            self.xdot[:] = 0.0
+            self._idle = True
+        return True
 
-    def _point_jacobian(self, model: YoubotModel, row: int, point: FloatArray) -> FloatArray:
-        j = model.point_jacobian(-1, point)
-        j[:, :ARM_DOF] = 0.0
-        return j
+    def _fill_points(self, model: YoubotModel) -> None:
+        joints, links, base = self.families
+        chain = model.chain_points()
+        for k, c in enumerate(self.centers):
+            r = k * self.per
+            if joints:
+                self.points[r : r + ARM_DOF] = chain[:ARM_DOF]
+                r += ARM_DOF
+            if links:
+                a, ab = chain[:ARM_DOF], chain[1:] - chain[:ARM_DOF]
+                den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
+                s = np.clip(((c - a) * ab).sum(axis=1) / den, 0.0, 1.0)
+                self.points[r : r + ARM_DOF] = a + s[:, None] * ab
+                r += ARM_DOF
+            if base:
+                self.points[r] = _footprint_closest(model, c)
 
 
-__all__ = [
-    "BaseObstacleTask",
-    "Hemisphere",
-    "JointObstacleTask",
-    "LinkObstacleTask",
-    "closest_on_segment",
-]
+def _footprint_closest(model: YoubotModel, c: FloatArray) -> FloatArray:
+    """Closest point of the base footprint rectangle (at the box bottom) to c."""
+    q = model.q_view
+    rot = model.base_rotation2()
+    xy = q[ARM_DOF : ARM_DOF + 2]
+    local = np.clip((c[:2] - xy) @ rot, -_HALF, _HALF)
+    out = np.empty(3)
+    out[:2] = rot @ local + xy
+    out[2] = BASE_BOTTOM_Z
+    return out

@@ -18,7 +18,7 @@ from control.actions import Action, ActionManager, Level
 from control.model import READY_POSE, YoubotModel
 from control.tasks.limits import ArmShapeTask, JointLimitsTask
 from control.tasks.manipulability import ManipulabilityTask
-from control.tasks.obstacle import BaseObstacleTask, Hemisphere, JointObstacleTask, LinkObstacleTask
+from control.tasks.obstacle import Hemisphere, ObstacleTask
 from control.tasks.tool import ToolPoseTask
 from control.tasks.velocity import BaseVelocityLimitTask, DampingTask
 
@@ -29,7 +29,7 @@ class DefaultStack:
 
     joint_limits: JointLimitsTask
     base_limits: BaseVelocityLimitTask
-    obstacles: list[JointObstacleTask | LinkObstacleTask | BaseObstacleTask]
+    obstacles: ObstacleTask | None
     manipulability: ManipulabilityTask
     tool: ToolPoseTask
     shape: ArmShapeTask
@@ -55,20 +55,14 @@ def default_stack(
     """
     joint_limits = JointLimitsTask(model.arm_lower, model.arm_upper)
     base_limits = BaseVelocityLimitTask()
-    obs: list[JointObstacleTask | LinkObstacleTask | BaseObstacleTask] = []
-    if obstacles:
-        obs = [
-            JointObstacleTask(obstacles),
-            LinkObstacleTask(obstacles),
-            BaseObstacleTask(obstacles),
-        ]
+    obs = ObstacleTask(obstacles) if obstacles else None
     manip = ManipulabilityTask()
     tool = ToolPoseTask(target if target is not None else model.tool_placement())
     shape = ArmShapeTask(np.array(READY_POSE))
     damping = DampingTask()
     levels = {"physical": Level("physical", [joint_limits, base_limits])}
-    if obs:
-        levels["obstacles"] = Level("obstacles", obs)
+    if obs is not None:
+        levels["obstacles"] = Level("obstacles", [obs])
     levels["manipulability"] = Level("manipulability", [manip])
     levels["tool"] = Level("tool", [tool])
     levels["shape"] = Level("shape", [shape])
