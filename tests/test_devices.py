@@ -1,0 +1,462 @@
+"""Devices against controller frames crafted on a python-can bus (every interface present).
+
+A small scripted peer ("the controllers") answers on the same bus in exact youBot frames:
+mailbox replies from a thread while ``configure()``/``reset_fault()`` block, and STATUS /
+FLAGS frames in lockstep after each ``write()``, so every cycle is deterministic.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import math
+import threading
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from youbot_common.errors import CommandError, DeviceFault, DeviceStateError
+from youbot_driver import can_codec as cc
+from youbot_driver.can_transport import CanTransport
+from youbot_driver.devices import (
+    Arm,
+    Base,
+    DeviceConfig,
+    DeviceState,
+    HomingMethod,
+    StopKind,
+)
+from youbot_driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
+from youbot_driver.specs import ARM_JOINTS, BASE_WHEELS
+from youbot_driver.tmcl import MailboxReply, MailboxRequest, TmclCommand, TmclParam
+
+DT = 0.004
+ARM_NODES = (5, 6, 7, 8, 9)
+
+
+class Controllers:
+    """The controller side of the bus, scripted by the test."""
+
+    def __init__(self, bus: can.BusABC, nodes: tuple[int, ...]) -> None:
+        self.bus = bus
+        self.nodes = nodes
+        self.positions = dict.fromkeys(nodes, 0)  # [ticks]
+        self.currents = dict.fromkeys(nodes, 0)  # [mA]
+        self.flags = dict.fromkeys(nodes, 0)
+        self.silent: set[int] = set()
+        self.commands: dict[int, JointCommand] = {}
+        self.history: list[dict[int, JointCommand]] = []
+        self.requests: list[tuple[int, MailboxRequest]] = []
+        self.mailbox_values: dict[tuple[int, int, int], int] = {}
+
+    def _handle(self, msg: can.Message) -> None:
+        frame = cc.decode_frame(msg.arbitration_id, msg.data)
+        if isinstance(frame, cc.CommandFrame):
+            self.commands[frame.node] = frame.command
+        elif isinstance(frame, cc.MailboxRequestFrame) and frame.node not in self.silent:
+            req = frame.request
+            self.requests.append((frame.node, req))
+            value = self.mailbox_values.get((req.command, req.type, req.motor), req.value)
+            reply = MailboxReply(100, req.command, req.type, value)
+            self._send(cc.encode_mailbox_reply(frame.node, reply))
+
+    def _send(self, frame: tuple[int, bytes]) -> None:
+        self.bus.send(can.Message(arbitration_id=frame[0], data=frame[1], is_extended_id=False))
+
+    @contextlib.contextmanager
+    def serving(self) -> Iterator[None]:
+        """Answer mailbox requests from a thread while the body blocks on them."""
+        stop = threading.Event()
+
+        def loop() -> None:
+            while not stop.is_set():
+                msg = self.bus.recv(0.01)
+                if msg is not None:
+                    self._handle(msg)
+
+        thread = threading.Thread(target=loop, daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join()
+
+    def respond(self) -> dict[int, JointCommand]:
+        """Take the frames the host sent; answer each non-silent node with FLAGS + STATUS."""
+        self.commands = {}
+        while (msg := self.bus.recv(0.2 if not self.commands else 0.0)) is not None:
+            self._handle(msg)
+            if len(self.commands) == len(self.nodes):
+                break
+        self.history.append(dict(self.commands))
+        for node, cmd in self.commands.items():
+            if node in self.silent:
+                continue
+            rpm = cmd.value if cmd.mode is ControllerMode.VELOCITY else 0
+            status = JointStatus(self.positions[node], self.currents[node], rpm, self.flags[node])
+            self._send(cc.encode_flags(node, self.flags[node]))
+            self._send(cc.encode_status(node, status))
+        return self.commands
+
+
+class Rig:
+    """A device, its controllers and a virtual time."""
+
+    def __init__(self, device: Arm | Base, ctl: Controllers) -> None:
+        self.dev, self.ctl, self.now = device, ctl, 0.0
+
+    def configure(self) -> None:
+        with self.ctl.serving():
+            self.dev.configure()
+
+    def step(self) -> dict[int, JointCommand]:
+        self.now += DT
+        self.dev.write(self.now)
+        sent = self.ctl.respond()
+        self.dev.read(self.now, timeout=0.2 if not self.ctl.silent else 0.0)
+        return sent
+
+    def enabled(self) -> Rig:
+        self.configure()
+        self.step()
+        self.dev.enable()
+        return self
+
+
+@pytest.fixture
+def arm_rig(bus_pair: tuple[can.BusABC, can.BusABC]) -> Rig:
+    host, dev = bus_pair
+    ctl = Controllers(dev, ARM_NODES)
+    for spec in ARM_JOINTS:  # mid-range start
+        ctl.positions[spec.node] = spec.angle_to_ticks((spec.lower + spec.upper) / 2)  # type: ignore[operator]
+    arm = Arm(CanTransport(host, owns_bus=False), config=DeviceConfig(mailbox_timeout=0.5))
+    return Rig(arm, ctl)
+
+
+@pytest.fixture
+def base_rig(bus_pair: tuple[can.BusABC, can.BusABC]) -> Rig:
+    host, dev = bus_pair
+    base = Base(CanTransport(host, owns_bus=False),
+                config=DeviceConfig(period=DT, mailbox_timeout=0.5))  # fmt: skip
+    return Rig(base, Controllers(dev, (1, 2, 3, 4)))
+
+
+def _arm(rig: Rig) -> Arm:
+    assert isinstance(rig.dev, Arm)
+    return rig.dev
+
+
+# --- lifecycle -------------------------------------------------------------------------
+def test_lifecycle_and_configure_requests(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig)
+    assert arm.state is DeviceState.CONNECTED
+    with pytest.raises(DeviceStateError, match="before configure"):
+        arm.write(0.0)
+    arm_rig.ctl.mailbox_values[(TmclCommand.FIRMWARE_VERSION, 1, 0)] = 0x064A0094
+    arm_rig.configure()
+    assert arm.state is DeviceState.CONFIGURED
+    assert arm.firmware == dict.fromkeys(ARM_NODES, 0x064A0094)
+    per_node = [(r.command, r.type, r.value) for n, r in arm_rig.ctl.requests if n == 7]
+    assert per_node == [
+        (TmclCommand.FIRMWARE_VERSION, 1, 0),
+        (TmclCommand.SAP, TmclParam.MOTOR_CONTROLLER_TIMEOUT, 100),
+        (TmclCommand.SAP, TmclParam.CLEAR_TIMEOUT_FLAG, 0),
+    ]
+    with pytest.raises(DeviceStateError, match="no status yet"):
+        arm.enable()
+    sent = arm_rig.step()  # CONFIGURED: zero velocity to every node
+    assert {n: cc.encode_command(n, c)[1] for n, c in sent.items()} == dict.fromkeys(
+        ARM_NODES, b"\0\0\0\0\x02"
+    )
+    arm.enable()
+    assert arm.state is DeviceState.ENABLED
+    with pytest.raises(DeviceStateError, match="configure"):
+        arm.configure()
+
+
+def test_commands_need_enabled(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig)
+    arm_rig.configure()
+    with pytest.raises(DeviceStateError, match="needs enabled, state is configured"):
+        arm.set_joint_velocities([0.0] * 5)
+    with pytest.raises(DeviceStateError):
+        arm.reset_fault()
+
+
+def test_velocity_is_ramped_and_converted(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig.enabled())
+    arm.set_joint_velocities([1.0, 0.0, 0.0, 0.0, -1.0])
+    sent = arm_rig.step()
+    step = ARM_JOINTS[0].max_acceleration * DT  # first cycle: one acceleration step
+    assert sent[5] == JointCommand(ControllerMode.VELOCITY, ARM_JOINTS[0].velocity_to_rpm(step))
+    assert sent[9] == JointCommand(ControllerMode.VELOCITY, ARM_JOINTS[4].velocity_to_rpm(-step))
+    assert sent[5].value < 0  # joint 1 is an inverse joint
+    for _ in range(400):
+        arm.set_joint_velocities([10.0, 0.0, 0.0, 0.0, 0.0])  # far above the limit
+        sent = arm_rig.step()
+    assert sent[5].value == ARM_JOINTS[0].velocity_to_rpm(ARM_JOINTS[0].max_velocity)
+
+
+def test_joint_state_in_si(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig)
+    arm_rig.ctl.positions[5] = -1000
+    arm_rig.ctl.currents[5] = -500
+    arm_rig.enabled()
+    js = arm.joint_state
+    spec = ARM_JOINTS[0]
+    assert js.names[0] == "joint1"
+    assert js.positions[0] == pytest.approx(spec.ticks_to_angle(-1000))
+    assert js.currents[0] == pytest.approx(0.5)  # inverse joint: sign flipped
+    assert js.torques[0] == pytest.approx(0.5 * 0.0335 * 156)
+    assert js.stamp == pytest.approx(arm_rig.now)
+
+
+# --- refusals ----------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "command",
+    [
+        lambda a: a.set_joint_velocities([0.0, math.nan, 0.0, 0.0, 0.0]),
+        lambda a: a.set_joint_velocities([0.0, 0.0, math.inf, 0.0, 0.0]),
+        lambda a: a.set_joint_velocities([0.0] * 4),
+        lambda a: a.set_joint_positions([1.0, 1.0, -1.0, 1.0, 9.0]),
+        lambda a: a.set_joint_torques([0.0, 0.0, 0.0, -math.inf, 0.0]),
+    ],
+)
+def test_bad_commands_refused_and_arm_stops(arm_rig: Rig, command: object) -> None:
+    arm = _arm(arm_rig.enabled())
+    for _ in range(50):
+        arm.set_joint_velocities([0.5] * 5)
+        arm_rig.step()
+    with pytest.raises(CommandError):
+        command(arm)  # type: ignore[operator]
+    assert arm.state is DeviceState.STOPPING
+    assert arm.last_stop is not None and arm.last_stop.kind is StopKind.COMMAND_REFUSED
+    rpms = []
+    for _ in range(200):
+        rpms.append(abs(arm_rig.step()[5].value))
+    assert rpms[-1] == 0
+    assert all(b <= a for a, b in itertools.pairwise(rpms))  # monotone ramp down
+    assert arm.state is DeviceState.CONFIGURED
+    with pytest.raises(DeviceStateError):
+        arm.set_joint_velocities([0.0] * 5)  # needs an explicit enable
+
+
+def test_torque_commands_clip_current(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig.enabled())
+    arm.set_joint_torques([100.0, 0.0, 0.0, 0.0, 0.0])
+    sent = arm_rig.step()
+    assert sent[5] == JointCommand(ControllerMode.CURRENT, -2500)  # 2.5 A limit, inverse
+
+
+# --- watchdogs -----------------------------------------------------------------------------
+def test_application_watchdog_ramps_to_zero(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig.enabled())
+    for _ in range(100):
+        arm.set_joint_velocities([0.5] * 5)
+        arm_rig.step()
+    last_command = arm_rig.now
+    stopped_at = None
+    for _ in range(200):
+        arm_rig.step()
+        if arm.state is DeviceState.STOPPING and stopped_at is None:
+            stopped_at = arm_rig.now
+        if arm.state is DeviceState.CONFIGURED:
+            break
+    assert arm.last_stop is not None
+    assert arm.last_stop.kind is StopKind.APPLICATION_WATCHDOG
+    assert "timeout 50.0 ms" in arm.last_stop.reason
+    assert stopped_at is not None
+    assert 0.05 < stopped_at - last_command <= 0.05 + 2 * DT
+    ramp = 0.5 / ARM_JOINTS[0].max_acceleration
+    assert arm_rig.now - stopped_at <= ramp + 2 * DT
+    assert all(c.value == 0 for c in arm_rig.ctl.history[-1].values())
+
+
+def test_silent_node_faults_after_n_cycles(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig.enabled())
+    arm.config = DeviceConfig(node_timeout_cycles=4, app_timeout=1.0)
+    arm_rig.ctl.silent.add(7)
+    cycles = 0
+    while arm.state is DeviceState.ENABLED and cycles < 20:
+        arm.set_joint_velocities([0.1] * 5)
+        arm_rig.step()
+        cycles += 1
+    assert cycles == 4
+    fault = arm.fault
+    assert fault is not None and fault.kind is StopKind.NODE_SILENT and fault.node == 7
+    assert "joint3: no status for 4 cycles" in str(fault)
+    assert "last commands" in str(fault)
+    with pytest.raises(DeviceStateError, match="fault"):
+        arm.set_joint_velocities([0.0] * 5)
+    for _ in range(30):  # still commanding every node, ramping to zero
+        sent = arm_rig.step()
+        assert set(sent) == set(ARM_NODES)
+    assert all(c == JointCommand(ControllerMode.VELOCITY, 0) for c in sent.values())
+
+
+def test_error_flags_fault_naming_node(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig.enabled())
+    arm_rig.ctl.flags[8] = StatusFlag.TIMEOUT | StatusFlag.VELOCITY_MODE
+    arm_rig.step()
+    assert arm.state is DeviceState.FAULT
+    assert arm.fault is not None and arm.fault.node == 8
+    assert "joint4: error flags TIMEOUT" in arm.fault.reason
+    # reset: clears the timeout flags by mailbox, back to CONFIGURED, explicit enable
+    arm_rig.ctl.flags[8] = 0
+    arm_rig.ctl.requests.clear()
+    with arm_rig.ctl.serving():
+        arm.reset_fault()
+    assert arm.state is DeviceState.CONFIGURED and arm.fault is None
+    assert {n for n, r in arm_rig.ctl.requests if r.type == TmclParam.CLEAR_TIMEOUT_FLAG} == set(
+        ARM_NODES
+    )
+    arm_rig.step()
+    arm.enable()
+    assert arm.state is DeviceState.ENABLED
+
+
+def test_measured_over_current_faults(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig.enabled())
+    arm.config = DeviceConfig(over_current_cycles=3)
+    arm_rig.ctl.currents[6] = 2600  # above 2.5 A
+    for _ in range(2):
+        arm.set_joint_velocities([0.0] * 5)
+        arm_rig.step()
+    assert arm.state is DeviceState.ENABLED  # a spike is tolerated
+    arm_rig.step()
+    assert arm.fault is not None and arm.fault.kind is StopKind.OVER_CURRENT
+    assert arm.fault.node == 6 and "2.600 A" in arm.fault.reason
+
+
+def test_configure_names_a_dead_node(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig)
+    arm.config = DeviceConfig(mailbox_timeout=0.05)
+    arm_rig.ctl.silent.add(6)
+    with pytest.raises(DeviceFault, match="node 6") as info:
+        arm_rig.configure()
+    assert info.value.node == 6
+    assert arm.state is DeviceState.CONNECTED
+
+
+# --- the stop path -----------------------------------------------------------------------
+def test_stop_path_never_raises(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig)
+    arm.stop()  # CONNECTED: nothing to do
+    arm_rig.enabled()
+    arm.stop()
+    assert arm.state is DeviceState.STOPPING
+    assert arm.last_stop is not None and arm.last_stop.kind is StopKind.USER
+    arm.close()
+    arm.close()
+    assert arm.state is DeviceState.CONNECTED
+    last = arm_rig.ctl.respond()
+    assert all(c == JointCommand(ControllerMode.VELOCITY, 0) for c in last.values())
+
+
+def test_bus_failure_faults_and_close_still_safe(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig.enabled())
+    transport = arm.transport
+    assert isinstance(transport, CanTransport)
+    transport.bus.shutdown()  # the bus goes away under the device
+    arm.set_joint_velocities([0.1] * 5)
+    arm.write(arm_rig.now + DT)
+    assert arm.state is DeviceState.FAULT
+    assert arm.fault is not None and arm.fault.kind is StopKind.BUS
+    assert "send failed" in arm.fault.reason
+    arm.read(arm_rig.now + DT)  # a dead bus reads as silence, no exception
+    arm.stop()
+    arm.close()  # must not raise on a dead bus
+    assert arm.state is DeviceState.CONNECTED
+
+
+# --- homing --------------------------------------------------------------------------------
+def test_manual_homing_sets_reference(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig)
+    arm_rig.configure()
+    with pytest.raises(DeviceStateError):
+        arm.home(HomingMethod.DRIVE_TO_STOP)  # needs ENABLED, and is explicit
+    arm.home()
+    sent = arm_rig.step()
+    assert {n: cc.encode_command(n, c)[1] for n, c in sent.items()} == dict.fromkeys(
+        ARM_NODES, b"\0\0\0\0\x04"
+    )
+    assert arm.homed
+    assert all(c.mode is ControllerMode.VELOCITY for c in arm_rig.step().values())
+
+
+def test_drive_to_stop_homing_on_current(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig.enabled())
+    arm.home(HomingMethod.DRIVE_TO_STOP)
+    assert arm.homing
+    with pytest.raises(DeviceStateError, match="homing"):
+        arm.set_joint_velocities([0.0] * 5)
+    sent = {}
+    for _ in range(30):  # longer than the application timeout: homing is the commander
+        sent = arm_rig.step()
+    assert arm.state is DeviceState.ENABLED
+    # joint 1 (range positive, inverse) drives toward 0: negative joint velocity -> +rpm
+    assert sent[5].value > 0
+    assert sent[7].value > 0  # joint 3 (range negative, not inverse) drives up: +rpm
+    for spec in ARM_JOINTS:  # every joint reaches its stop: current above its threshold
+        arm_rig.ctl.currents[spec.node] = round(spec.homing_current * 1000) + 10
+    sent = arm_rig.step()
+    sent = arm_rig.step()
+    assert all(
+        c == JointCommand(ControllerMode.SET_POSITION_TO_REFERENCE, 0) for c in sent.values()
+    )
+    assert arm.homed and not arm.homing
+
+
+# --- gripper -------------------------------------------------------------------------------
+def test_gripper_by_mailbox(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig)
+    with pytest.raises(DeviceStateError):
+        arm.open_gripper()
+    arm_rig.configure()
+    arm_rig.ctl.requests.clear()
+    with arm_rig.ctl.serving():
+        arm.set_gripper_spacing(0.0115)
+        arm_rig.ctl.mailbox_values[(TmclCommand.GAP, 1, 0)] = 33000
+        arm_rig.ctl.mailbox_values[(TmclCommand.GAP, 1, 1)] = 33000
+        spacing = arm.gripper_spacing()
+        with pytest.raises(CommandError, match="gripper"):
+            arm.set_gripper_spacing(0.05)
+    moves = [(n, r.command, r.type, r.motor, r.value) for n, r in arm_rig.ctl.requests][:2]
+    assert moves == [(9, TmclCommand.MVP, 0, 0, 33000), (9, TmclCommand.MVP, 0, 1, 33000)]
+    assert spacing == pytest.approx(0.0115)
+
+
+# --- base ------------------------------------------------------------------------------------
+def test_base_twist_keeps_direction_and_odometry(base_rig: Rig) -> None:
+    base = base_rig.dev
+    assert isinstance(base, Base)
+    base_rig.enabled()
+    base.set_twist(0.3, 0.0, 0.0)
+    sent = base_rig.step()
+    rpm = [sent[n].value for n in (1, 2, 3, 4)]
+    assert rpm[0] == -rpm[1] == rpm[2] == -rpm[3] != 0  # forward: left wheels mirrored
+    # the controllers report wheel angles of a 0.1 m forward move
+    turn = 0.1 / 0.0475
+    for spec, sign in zip(BASE_WHEELS, (-1, 1, -1, 1), strict=True):
+        base_rig.ctl.positions[spec.node] = spec.angle_to_ticks(sign * turn)
+    base.set_twist(0.3, 0.0, 0.0)
+    base_rig.step()
+    assert base.pose.x == pytest.approx(0.1, abs=1e-4)
+    assert base.pose.y == pytest.approx(0.0, abs=1e-6)
+    with pytest.raises(CommandError, match="wz"):
+        base.set_twist(0.0, 0.0, math.nan)
+    assert base.state is DeviceState.STOPPING
+
+
+def test_base_saturation_scales_all_wheels(base_rig: Rig) -> None:
+    base = base_rig.dev
+    assert isinstance(base, Base)
+    base_rig.enabled()
+    for _ in range(300):
+        base.set_twist(5.0, 5.0, 0.0)  # far too fast: scaled, direction kept
+        sent = base_rig.step()
+    w = [BASE_WHEELS[i].rpm_to_velocity(sent[i + 1].value) for i in range(4)]
+    assert max(abs(x) for x in w) == pytest.approx(BASE_WHEELS[0].max_velocity, rel=1e-3)
+    assert w[1] == pytest.approx(-w[2], rel=1e-3) and abs(w[0]) < 1e-2  # vx = vy direction

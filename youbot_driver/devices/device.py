@@ -1,0 +1,482 @@
+"""The shared motor device: lifecycle, command shaping, watchdogs and faults for a set of axes.
+
+One cycle is ``write(now)`` (shape the commands through the limits and send one output image
+per node) then ``read(now, timeout)`` (take the statuses, update the state, run the
+watchdogs). ``now`` [s] comes from a Clock, so the same code runs on the wall clock or in
+lockstep with a simulation. ``cycle(now, timeout)`` does both.
+
+Nothing at run time raises out of ``write``/``read``: a silent node, error flags, an
+over-current or a bus failure move the device to FAULT (see :attr:`MotorDevice.fault`) and the
+device keeps sending velocity commands that ramp every motor to zero, then zeros, so the
+controllers' own communication timeout only latches when the host is really gone. Command
+setters raise: DeviceStateError when the device is not ENABLED, CommandError for NaN, inf and
+out-of-range values (and the device then stops).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import math
+from collections.abc import Sequence
+from enum import Enum
+
+from youbot_common.errors import (
+    BusError,
+    CommandError,
+    DeviceFault,
+    DeviceStateError,
+    MailboxError,
+)
+from youbot_driver import limits as lim
+from youbot_driver.devices.types import (
+    DeviceConfig,
+    DeviceState,
+    FaultRecord,
+    JointStates,
+    StopKind,
+)
+from youbot_driver.limits import AxisLimits
+from youbot_driver.process_image import (
+    STOP_COMMAND,
+    ControllerMode,
+    JointCommand,
+    JointStatus,
+    describe_flags,
+)
+from youbot_driver.specs import JointSpec, iround
+from youbot_driver.tmcl import MailboxRequest, TmclCommand, TmclParam, clear_timeout_flag, set_param
+from youbot_driver.transport import Transport
+
+log = logging.getLogger("youbot_driver.devices")
+
+#: Zero-velocity cycles :meth:`MotorDevice.close` sends before it lets go.
+CLOSE_STOP_CYCLES = 3
+
+
+class TargetKind(Enum):
+    """What an axis is asked to do."""
+
+    VELOCITY = "velocity"  # value [rad/s]
+    POSITION = "position"  # value [rad], reached by a driver-side velocity profile
+    CURRENT = "current"  # value [A] in the axis direction
+
+
+class MotorDevice:
+    """A set of motor axes on one transport, with lifecycle, limits and watchdogs.
+
+    Args:
+        transport: the bus (``CanTransport``, EtherCAT...). The device does not close it.
+        specs: one :class:`JointSpec` per axis, in axis order.
+        config: timing and watchdog settings; may be replaced as an attribute.
+        name: device name for messages ("arm", "base").
+    """
+
+    def __init__(
+        self,
+        transport: Transport,
+        specs: Sequence[JointSpec],
+        config: DeviceConfig | None = None,
+        name: str = "device",
+    ) -> None:
+        if not specs:
+            raise DeviceStateError(f"{name}: a device needs at least one axis")
+        self.transport = transport
+        self.specs: tuple[JointSpec, ...] = tuple(specs)
+        self.limits: tuple[AxisLimits, ...] = tuple(AxisLimits.from_spec(s) for s in specs)
+        self.config = config if config is not None else DeviceConfig()
+        self.name = name
+        self.nodes: tuple[int, ...] = tuple(s.node for s in specs)
+        self.firmware: dict[int, int | None] = {}
+        self.history: list[FaultRecord] = []
+        self.cycles = 0
+        self._state = DeviceState.CONNECTED
+        self._fault: FaultRecord | None = None
+        self._last_stop: FaultRecord | None = None
+        self._now = math.nan
+        self._reset_runtime()
+
+    def _reset_runtime(self) -> None:
+        n = len(self.specs)
+        self._targets: list[tuple[TargetKind, float]] = [(TargetKind.VELOCITY, 0.0)] * n
+        self._commanded = [0.0] * n
+        self._status: dict[int, JointStatus] = {}
+        self._status_time: dict[int, float] = {}
+        self._missed = dict.fromkeys(self.nodes, 0)
+        self._over = dict.fromkeys(self.nodes, 0)
+        self._serial = self._seen_serial = 0
+        self._last_command_time: float | None = None
+        self._last_write: float | None = None
+        self._last_commands: dict[int, JointCommand] = {}
+        self._overrides: dict[int, JointCommand] = {}
+
+    # --- properties ------------------------------------------------------------------
+    @property
+    def state(self) -> DeviceState:
+        """The lifecycle state."""
+        return self._state
+
+    @property
+    def fault(self) -> FaultRecord | None:
+        """The record of the current fault (None unless the state is FAULT)."""
+        return self._fault
+
+    @property
+    def last_stop(self) -> FaultRecord | None:
+        """The record of the most recent stop or fault, whatever caused it."""
+        return self._last_stop
+
+    @property
+    def last_commands(self) -> dict[int, JointCommand]:
+        """The output images sent by the last ``write()``, node -> command."""
+        return dict(self._last_commands)
+
+    @property
+    def joint_state(self) -> JointStates:
+        """Measured positions [rad], velocities [rad/s], currents [A], torques [Nm]."""
+        rows = [self._axis_state(i) for i in range(len(self.specs))]
+        stamps = [self._status_time.get(n, math.nan) for n in self.nodes]
+        return JointStates(
+            names=tuple(s.name for s in self.specs),
+            positions=tuple(r[0] for r in rows),
+            velocities=tuple(r[1] for r in rows),
+            currents=tuple(r[2] for r in rows),
+            torques=tuple(r[3] for r in rows),
+            flags=tuple(self._status[n].flags if n in self._status else 0 for n in self.nodes),
+            stamp=min(stamps) if stamps else math.nan,
+        )
+
+    def _axis_state(self, i: int) -> tuple[float, float, float, float]:
+        spec, status = self.specs[i], self._status.get(self.specs[i].node)
+        if status is None:
+            return (math.nan, math.nan, math.nan, math.nan)
+        return (
+            spec.ticks_to_angle(status.position),
+            spec.rpm_to_velocity(status.velocity),
+            spec.milliamps_to_current(status.current),
+            spec.milliamps_to_torque(status.current),
+        )
+
+    def _position(self, i: int) -> float:
+        status = self._status.get(self.specs[i].node)
+        return math.nan if status is None else self.specs[i].ticks_to_angle(status.position)
+
+    # --- lifecycle ---------------------------------------------------------------------
+    def configure(self) -> None:
+        """Read each controller's firmware, set its communication timeout (TMCL 90) and
+        clear its latched timeout flag (TMCL 158). CONNECTED/CONFIGURED -> CONFIGURED.
+
+        Raises:
+            DeviceStateError: called while ENABLED, STOPPING or FAULT.
+            DeviceFault: a node did not answer its mailbox (the fault names it).
+        """
+        if self._state not in (DeviceState.CONNECTED, DeviceState.CONFIGURED):
+            raise DeviceStateError(
+                f"{self.name}: configure() needs CONNECTED or CONFIGURED, "
+                f"state is {self._state.value}"
+            )
+        timeout_ms = iround(self.config.controller_timeout * 1000.0)
+        for node in self.nodes:
+            self.firmware[node] = self._read_firmware(node)
+            if timeout_ms > 0:
+                self._mailbox(node, set_param(TmclParam.MOTOR_CONTROLLER_TIMEOUT, timeout_ms))
+            self._mailbox(node, clear_timeout_flag())
+        self._reset_runtime()
+        self._state = DeviceState.CONFIGURED
+        log.info("%s: configured nodes %s", self.name, self.nodes)
+
+    def _read_firmware(self, node: int) -> int | None:
+        request = MailboxRequest(TmclCommand.FIRMWARE_VERSION, 1, 0, 0)
+        try:
+            return self.transport.mailbox(node, request, self.config.mailbox_timeout).value
+        except MailboxError as exc:
+            if "refused" in str(exc):  # the node answered, it just has no such command
+                return None
+            raise DeviceFault(f"{self.name}: no mailbox reply ({exc})", node) from exc
+
+    def _mailbox(self, node: int, request: MailboxRequest) -> int:
+        try:
+            return self.transport.mailbox(node, request, self.config.mailbox_timeout).value
+        except (MailboxError, BusError) as exc:
+            raise DeviceFault(f"{self.name}: mailbox failed ({exc})", node) from exc
+
+    def enable(self) -> None:
+        """CONFIGURED -> ENABLED. Every axis starts at zero velocity.
+
+        Raises:
+            DeviceStateError: not CONFIGURED, or a node has not reported a status since
+                ``configure()``/``reset_fault()`` (run one ``cycle()`` first), or reports
+                error flags.
+        """
+        if self._state is not DeviceState.CONFIGURED:
+            raise DeviceStateError(self._state_message("enable()", DeviceState.CONFIGURED))
+        missing = [n for n in self.nodes if n not in self._status]
+        if missing:
+            raise DeviceStateError(
+                f"{self.name}: no status yet from nodes {missing}; run cycle() before enable()"
+            )
+        self._targets = [(TargetKind.VELOCITY, 0.0)] * len(self.specs)
+        self._last_command_time = None
+        self._seen_serial = self._serial
+        self._state = DeviceState.ENABLED
+        log.info("%s: enabled", self.name)
+
+    def stop(self) -> None:
+        """Ramp every motor to zero at its deceleration (ENABLED -> STOPPING). Never raises."""
+        with contextlib.suppress(Exception):
+            if self._state is DeviceState.ENABLED:
+                self._begin_stop(StopKind.USER, "stop() called", None)
+
+    def reset_fault(self) -> None:
+        """FAULT -> CONFIGURED: clear the controllers' timeout flags and the watchdogs.
+
+        The device needs fresh statuses (one ``cycle()``) and an explicit ``enable()`` to
+        move again; a condition that persists faults it again on the next ``read()``.
+
+        Raises:
+            DeviceStateError: the device is not in FAULT.
+            DeviceFault: a node did not answer (the device stays in FAULT).
+        """
+        if self._state is not DeviceState.FAULT:
+            raise DeviceStateError(self._state_message("reset_fault()", DeviceState.FAULT))
+        for node in self.nodes:
+            self._mailbox(node, clear_timeout_flag())
+        self._fault = None
+        self._reset_runtime()
+        self._state = DeviceState.CONFIGURED
+        log.info("%s: fault reset", self.name)
+
+    def close(self) -> None:
+        """Send zero velocity to every node a few times and go back to CONNECTED.
+
+        Never raises. The transport stays open (its owner closes it).
+        """
+        for _ in range(CLOSE_STOP_CYCLES):
+            with contextlib.suppress(Exception):
+                self.transport.send_commands(dict.fromkeys(self.nodes, STOP_COMMAND))
+        self._state = DeviceState.CONNECTED
+        self._targets = [(TargetKind.VELOCITY, 0.0)] * len(self.specs)
+
+    def _state_message(self, what: str, needed: DeviceState) -> str:
+        msg = f"{self.name}: {what} needs {needed.value}, state is {self._state.value}"
+        if self._fault is not None:
+            msg += f" ({self._fault})"
+        return msg
+
+    # --- commands ----------------------------------------------------------------------
+    def _set_targets(self, kind: TargetKind, values: Sequence[float]) -> None:
+        """Validate and store one target per axis; refusing stops the device."""
+        if self._state is not DeviceState.ENABLED:
+            raise DeviceStateError(
+                self._state_message(f"a {kind.value} command", DeviceState.ENABLED)
+            )
+        try:
+            lim.require_length(self.name, values, len(self.specs))
+            checked = [self._check_target(kind, i, v) for i, v in enumerate(values)]
+        except CommandError as exc:
+            self._refuse(exc)
+            raise
+        self._targets = [(kind, v) for v in checked]
+        self._serial += 1
+
+    def _check_target(self, kind: TargetKind, i: int, value: float) -> float:
+        if kind is TargetKind.POSITION:
+            return lim.check_position(self.limits[i], value)
+        return lim.require_finite(self.limits[i].name, kind.value, value)
+
+    def _refuse(self, exc: CommandError) -> None:
+        if self._state is DeviceState.ENABLED:
+            self._begin_stop(StopKind.COMMAND_REFUSED, str(exc), None)
+
+    def _begin_stop(self, kind: StopKind, reason: str, node: int | None) -> None:
+        self._record(kind, reason, node)
+        self._state = DeviceState.STOPPING
+        self._targets = [(TargetKind.VELOCITY, 0.0)] * len(self.specs)
+        log.warning("%s: stopping: %s", self.name, self._last_stop)
+
+    def _enter_fault(self, kind: StopKind, reason: str, node: int | None) -> None:
+        """Go to FAULT (the first fault wins; never raises)."""
+        if self._state in (DeviceState.FAULT, DeviceState.CONNECTED):
+            return
+        self._fault = self._record(kind, reason, node)
+        self._state = DeviceState.FAULT
+        self._targets = [(TargetKind.VELOCITY, 0.0)] * len(self.specs)
+        log.error("%s: FAULT: %s", self.name, self._fault)
+
+    def _record(self, kind: StopKind, reason: str, node: int | None) -> FaultRecord:
+        record = FaultRecord(self._now, kind, reason, node, self._state, dict(self._last_commands))
+        self._last_stop = record
+        self.history.append(record)
+        return record
+
+    # --- the cycle ---------------------------------------------------------------------
+    def cycle(self, now: float, timeout: float = 0.0) -> JointStates:
+        """``write(now)`` then ``read(now, timeout)``; returns the joint state."""
+        self.write(now)
+        return self.read(now, timeout)
+
+    def write(self, now: float) -> None:
+        """Shape the commands through the limits and send one output image per node.
+
+        Args:
+            now: current time [s] from the device's clock.
+
+        Raises:
+            DeviceStateError: the device is CONNECTED (``configure()`` first).
+        """
+        if self._state is DeviceState.CONNECTED:
+            raise DeviceStateError(f"{self.name}: write() before configure()")
+        self._now = now
+        dt = self.config.period if self._last_write is None else now - self._last_write
+        dt = min(max(dt, 1e-6), self.config.max_step)
+        self._last_write = now
+        self._check_application(now)
+        commands = self._compute_commands(dt, max(dt, self.config.period))
+        self._last_commands = commands
+        try:
+            self.transport.send_commands(commands)
+        except BusError as exc:
+            self._enter_fault(StopKind.BUS, f"send failed: {exc}", None)
+        self.cycles += 1
+
+    def _check_application(self, now: float) -> None:
+        if self._state is not DeviceState.ENABLED or not self._watch_application():
+            return
+        if self._serial != self._seen_serial or self._last_command_time is None:
+            self._seen_serial, self._last_command_time = self._serial, now
+            return
+        age = now - self._last_command_time
+        if age > self.config.app_timeout:
+            limit = self.config.app_timeout * 1e3
+            reason = f"no command for {age * 1e3:.1f} ms (timeout {limit:.1f} ms)"
+            self._begin_stop(StopKind.APPLICATION_WATCHDOG, reason, None)
+
+    def _watch_application(self) -> bool:
+        """False while the device itself commands (homing)."""
+        return True
+
+    def _compute_commands(self, dt: float, brake_dt: float) -> dict[int, JointCommand]:
+        if self._state is DeviceState.CONFIGURED:
+            self._commanded = [0.0] * len(self.specs)
+            commands = dict.fromkeys(self.nodes, STOP_COMMAND)
+        else:
+            commands = self._shaped_commands(dt, brake_dt)
+            if self._state is DeviceState.STOPPING and self._all_stopped():
+                self._state = DeviceState.CONFIGURED
+                log.info("%s: stopped", self.name)
+        commands.update(self._overrides)
+        self._overrides = {}
+        return commands
+
+    def _all_stopped(self) -> bool:
+        return all(abs(v) <= self.config.stop_epsilon for v in self._commanded)
+
+    def _shaped_commands(self, dt: float, brake_dt: float) -> dict[int, JointCommand]:
+        """Per axis: velocity/position targets through the limits, currents clipped."""
+        wanted = [self._wanted_velocity(i, brake_dt) for i in range(len(self.specs))]
+        velocities = self._shape_velocities(wanted, dt, brake_dt)
+        commands: dict[int, JointCommand] = {}
+        for i, spec in enumerate(self.specs):
+            kind, value = self._targets[i]
+            if kind is TargetKind.CURRENT:
+                commands[spec.node] = self._current_command(i, value)
+            else:
+                self._commanded[i] = velocities[i]
+                commands[spec.node] = JointCommand(
+                    ControllerMode.VELOCITY, spec.velocity_to_rpm(velocities[i])
+                )
+        return commands
+
+    def _wanted_velocity(self, i: int, brake_dt: float) -> float:
+        kind, value = self._targets[i]
+        if kind is TargetKind.POSITION:
+            return lim.approach_velocity(
+                self.limits[i], value, self._position(i), brake_dt, self.config.position_gain
+            )
+        return value if kind is TargetKind.VELOCITY else 0.0
+
+    def _shape_velocities(self, wanted: list[float], dt: float, brake_dt: float) -> list[float]:
+        """Each axis on its own: velocity limit, braking before limits, acceleration."""
+        return [
+            lim.shape_velocity(
+                self.limits[i], w, self._commanded[i], self._position(i), dt, brake_dt
+            )
+            for i, w in enumerate(wanted)
+        ]
+
+    def _current_command(self, i: int, current: float) -> JointCommand:
+        limits, spec, q = self.limits[i], self.specs[i], self._position(i)
+        amps = lim.clip_current(limits, current)
+        outside_up = limits.upper is not None and q >= limits.upper and amps > 0
+        outside_low = limits.lower is not None and q <= limits.lower and amps < 0
+        if outside_up or outside_low:
+            amps = 0.0
+        measured = self._axis_state(i)[1]
+        self._commanded[i] = 0.0 if math.isnan(measured) else measured
+        return JointCommand(ControllerMode.CURRENT, spec.sign * iround(amps * 1000.0))
+
+    def read(self, now: float, timeout: float = 0.0) -> JointStates:
+        """Take the statuses that arrived, update the state, run the node watchdogs.
+
+        Args:
+            now: current time [s] from the device's clock.
+            timeout: longest wait for every node's status [s] (0 in lockstep).
+
+        Raises:
+            DeviceStateError: the device is CONNECTED.
+        """
+        if self._state is DeviceState.CONNECTED:
+            raise DeviceStateError(f"{self.name}: read() before configure()")
+        self._now = now
+        try:
+            fresh = self.transport.receive(self.nodes, timeout)
+        except BusError:
+            fresh = {}
+        for node in self.nodes:
+            if node in fresh:
+                self._status[node], self._status_time[node] = fresh[node], now
+                self._missed[node] = 0
+            else:
+                self._missed[node] += 1
+        self._check_nodes(fresh)
+        self._after_read(now, fresh)
+        return self.joint_state
+
+    def _check_nodes(self, fresh: dict[int, JointStatus]) -> None:
+        n_silent = self.config.node_timeout_cycles
+        for i, spec in enumerate(self.specs):
+            node = spec.node
+            if self._missed[node] >= n_silent:
+                last = self._status_time.get(node)
+                since = "never" if last is None else f"last at t={last:.4f}s"
+                self._enter_fault(
+                    StopKind.NODE_SILENT,
+                    f"{spec.name}: no status for {self._missed[node]} cycles ({since})",
+                    node,
+                )
+            status = fresh.get(node)
+            if status is None:
+                continue
+            bad = status.flags & self.config.fault_flags
+            if bad:
+                self._enter_fault(
+                    StopKind.NODE_ERROR,
+                    f"{spec.name}: error flags {describe_flags(bad)} (0x{status.flags:x})",
+                    node,
+                )
+            self._check_current(i, status)
+
+    def _check_current(self, i: int, status: JointStatus) -> None:
+        node, amps = self.specs[i].node, abs(status.current) / 1000.0
+        self._over[node] = self._over[node] + 1 if amps > self.limits[i].max_current else 0
+        if self._over[node] >= self.config.over_current_cycles:
+            self._enter_fault(
+                StopKind.OVER_CURRENT,
+                f"{self.specs[i].name}: current {amps:.3f} "
+                f"A above {self.limits[i].max_current} A for {self._over[node]} "
+                "cycles",
+                node,
+            )
+
+    def _after_read(self, now: float, fresh: dict[int, JointStatus]) -> None:
+        """Hook for subclasses (odometry, homing); called after every ``read()``."""
