@@ -56,7 +56,9 @@ class EstimatorConfig:
         gate: outlier gate in standard deviations of the innovation.
         outlier_xy / outlier_yaw: innovations below these are never outliers [m] / [rad].
         relock_after: consecutive rejected fixes after which MoCap is trusted again.
-        dead_reckoning_after: MoCap age from which the estimate counts as dead reckoning [s].
+        dead_reckoning_after: time since the last accepted fix arrived from which the
+            estimate counts as dead reckoning [s].
+        velocity_time_constant: low-pass time constant of the odometry velocity [s].
         max_extrapolation: furthest the pose is extrapolated past the last odometry [s].
     """
 
@@ -74,6 +76,7 @@ class EstimatorConfig:
     relock_after: int = 10
     dead_reckoning_after: float = 0.03
     max_extrapolation: float = 0.1
+    velocity_time_constant: float = 0.03
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():
@@ -89,7 +92,7 @@ class BaseEstimate:
 
     Attributes:
         time: time of the estimate [s]; x, y [m], yaw [rad] in the world frame.
-        vx, vy [m/s], wz [rad/s]: world-frame velocity from odometry.
+        vx, vy [m/s], wz [rad/s]: world-frame velocity from (low-passed) odometry.
         sigma_xy [m], sigma_yaw [rad]: one-sigma uncertainty.
         mocap_age: time since the capture of the last accepted fix [s].
         dead_reckoning: True while riding on odometry through a MoCap dropout.
@@ -155,6 +158,7 @@ class PoseEstimator:
         self._odom_time: float | None = None
         self._velocity: Pose2 = (0.0, 0.0, 0.0)
         self._last_fix: float | None = None
+        self._last_accept_at = -math.inf
         self._rejects_in_row = 0
 
     @property
@@ -177,12 +181,14 @@ class PoseEstimator:
         dt = 0.0 if self._odom_time is None else inc.time - self._odom_time
         self._odom = compose(self._odom, step)
         if self._pose is not None:
-            before = self._pose
             self._pose = compose(self._pose, step)
             self._grow(math.hypot(inc.dx, inc.dy), abs(inc.dyaw), dt)
-            if dt > 0:
-                self._velocity = ((self._pose[0] - before[0]) / dt,
-                                  (self._pose[1] - before[1]) / dt, inc.dyaw / dt)  # fmt: skip
+        if dt > 0:
+            alpha = dt / (self.config.velocity_time_constant + dt)
+            twist = (step[0] / dt, step[1] / dt, inc.dyaw / dt)
+            self._velocity = tuple(  # type: ignore[assignment]
+                v + alpha * (w - v) for v, w in zip(self._velocity, twist, strict=True)
+            )
         self._odom_time = inc.time
         self._remember(inc.time, self._odom)
 
@@ -265,6 +271,7 @@ class PoseEstimator:
 
     def _accepted(self, t: float) -> None:
         self._last_fix = t
+        self._last_accept_at = self.clock.now()
         self._rejects_in_row = 0
         self.stats.accepted += 1
 
@@ -279,13 +286,16 @@ class PoseEstimator:
         pose = self._pose if self._pose is not None else (0.0, 0.0, 0.0)
         last = self._odom_time if self._odom_time is not None else now
         dt = min(max(now - last, 0.0), self.config.max_extrapolation)
-        vx, vy, wz = self._velocity
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        bx, by, wz = self._velocity
+        vx, vy = c * bx - s * by, s * bx + c * by
         var_xy = self._var_xy + self.config.drift_xy**2 * dt
         var_yaw = self._var_yaw + self.config.drift_yaw**2 * dt
         return BaseEstimate(now, pose[0] + vx * dt, pose[1] + vy * dt,
                             wrap_angle(pose[2] + wz * dt), vx, vy, wz, math.sqrt(var_xy),
                             math.sqrt(var_yaw), age,
-                            age > self.config.dead_reckoning_after)  # fmt: skip
+                            now - self._last_accept_at > self.config.dead_reckoning_after,
+                            )  # fmt: skip
 
     def _check(self, now: float) -> float:
         if self._last_fix is None:
