@@ -407,3 +407,17 @@ def test_exchange_thread_and_close() -> None:
     with pytest.raises(BusError, match="closed"):
         t.send_commands({5: STOP_COMMAND})
     t.close()  # idempotent, never raises
+
+
+def test_gripper_requests_go_to_the_gripper_module() -> None:
+    master = StandinMaster(youbot_chain())
+    t = open_transport(master)
+    ctrl = master.chain[8].controller
+    assert ctrl is not None
+    t.mailbox(9, MailboxRequest(TmclCommand.MVP, 0, 0, 33000))  # never a joint-5 move
+    assert ctrl.requests[-1] == bytes([2, 4, 0, 0, 0, 0, 0x80, 0xE8])
+    t.mailbox(9, get_param(TmclParam.ACTUAL_POSITION, 1))
+    assert ctrl.requests[-1][:4] == bytes([2, 6, 1, 1])
+    t.mailbox(9, get_param(TmclParam.MAX_CURRENT))
+    assert ctrl.requests[-1][:4] == bytes([1, 6, 6, 0])
+    t.close()

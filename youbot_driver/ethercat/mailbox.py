@@ -36,7 +36,7 @@ from youbot_driver.ethercat.soem import (
     SM_STATUS_OFFSET,
     SlaveLike,
 )
-from youbot_driver.tmcl import MailboxReply, MailboxRequest, TmclCommand, TmclStatus
+from youbot_driver.tmcl import MailboxReply, MailboxRequest, TmclCommand, TmclParam, TmclStatus
 
 TMCL_SIZE = 8
 _REQUEST = struct.Struct(">BBBBi")
@@ -50,6 +50,28 @@ class ModuleAddress(IntEnum):
 
     DRIVE = 1
     GRIPPER = 2
+
+
+#: Axis parameters only the gripper is asked for by mailbox (the drives' positions travel
+#: in the process image): target (0) and actual (1) position.
+_GRIPPER_PARAMS = (TmclParam.TARGET_POSITION, TmclParam.ACTUAL_POSITION)
+
+
+def infer_module(request: MailboxRequest) -> ModuleAddress:
+    """The module a project request is meant for, when the caller did not say.
+
+    The generic :class:`MailboxRequest` carries no module address, and KUKA's firmware
+    needs GRIPPER (2) for the gripper bars. The project never sends MVP to a drive (a
+    drive's motion goes through the process image; an MVP on DRIVE would move joint 5),
+    never addresses motor (bank) != 0 on a single-axis drive, and reads positions only of
+    the gripper: those go to GRIPPER, everything else to DRIVE.
+    """
+    if request.command == TmclCommand.MVP or request.motor != 0:
+        return ModuleAddress.GRIPPER
+    is_axis_param = request.command in (TmclCommand.GAP, TmclCommand.SAP)
+    if is_axis_param and request.type in _GRIPPER_PARAMS:
+        return ModuleAddress.GRIPPER
+    return ModuleAddress.DRIVE
 
 
 def encode_request(request: MailboxRequest, module: int = ModuleAddress.DRIVE) -> bytes:

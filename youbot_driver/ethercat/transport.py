@@ -46,6 +46,7 @@ from youbot_driver.ethercat.mailbox import (
     encode_request,
     exchange,
     firmware_request,
+    infer_module,
     read_layout,
     status_name,
 )
@@ -402,18 +403,21 @@ class EthercatTransport(Transport):
         request: MailboxRequest,
         timeout: float = 0.1,
         *,
-        module: int = ModuleAddress.DRIVE,
+        module: int | None = None,
     ) -> MailboxReply:
         """Send a TMCL request through the node's mailbox and wait for the reply.
 
         ``module`` is the TMCL module address: DRIVE for the axis, GRIPPER for the gripper
-        on the joint-5 controller. A firmware-version request (136) answers with its version
-        number in ``value`` (and :attr:`firmware` keeps the whole reply). A successful
-        SAP 158 (clear timeout flag) re-arms the node after a link loss.
+        on the joint-5 controller; None infers it (``mailbox.infer_module``: MVP, bank != 0
+        and position parameters go to GRIPPER). A firmware-version request (136) answers
+        with its version number in ``value`` (:attr:`firmware` keeps the whole reply). A
+        successful SAP 158 (clear timeout flag) re-arms the node after a link loss.
 
         Raises:
             MailboxError: unknown node, no reply in time, or a refused request.
         """
+        if module is None:
+            module = infer_module(request)
         raw = self._raw_mailbox(node, encode_request(request, module), timeout)
         if request.command == TmclCommand.FIRMWARE_VERSION:
             with contextlib.suppress(FrameError):
