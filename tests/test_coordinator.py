@@ -1,0 +1,378 @@
+"""The coordinator in lockstep (VirtualClock + loopback, then real UDP) and as a process."""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import math
+import os
+import struct
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from control.coordination import cooperative_velocity
+from control.coordinator import (
+    AgentEndpoint,
+    Coordinator,
+    CoordinatorConfig,
+    FaultCode,
+)
+from control.keys import Key, KeyRing, generate_key, load_keys, write_key_file
+from control.mission import MissionConfig
+from control.udp import Address, LoopbackNetwork, Transport, UdpTransport
+from control.wire import (
+    Action,
+    AgentReport,
+    AgentStatus,
+    CoordinatorCommand,
+    Heartbeat,
+    Register,
+    Signer,
+    Verifier,
+    encode_payload,
+)
+from youbot_common.clock import VirtualClock, WallClock
+
+KEY = Key(1, bytes(range(32)))
+KEYS = KeyRing([KEY])
+EYE = np.eye(6)
+COORD: Address = ("127.0.0.1", 47100)
+START = np.array([0.0, 0.0, 0.5])
+MISSION = MissionConfig(goal_position=(1.0, 0.0, 0.5), max_linear_speed=0.1)
+DESIRED = np.array([0.1, 0, 0, 0, 0, 0])
+
+
+class FakeAgent:
+    """A test-driven agent: signs reports, verifies the commands it gets."""
+
+    def __init__(
+        self, transport: Transport, agent_id: int, clock: VirtualClock | WallClock
+    ) -> None:
+        self.transport = transport
+        self.agent_id = agent_id
+        self.signer = Signer(KEY, agent_id, clock)
+        self.verifier = Verifier(KEYS, clock)
+        self.commands: list[CoordinatorCommand] = []
+        self.sent: list[bytes] = []
+
+    def send(self, data: bytes, to: Address = COORD) -> None:
+        self.sent.append(data)
+        self.transport.send(data, to)
+
+    def report(
+        self,
+        tick: int,
+        velocity: np.ndarray = DESIRED,
+        h: np.ndarray = EYE,
+        position: np.ndarray = START,
+        status: AgentStatus = AgentStatus.READY,
+        fault_code: int = 0,
+        reason: str = "",
+        to: Address = COORD,
+    ) -> None:
+        msg = AgentReport.from_arrays(
+            tick, 0.0, velocity, h, position, [0, 0, 0, 1], status, fault_code, reason
+        )
+        self.send(self.signer.sign(msg), to)
+
+    def receive(self) -> list[CoordinatorCommand]:
+        got = []
+        for data, _ in self.transport.recv():
+            packet = self.verifier.accept(data)
+            if packet is not None and isinstance(packet.message, CoordinatorCommand):
+                got.append(packet.message)
+        self.commands += got
+        return got
+
+
+def config(n: int, **kw: object) -> CoordinatorConfig:
+    agents = tuple(AgentEndpoint(i, ("127.0.0.1", 47100 + i)) for i in range(1, n + 1))
+    return CoordinatorConfig(agents=agents, mission=MISSION, **kw)  # type: ignore[arg-type]
+
+
+def lockstep(n: int, **kw: object) -> tuple[VirtualClock, Coordinator, list[FakeAgent]]:
+    clock = VirtualClock(100.0)
+    net = LoopbackNetwork()
+    cfg = config(n, **kw)
+    coordinator = Coordinator(cfg, KEY, net.endpoint(COORD), clock)
+    agents = [FakeAgent(net.endpoint(a.address), a.agent_id, clock) for a in cfg.agents]  # type: ignore[arg-type]
+    return clock, coordinator, agents
+
+
+def tick(
+    clock: VirtualClock,
+    coordinator: Coordinator,
+    agents: list[FakeAgent],
+    silent: tuple[int, ...] = (),
+) -> CoordinatorCommand:
+    for agent in agents:
+        if agent.agent_id not in silent:
+            agent.report(coordinator.tick)
+    command = coordinator.step()
+    for agent in agents:
+        agent.receive()
+    clock.advance(coordinator.config.period_s)
+    return command
+
+
+# --- mission -----------------------------------------------------------------------------------
+def test_idle_until_every_agent_is_ready_then_transport() -> None:
+    clock, coordinator, agents = lockstep(2)
+    agents[0].report(0)
+    agents[1].report(0, status=AgentStatus.IDLE)
+    assert coordinator.step().action is Action.IDLE
+    clock.advance(0.02)
+    command = tick(clock, coordinator, agents)
+    assert command.action is Action.TRANSPORT and not command.stop
+    np.testing.assert_allclose(command.desired_velocity, DESIRED, atol=1e-12)
+    np.testing.assert_allclose(command.velocity, DESIRED, atol=1e-12)
+    for agent in agents:  # every agent got both commands, verified and identical
+        assert agent.commands == [agents[0].commands[0], command]
+    assert coordinator.stats.dropped == 0 and coordinator.faults == []
+
+
+def test_compromise_leans_toward_the_agent_in_trouble() -> None:
+    clock, coordinator, agents = lockstep(2)
+    tick(clock, coordinator, agents)
+    h_a = np.diag([1.0, 0.0, 1.0, 1.0, 1.0, 1.0])
+    slow = np.array([0.02, 0.01, 0, 0, 0, 0.01])
+    agents[0].report(5, velocity=slow, h=h_a)
+    agents[1].report(5)
+    command = coordinator.step()
+    expected = cooperative_velocity(DESIRED, [slow, DESIRED], [h_a, EYE])
+    np.testing.assert_allclose(command.velocity, expected.velocity, atol=1e-12)
+    x = command.velocity_array()
+    np.testing.assert_allclose(h_a @ x, x, atol=1e-12)  # both can produce it
+    weights = coordinator.last.weights if coordinator.last else {}
+    assert weights[1] > weights[2]
+    assert np.linalg.norm(x - slow) < np.linalg.norm(x - DESIRED)
+
+
+def test_goal_reached_is_a_clean_stop() -> None:
+    clock, coordinator, agents = lockstep(2)
+    tick(clock, coordinator, agents)
+    for agent in agents:
+        agent.report(1, position=np.array([1.0, 0.0, 0.5]))
+    command = coordinator.step()
+    assert command.stop and command.action is Action.STOP
+    assert command.stop_code == FaultCode.GOAL_REACHED and "goal" in command.reason
+    assert coordinator.finished and coordinator.faults == []
+
+
+def test_run_in_lockstep_returns_after_stop_repeats() -> None:
+    clock, coordinator, _ = lockstep(2)
+    coordinator.stop("test")
+    assert coordinator.run(max_ticks=100) == coordinator.config.stop_repeats
+    assert math.isclose(clock.now(), 100.0 + 5 * 0.02)
+
+
+# --- coordinated stops -------------------------------------------------------------------------
+@pytest.mark.parametrize("n", [2, 3])
+def test_lost_agent_stops_every_agent_within_two_ticks(n: int) -> None:
+    clock, coordinator, agents = lockstep(n)
+    for _ in range(5):
+        assert not tick(clock, coordinator, agents).stop
+    lost_at = coordinator.tick + 1  # the first tick without its report
+    commands = [tick(clock, coordinator, agents, silent=(2,)) for _ in range(2)]
+    assert commands[-1].stop and commands[-1].action is Action.STOP
+    assert commands[-1].velocity == (0.0,) * 6
+    record = coordinator.faults[0]
+    assert (record.agent_id, record.code) == (2, FaultCode.LOST_AGENT)
+    assert record.tick <= lost_at + 1 and "lost" in record.reason
+    for agent in agents:
+        if agent.agent_id != 2:
+            assert agent.commands[-1].stop and "agent 2: lost" in agent.commands[-1].reason
+
+
+def test_nan_report_is_dropped_counted_and_stops() -> None:
+    clock, coordinator, agents = lockstep(2)
+    tick(clock, coordinator, agents)
+    payload = bytearray(
+        encode_payload(AgentReport.from_arrays(1, 0.0, DESIRED, EYE, START, [0, 0, 0, 1], 1))
+    )
+    payload[16:24] = struct.pack("<d", math.nan)
+    ts = round(clock.now() * 1e6)
+    header = struct.pack("<2sBBHHHQq", b"YH", 1, 2, 1, 2, len(payload), 1000, ts)
+    data = header + payload + hmac.new(KEY.secret, header + payload, hashlib.sha256).digest()[:16]
+    agents[0].report(1)
+    agents[1].send(data)
+    command = coordinator.step()
+    assert command.stop and all(math.isfinite(v) for v in command.velocity)
+    assert coordinator.stats.non_finite == 1
+    assert (coordinator.faults[0].agent_id, coordinator.faults[0].code) == (
+        2,
+        FaultCode.INVALID_REPORT,
+    )
+
+
+def test_agent_fault_and_stale_report_stop_with_reason() -> None:
+    clock, coordinator, agents = lockstep(2)
+    tick(clock, coordinator, agents)
+    agents[0].report(1, status=AgentStatus.FAULT, fault_code=7, reason="joint 3 limit")
+    agents[1].report(1)
+    command = coordinator.step()
+    assert command.stop and command.stop_code == FaultCode.AGENT_FAULT
+    assert "joint 3 limit" in command.reason and "agent 1" in command.reason
+
+    clock, coordinator, agents = lockstep(2)
+    tick(clock, coordinator, agents)
+    for k in range(3):  # agent 2 stays alive with heartbeats but its report goes stale
+        agents[0].report(k)
+        agents[1].send(agents[1].signer.sign(Heartbeat(k, 0.0, 1)))
+        command = coordinator.step()
+        clock.advance(0.02)
+    assert command.stop and coordinator.faults[0].code is FaultCode.STALE_REPORT
+
+
+def test_disagreeing_object_poses_stop() -> None:
+    clock, coordinator, agents = lockstep(2)
+    tick(clock, coordinator, agents)
+    agents[0].report(1)
+    agents[1].report(1, position=START + np.array([0.0, 0.3, 0.0]))
+    assert coordinator.step().stop
+    assert coordinator.faults[0].code is FaultCode.POSE_DISAGREEMENT
+
+
+# --- security ----------------------------------------------------------------------------------
+def test_attacks_have_no_effect_on_commands_and_are_counted() -> None:
+    runs = []
+    for attacked in (False, True):
+        clock = VirtualClock(100.0)
+        net = LoopbackNetwork()
+        cfg = config(2)
+        coordinator = Coordinator(cfg, KEY, net.endpoint(COORD), clock)
+        agents = [FakeAgent(net.endpoint(a.address), a.agent_id, clock) for a in cfg.agents]  # type: ignore[arg-type]
+        attacker = net.endpoint(("127.0.0.1", 666))
+        forger = Signer(Key(1, bytes(32)), 2, clock)
+        commands = []
+        for k in range(8):
+            for agent in agents:
+                agent.report(k, velocity=DESIRED * (0.5 if agent.agent_id == 1 else 1.0))
+            if attacked and k >= 2:
+                fake = AgentReport.from_arrays(
+                    k, 0.0, -DESIRED, EYE, START, [0, 0, 0, 1], AgentStatus.FAULT
+                )
+                attacker.send(forger.sign(fake), COORD)  # forged tag
+                attacker.send(agents[0].sent[-2], COORD)  # replay of the previous report
+                attacker.send(agents[1].sent[-1][:-3], COORD)  # truncated
+                attacker.send(agents[1].sent[-1] + bytes(2000), COORD)  # oversized
+                attacker.send(Signer(Key(5, KEY.secret), 1, clock).sign(Register("x", 1.0)), COORD)
+            commands.append(coordinator.step())
+            clock.advance(0.02)
+        runs.append((commands, coordinator))
+    (clean, _), (attacked_cmds, coordinator) = runs
+    assert attacked_cmds == clean
+    assert not clean[-1].stop and clean[-1].action is Action.TRANSPORT
+    s = coordinator.stats
+    assert (s.bad_tag, s.replayed, s.truncated, s.oversized, s.unknown_key) == (6, 6, 6, 6, 6)
+    assert coordinator.faults == []
+
+
+def test_reordered_reports_are_dropped() -> None:
+    clock, coordinator, agents = lockstep(2)
+    tick(clock, coordinator, agents)
+    a = agents[0]
+    first = a.signer.sign(AgentReport.from_arrays(1, 0.0, DESIRED, EYE, START, [0, 0, 0, 1], 1))
+    second = a.signer.sign(
+        AgentReport.from_arrays(2, 0.0, DESIRED * 0.5, EYE, START, [0, 0, 0, 1], 1)
+    )
+    a.send(second)
+    a.send(first)
+    agents[1].report(2)
+    coordinator.step()
+    assert coordinator.stats.reordered == 1
+    report = coordinator.agents[1].report
+    assert report is not None and report.tick == 2
+
+
+# --- real UDP ----------------------------------------------------------------------------------
+def test_lockstep_over_real_udp_sockets() -> None:
+    clock = VirtualClock(100.0)
+    end = UdpTransport(("127.0.0.1", 0))
+    ends = [UdpTransport(("127.0.0.1", 0)) for _ in range(2)]
+    try:
+        agents_cfg = tuple(AgentEndpoint(i + 1) for i in range(2))  # addresses learned
+        cfg = CoordinatorConfig(agents=agents_cfg, mission=MISSION)
+        coordinator = Coordinator(cfg, KEY, end, clock)
+        agents = [FakeAgent(t, i + 1, clock) for i, t in enumerate(ends)]
+        for k in range(4):
+            for agent in agents:
+                agent.report(k, to=end.address)
+            command = coordinator.step()
+            clock.advance(0.02)
+        for agent in agents:
+            got = agent.receive()
+            assert got[-1] == command and command.action is Action.TRANSPORT
+            assert agent.transport.address == coordinator.agents[agent.agent_id].address
+        assert coordinator.stats.accepted == 8
+    finally:
+        for t in (end, *ends):
+            t.close()
+
+
+def test_coordinator_process_over_udp(tmp_path: Path) -> None:
+    key_file = tmp_path / "group.key"
+    write_key_file(key_file, [generate_key(1)])
+    key = load_keys(key_file).default
+    ends = [UdpTransport(("127.0.0.1", 0)) for _ in range(2)]
+    agent_tables = "".join(
+        f'[[agent]]\nid = {i + 1}\naddress = "127.0.0.1:{t.address[1]}"\n\n'
+        for i, t in enumerate(ends)
+    )
+    (tmp_path / "coordinator.toml").write_text(
+        '[coordinator]\nport = 0\nkey_file = "group.key"\n'
+        "report_timeout_ticks = 25\nmax_ticks = 1500\n\n"
+        "[mission]\ngoal_position = [1.0, 0.0, 0.5]\n\n" + agent_tables
+    )
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "coordinator",
+            "--config",
+            str(tmp_path / "coordinator.toml"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        line = proc.stdout.readline() if proc.stdout else ""
+        assert line.startswith("listening on 127.0.0.1:")
+        coord = ("127.0.0.1", int(line.rsplit(":", 1)[1]))
+        clock = WallClock()
+        agents = [FakeAgent(t, i + 1, clock) for i, t in enumerate(ends)]
+        for agent in agents:
+            agent.signer = Signer(key, agent.agent_id, clock)
+            agent.verifier = Verifier(KeyRing([key]), clock)
+        transport_seen = False
+        for k in range(1000):  # report until the coordinator commands transport, then go silent
+            for agent in agents:
+                agent.report(k, to=coord)
+            ends[0].wait(0.02)
+            for agent in agents:
+                agent.receive()
+            if all(any(c.action is Action.TRANSPORT for c in a.commands) for a in agents):
+                transport_seen = True
+                break
+        assert transport_seen
+        out, err = proc.communicate(timeout=60)
+        for agent in agents:
+            agent.receive()
+    finally:
+        proc.kill()
+        for t in ends:
+            t.close()
+    assert proc.returncode == 1, err
+    assert "LOST_AGENT" in out + err
+    for agent in agents:
+        assert agent.commands[-1].stop and "lost" in agent.commands[-1].reason
+        transport = [c for c in agent.commands if c.action is Action.TRANSPORT]
+        np.testing.assert_allclose(transport[0].velocity, DESIRED, atol=1e-12)
