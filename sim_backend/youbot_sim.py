@@ -2,9 +2,9 @@
 
 The nodes are :class:`MotorController` firmware models; they talk only through CAN frames of
 the ``can_layout`` mapping, exactly as the real controllers do. The base pose is integrated
-from the true wheel angles with the youBot's mecanum kinematics (YOUBOT_FACTS.md; written out
-here independently of ``youbot_driver.mecanum`` so that the ground truth checks the
-driver's odometry instead of repeating it).
+from the true wheel angles with the youBot's mecanum kinematics (``youbot_driver.mecanum``,
+midpoint rule, at every step/tick; ``tests/test_youbot_sim.py`` checks the result against
+its own copy of the YOUBOT_FACTS.md formulas).
 
 Two ways to run it:
 
@@ -27,7 +27,6 @@ import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from types import TracebackType
-from typing import NamedTuple
 
 import can
 
@@ -37,11 +36,17 @@ from youbot_common.clock import Clock, WallClock
 from youbot_common.errors import ConfigError, FrameError
 from youbot_driver.can_codec import CommandFrame, MailboxRequestFrame, decode_frame
 from youbot_driver.can_layout import MessageKind, split_id
+from youbot_driver.mecanum import (
+    YOUBOT_BASE,
+    MecanumGeometry,
+    Pose2D,
+    Twist2D,
+    WheelVector,
+    integrate_pose,
+    wheels_to_twist,
+)
 from youbot_driver.specs import ARM_JOINTS, BASE_WHEELS, GRIPPER, GripperSpec, JointSpec
 
-WHEEL_RADIUS = 0.0475  # r [m] (KUKA driver)
-HALF_LENGTH = 0.47 / 2.0  # L/2 [m], front-rear
-HALF_WIDTH = 0.3 / 2.0  # W/2 [m], left-right
 INWARD = 0.05  # [rad] default arm pose: this far inside the limit nearest home
 
 
@@ -53,37 +58,10 @@ def _default_angle(spec: JointSpec) -> float:
 DEFAULT_ARM_ANGLES: tuple[float, ...] = tuple(_default_angle(s) for s in ARM_JOINTS)
 """Folded pose near home: each joint 0.05 rad inside its limit nearest the stop [rad]."""
 
-
-class BasePose(NamedTuple):
-    """Planar base pose in the world frame: x, y [m], yaw [rad] in (-pi, pi]."""
-
-    x: float
-    y: float
-    yaw: float
-
-
-class BaseTwist(NamedTuple):
-    """Base velocity in the base frame: vx forward, vy left [m/s], wz counterclockwise [rad/s]."""
-
-    vx: float
-    vy: float
-    wz: float
-
-
-def wheels_to_body(lf: float, rf: float, lb: float, rb: float) -> BaseTwist:
-    """youBot inverse kinematics: wheel rates [rad/s] (or increments [rad]) -> base twist
-    (or base-frame displacement)."""
-    q = WHEEL_RADIUS / 4.0
-    return BaseTwist(
-        (-lf + rf - lb + rb) * q,
-        (lf + rf - lb - rb) * q,
-        (lf + rf + lb + rb) * q / (HALF_LENGTH + HALF_WIDTH),
-    )
-
-
-def _wrap(angle: float) -> float:
-    wrapped = math.remainder(angle, 2.0 * math.pi)
-    return math.pi if wrapped == -math.pi else wrapped
+BasePose = Pose2D
+"""The base pose in the world frame: x, y [m], yaw [rad] in (-pi, pi]."""
+BaseTwist = Twist2D
+"""The base velocity in the base frame: vx, vy [m/s], wz [rad/s]."""
 
 
 @dataclass
@@ -130,6 +108,7 @@ class SimulatedYoubot:
         config: firmware constants of every node.
         now: start time [s].
         arm_specs, wheel_specs, gripper: the axes (e.g. an arm alone on nodes 1-5).
+        geometry: the base geometry for the ground-truth pose.
         tick: physics period of the real-time mode [s].
         owns_bus: shut the buses down on :meth:`close`.
     """
@@ -141,7 +120,8 @@ class SimulatedYoubot:
                  config: ControllerConfig = DEFAULT_CONFIG, now: float = 0.0,
                  arm_specs: Sequence[JointSpec] = ARM_JOINTS,
                  wheel_specs: Sequence[JointSpec] = BASE_WHEELS,
-                 gripper: GripperSpec | None = GRIPPER, tick: float = 0.001,
+                 gripper: GripperSpec | None = GRIPPER,
+                 geometry: MecanumGeometry = YOUBOT_BASE, tick: float = 0.001,
                  owns_bus: bool = False) -> None:  # fmt: skip
         if not (arm or base):
             raise ConfigError("simulated youBot: enable the arm, the base or both")
@@ -165,13 +145,16 @@ class SimulatedYoubot:
         self._link_of: dict[int, _Link] = {}
         self._register(self._arm, self._links[0])
         self._register(self._wheels, self._links[-1])
-        self._pose = base_pose if base_pose is not None else BasePose(0.0, 0.0, 0.0)
+        self._pose = base_pose if base_pose is not None else Pose2D()
+        self._geometry = geometry
         self._wheel_last = [w.angle for w in self._wheels]
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._clock: Clock = WallClock()
         self._next_tick = 0.0
+        self._offset = 0.0
+        self._frozen = False
         self.set_faults(self._faults)
 
     @staticmethod
@@ -256,13 +239,9 @@ class SimulatedYoubot:
         angles = [w.angle for w in self._wheels]
         d = [a - b for a, b in zip(angles, self._wheel_last, strict=True)]
         self._wheel_last = angles
-        if not any(d):
-            return
-        dx, dy, dyaw = wheels_to_body(*d)
-        x, y, yaw = self._pose
-        mid = yaw + dyaw / 2.0
-        c, s = math.cos(mid), math.sin(mid)
-        self._pose = BasePose(x + c * dx - s * dy, y + s * dx + c * dy, _wrap(yaw + dyaw))
+        if any(d):
+            delta = wheels_to_twist(WheelVector(*d), self._geometry)
+            self._pose = integrate_pose(self._pose, delta)
 
     def _drain(self, link: _Link, now: float) -> None:
         while True:
@@ -348,8 +327,13 @@ class SimulatedYoubot:
         self.stats.frames_out += 1
 
     # --- real time ------------------------------------------------------------------------
-    def start(self, clock: Clock | None = None) -> None:
+    def start(self, clock: Clock | None = None, *, frozen: bool = False) -> None:
         """Run in real time on ``clock`` (default the wall clock) until :meth:`stop`.
+
+        Simulation time goes on from where it is (``time`` + elapsed clock time), so lockstep
+        ``step()`` calls may follow a real-time stretch. With ``frozen`` the physics stands
+        still and frames are answered at the current simulation time: a lockstep host can
+        run its blocking mailbox calls (configure, gripper) that way between steps.
 
         Raises:
             ConfigError: it is already running.
@@ -359,7 +343,9 @@ class SimulatedYoubot:
         self._clock = clock if clock is not None else WallClock()
         self._stop.clear()
         with self._lock:
-            self._next_tick = self._clock.now()
+            self._frozen = frozen
+            self._offset = self._t - self._clock.now()
+            self._next_tick = self._t
         for i, link in enumerate(self._links):
             t = threading.Thread(target=self._run, args=(link,), name=f"youbot-sim-{i}",
                                  daemon=True)  # fmt: skip
@@ -371,16 +357,18 @@ class SimulatedYoubot:
         """True while the real-time threads run."""
         return bool(self._threads)
 
+    def _sim_now(self) -> float:
+        return self._t if self._frozen else max(self._clock.now() + self._offset, self._t)
+
     def _run(self, link: _Link) -> None:
-        clock = self._clock
         while not self._stop.is_set():
-            wait = max(0.0, min(self._tick, self._next_tick - clock.now()))
-            msg = self._recv(link, wait)
+            wait = self._tick if self._frozen else self._next_tick - self._sim_now()
+            msg = self._recv(link, max(0.0, min(self._tick, wait)))
             with self._lock:
-                now = max(clock.now(), self._t)
+                now = self._sim_now()
                 if msg is not None:
                     self._receive(link, msg, now)
-                if now >= self._next_tick:
+                if not self._frozen and now >= self._next_tick:
                     self._advance(now)
                     self._release(now)
                     self.stats.steps += 1
@@ -434,18 +422,18 @@ class SimulatedYoubot:
         with self._lock:
             return tuple(c.velocity for c in self._wheels)
 
-    def base_pose(self) -> BasePose:
+    def base_pose(self) -> Pose2D:
         """True base pose in the world frame (integrated from the wheels)."""
         with self._lock:
             return self._pose
 
-    def base_twist(self) -> BaseTwist:
+    def base_twist(self) -> Twist2D:
         """True base velocity in the base frame, from the wheel velocities."""
         with self._lock:
             if not self._wheels:
-                return BaseTwist(0.0, 0.0, 0.0)
-            lf, rf, lb, rb = (c.velocity for c in self._wheels)
-            return wheels_to_body(lf, rf, lb, rb)
+                return Twist2D()
+            velocities = WheelVector(*(c.velocity for c in self._wheels))
+            return wheels_to_twist(velocities, self._geometry)
 
     def gripper_spacing(self) -> float:
         """True finger spacing [m] (0 when there is no gripper)."""

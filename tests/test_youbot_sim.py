@@ -6,6 +6,7 @@ import itertools
 import math
 import time
 from collections.abc import Callable, Iterator, Mapping
+from dataclasses import astuple
 
 import can
 import pytest
@@ -105,14 +106,16 @@ def test_base_moves_as_the_mecanum_kinematics_say(
     rig_factory: Callable[..., Rig], vx: float, vy: float, wz: float
 ) -> None:
     rig = rig_factory(base_pose=BasePose(1.0, 2.0, 0.3))
+    assert rig.sim.base_pose() == BasePose(1.0, 2.0, 0.3)
     commands = {**base_commands(vx, vy, wz), **zero_arm()}
     rig.hold(commands, 1.0)  # past the acceleration ramp
-    twist = rig.sim.base_twist()
+    t = rig.sim.base_twist()
+    twist = (t.vx, t.vy, t.wz)
     assert twist == pytest.approx((vx, vy, wz), abs=2e-3)  # rpm rounding
     # steady state: the pose follows the exact unicycle-with-slip integral of the twist
-    x0, y0, yaw0 = rig.sim.base_pose()
+    x0, y0, yaw0 = astuple(rig.sim.base_pose())
     rig.hold(commands, 1.0)
-    x1, y1, yaw1 = rig.sim.base_pose()
+    x1, y1, yaw1 = astuple(rig.sim.base_pose())
     vx_s, vy_s, wz_s = twist
     assert yaw1 - yaw0 == pytest.approx(wz_s * 1.0, abs=1e-6)
     if abs(wz_s) > 1e-9:
@@ -355,3 +358,24 @@ def test_injector_holds_delayed_frames_until_due() -> None:
     assert inj.due(0.005) == []
     assert inj.due(0.01) == [frame]
     assert inj.pending == 0
+
+
+def test_frozen_serving_lets_a_lockstep_host_use_the_mailbox(
+    rig_factory: Callable[..., Rig],
+) -> None:
+    rig = rig_factory()
+    commands = {**base_commands(0.1, 0.0, 0.0), **zero_arm()}
+    rig.hold(commands, 0.2)
+    t_before, pose_before = rig.sim.time, rig.sim.base_pose()
+    rig.sim.start(frozen=True)
+    try:
+        for node in ALL_NODES:
+            reply = rig.transport.mailbox(node, get_param(TmclParam.ERROR_AND_STATUS), 1.0)
+            assert reply.value & StatusFlag.VELOCITY_MODE
+    finally:
+        rig.sim.stop()
+    assert (rig.sim.time, rig.sim.base_pose()) == (t_before, pose_before)
+    rig.hold(commands, 0.2)  # lockstep goes on where it was
+    assert rig.sim.time == pytest.approx(rig.t)
+    assert rig.sim.base_pose().x > pose_before.x
+    assert not any(rig.sim.controller(n).timed_out for n in ALL_NODES)
