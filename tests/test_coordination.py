@@ -24,7 +24,8 @@ EYE = np.eye(6)
 
 def random_projector(rng: np.random.Generator, rank: int) -> FloatArray:
     q, _ = np.linalg.qr(rng.normal(size=(6, rank)))
-    return q @ q.T
+    out: FloatArray = q @ q.T
+    return out
 
 
 twists = st.lists(st.floats(-2.0, 2.0, allow_nan=False), min_size=6, max_size=6).map(np.array)

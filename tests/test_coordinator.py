@@ -192,7 +192,9 @@ def test_nan_report_is_dropped_counted_and_stops() -> None:
     clock, coordinator, agents = lockstep(2)
     tick(clock, coordinator, agents)
     payload = bytearray(
-        encode_payload(AgentReport.from_arrays(1, 0.0, DESIRED, EYE, START, [0, 0, 0, 1], 1))
+        encode_payload(
+            AgentReport.from_arrays(1, 0.0, DESIRED, EYE, START, [0, 0, 0, 1], AgentStatus.READY)
+        )
     )
     payload[16:24] = struct.pack("<d", math.nan)
     ts = round(clock.now() * 1e6)
@@ -276,9 +278,11 @@ def test_reordered_reports_are_dropped() -> None:
     clock, coordinator, agents = lockstep(2)
     tick(clock, coordinator, agents)
     a = agents[0]
-    first = a.signer.sign(AgentReport.from_arrays(1, 0.0, DESIRED, EYE, START, [0, 0, 0, 1], 1))
+    first = a.signer.sign(
+        AgentReport.from_arrays(1, 0.0, DESIRED, EYE, START, [0, 0, 0, 1], AgentStatus.READY)
+    )
     second = a.signer.sign(
-        AgentReport.from_arrays(2, 0.0, DESIRED * 0.5, EYE, START, [0, 0, 0, 1], 1)
+        AgentReport.from_arrays(2, 0.0, DESIRED * 0.5, EYE, START, [0, 0, 0, 1], AgentStatus.READY)
     )
     a.send(second)
     a.send(first)

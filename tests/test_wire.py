@@ -340,7 +340,9 @@ def test_sender_refuses_non_finite(bad: float) -> None:
 
 def test_sender_refuses_wrong_shapes() -> None:
     with pytest.raises(WireError, match="admissible"):
-        AgentReport.from_arrays(1, 0.0, np.zeros(6), np.eye(5), np.zeros(3), [0, 0, 0, 1], 0)
+        AgentReport.from_arrays(
+            1, 0.0, np.zeros(6), np.eye(5), np.zeros(3), [0, 0, 0, 1], AgentStatus.IDLE
+        )
     with pytest.raises(WireError, match="tick"):
         Heartbeat(-1, 0.0, 0)
 

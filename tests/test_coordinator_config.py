@@ -1,0 +1,118 @@
+"""The coordinator's TOML config and the keygen/coordinator commands' error paths."""
+
+from __future__ import annotations
+
+import stat
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from control.coordinator_config import load_coordinator_config
+from control.keys import load_keys
+from control.udp import LoopbackNetwork, parse_address
+from tools.cli import main
+from youbot_common.errors import ConfigError
+
+GOOD = """
+[coordinator]
+port = 47200
+key_file = "group.key"
+base_rate_hz = 100
+report_timeout_ticks = 2
+
+[mission]
+goal_position = [2, 0, 0.45]
+max_linear_speed = 0.05
+
+[[agent]]
+id = 1
+address = "127.0.0.1:47201"
+
+[[agent]]
+id = 2
+"""
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "coordinator.toml"
+    path.write_text(text)
+    return path
+
+
+def test_good_config(tmp_path: Path) -> None:
+    setup = load_coordinator_config(write(tmp_path, GOOD))
+    cfg = setup.config
+    assert setup.listen == ("127.0.0.1", 47200)
+    assert setup.key_file == (tmp_path / "group.key").resolve()
+    assert setup.max_ticks is None
+    assert cfg.base_rate_hz == 100.0 and cfg.report_timeout_s == pytest.approx(0.02)
+    assert [(a.agent_id, a.address) for a in cfg.agents] == [(1, ("127.0.0.1", 47201)), (2, None)]
+    assert cfg.mission.goal_position == (2.0, 0.0, 0.45)
+    assert cfg.mission.max_linear_speed == 0.05
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda t: t.replace("base_rate_hz", "base_rate"), "unknown entries"),
+        (lambda t: t.replace('key_file = "group.key"\n', ""), "key_file is required"),
+        (lambda t: t.replace("[2, 0, 0.45]", "[2, 0]"), "expected 3 numbers"),
+        (lambda t: t.replace("port = 47200", 'port = "x"'), "expected int"),
+        (lambda t: t.replace("port = 47200", "port = 70000"), "out of range"),
+        (lambda t: t.replace("[[agent]]\nid = 2\n", ""), "at least 2 agents"),
+        (lambda t: t.replace("id = 2", "id = 1"), "unique"),
+        (lambda t: t.replace("127.0.0.1:47201", "127.0.0.1:http"), "port is not a number"),
+        (lambda t: t + "[extra]\n", "unknown sections"),
+        (lambda t: t.replace("report_timeout_ticks = 2", "report_timeout_ticks = 0.5"), ">= 1"),
+        (lambda t: t.replace("[mission]", "[mission]\ngain_linear = 0"), "gain_linear"),
+        (lambda t: t.replace("[[agent]]", "[[agent", 1), "not valid TOML"),
+    ],
+)
+def test_bad_configs_name_the_problem(
+    tmp_path: Path, edit: Callable[[str], str], match: str
+) -> None:
+    with pytest.raises(ConfigError, match=match):
+        load_coordinator_config(write(tmp_path, edit(GOOD)))
+
+
+def test_missing_config_file(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_coordinator_config(tmp_path / "none.toml")
+
+
+def test_keygen_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "k.key"
+    assert main(["keygen", str(path), "--key-id", "9"]) == 0
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert list(load_keys(path)) == [9]
+    secret = load_keys(path)[9].secret.hex()
+    assert secret not in capsys.readouterr().out
+    with pytest.raises(SystemExit) as info:
+        main(["keygen", str(path)])
+    assert info.value.code == 2 and "--force" in capsys.readouterr().err
+    assert main(["keygen", str(path), "--force"]) == 0
+    assert load_keys(path)[1].secret.hex() != secret
+
+
+def test_coordinator_command_reports_missing_key_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["coordinator", "--config", str(write(tmp_path, GOOD))])
+    assert info.value.code == 2 and "youbot-hil keygen" in capsys.readouterr().err
+
+
+def test_address_parsing_and_loopback_accounting() -> None:
+    assert parse_address("10.0.0.2:5000") == ("10.0.0.2", 5000)
+    assert parse_address("5000") == ("127.0.0.1", 5000)
+    assert parse_address("[::1]:5000") == ("::1", 5000)
+    net = LoopbackNetwork(queue_limit=1)
+    a, b = net.endpoint(("h", 1)), net.endpoint(("h", 2))
+    with pytest.raises(ConfigError, match="in use"):
+        net.endpoint(("h", 1))
+    a.send(b"x", ("h", 3))
+    a.send(b"y", ("h", 2))
+    a.send(b"z", ("h", 2))
+    assert (a.stats.undeliverable, a.stats.overflow, a.stats.sent) == (1, 1, 1)
+    assert b.recv() == [(b"y", ("h", 1))] and b.recv() == []
