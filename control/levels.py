@@ -52,6 +52,18 @@ class TaskLevel:
         if not np.all(np.isfinite(self.A)) or np.any(self.A < 0.0) or np.any(self.A > 1.0):
             raise SolverError(f"level {self.name!r}: activations must lie in [0, 1]: {self.A}")
 
+    @classmethod
+    def trusted(cls, name: str, J: FloatArray, xdot: FloatArray, A: FloatArray) -> TaskLevel:
+        """A level built without validation, for the hot path of a control tick.
+
+        Only for arrays produced by this project's tasks (shapes fixed by construction).
+        The solvers still reject a non-finite result with :class:`SolverError`, so a NaN
+        that slips in here never reaches a motor.
+        """
+        level = cls.__new__(cls)
+        level.name, level.J, level.xdot, level.A = name, J, xdot, A
+        return level
+
     @property
     def n(self) -> int:
         """Number of columns (system degrees of freedom)."""
