@@ -1,0 +1,125 @@
+"""The [driver] table of robot configs, and the transport it opens."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from ethercat_standin import StandinMaster, foreign_chain, youbot_chain
+
+from youbot_common.errors import ConfigError, EtherCATError
+from youbot_driver.can_transport import CanTransport
+from youbot_driver.config import DriverConfig, load_driver_config, open_transport
+from youbot_driver.devices import Base, DeviceState
+from youbot_driver.ethercat import EthercatTransport
+
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
+
+
+def test_defaults_are_a_can_robot_with_arm_and_base() -> None:
+    cfg = DriverConfig()
+    assert cfg.transport == "can" and cfg.layout().nodes == (1, 2, 3, 4, 5, 6, 7, 8, 9)
+    dev = cfg.device_config()
+    assert dev.app_timeout == 0.05 and dev.controller_timeout == 0.1
+
+
+def test_deploy_files_parse() -> None:
+    a = load_driver_config(DEPLOY / "robot_a.toml")
+    b = load_driver_config(DEPLOY / "robot_b.toml")
+    assert a == b
+    assert (a.transport, a.interface, a.controller_timeout_ms, a.rt_priority) == (
+        "ethercat", "eth1", 100, 80,
+    )  # fmt: skip
+    for robot in ("a", "b"):
+        cfg = load_driver_config(DEPLOY / "two_robots.toml", robot=robot)
+        assert cfg.transport == "ethercat" and cfg.layout().nodes == a.layout().nodes
+    with pytest.raises(ConfigError, match=r"no robot 'c' \(robots: \['a', 'b'\]\)"):
+        load_driver_config(DEPLOY / "two_robots.toml", robot="c")
+
+
+def test_arm_alone_and_custom_nodes() -> None:
+    cfg = DriverConfig.from_mapping({"base": False, "arm_nodes": [11, 12, 13, 14, 15]})
+    assert cfg.layout().nodes == (11, 12, 13, 14, 15)
+    assert [s.node for s in cfg.arm_specs()] == [11, 12, 13, 14, 15]
+    assert cfg.base_specs()[0].name == "wheel_lf"
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ({"transprt": "can"}, r"unknown key\(s\) \['transprt'\]"),
+        ({"transport": "profinet"}, "use one of"),
+        ({"transport": "ethercat"}, "needs interface"),
+        ({"arm": 1}, "arm = 1: expected bool"),
+        ({"cycle_hz": "fast"}, "expected float"),
+        ({"controller_timeout_ms": 100.5}, "expected int"),
+        ({"arm_nodes": [5, 6, 7]}, "arm needs 5 node numbers"),
+        ({"base_nodes": [1, 2, 3, 5]}, "node numbers repeat"),
+        ({"arm_nodes": "5-9"}, "list of node numbers"),
+        ({"arm": False, "base": False}, "neither base nor arm"),
+        ({"cycle_hz": 0.0}, "cycle_hz"),
+        ({"controller_timeout_ms": 40}, "must exceed watchdog_timeout_ms"),
+        ({"rt_priority": 120}, "rt_priority"),
+    ],
+)
+def test_bad_tables_are_refused_clearly(table: dict[str, object], message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        DriverConfig.from_mapping(table)
+
+
+def test_bad_files_are_refused_clearly(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_driver_config(tmp_path / "missing.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[driver\ntransport = 'can'\n")
+    with pytest.raises(ConfigError, match="bad TOML"):
+        load_driver_config(bad)
+    empty = tmp_path / "empty.toml"
+    empty.write_text("[robot]\nname = 'a'\n")
+    with pytest.raises(ConfigError, match=r"\[driver\]: table missing"):
+        load_driver_config(empty)
+
+
+def test_open_can_transport() -> None:
+    t = open_transport(DriverConfig(transport="can", bus="virtual:cfg_test"))
+    assert isinstance(t, CanTransport)
+    t.close()
+
+
+def test_open_ethercat_transport_and_refusal() -> None:
+    cfg = DriverConfig(transport="ethercat", interface="eth1", cycle_hz=500.0)
+    t = open_transport(cfg, master=StandinMaster(youbot_chain()))  # type: ignore[arg-type]
+    assert isinstance(t, EthercatTransport) and t.cycle_stats.nominal_period == 0.002
+    assert t.running
+    t.close()
+    with pytest.raises(EtherCATError, match="EK1100"):
+        open_transport(cfg, master=StandinMaster(foreign_chain()))  # type: ignore[arg-type]
+
+
+def test_base_device_drives_over_ethercat() -> None:
+    """The Base device (written against the Transport seam) over the EtherCAT stand-in."""
+    cfg = DriverConfig(transport="ethercat", interface="eth1", arm=False)
+    master = StandinMaster(youbot_chain(arm=False))
+    t = open_transport(cfg, master=master, start=False)  # type: ignore[arg-type]
+    assert isinstance(t, EthercatTransport)
+    base = Base(t)
+    base.configure()  # firmware, param 90, SAP 158 through the raw mailbox
+    assert all(s.controller is not None and s.controller.timeout_ms == 100 for s in master.chain)
+    now = 0.0
+    t.cycle()
+    base.cycle(now)
+    base.enable()
+    for _ in range(50):
+        base.set_twist(0.1, 0.0, 0.0)
+        now += 0.02
+        base.write(now)
+        for _ in range(20):  # 20 EtherCAT cycles of 1 ms per 50 Hz base tick
+            t.cycle()
+        base.read(now)
+    assert base.state is DeviceState.ENABLED
+    assert base.twist.vx == pytest.approx(0.1, abs=0.01)
+    rf = master.chain[1].controller
+    lf = master.chain[0].controller
+    assert rf is not None and lf is not None and rf.velocity > 0 > lf.velocity
+    base.close()
+    t.close()
