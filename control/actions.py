@@ -111,12 +111,21 @@ class LevelStack:
         task._stack = self  # type: ignore[attr-defined]
         return e
 
+    @property
+    def task_levels(self) -> list[TaskLevel]:
+        """The TaskLevel views of every level (index = level index)."""
+        return self._task_levels
+
     def fill(self, model: YoubotModel, a_p: FloatArray) -> list[TaskLevel]:
         """Update the tasks of levels with a_p > 0 and return the TaskLevels of those with
         some activation (a level with all A = 0 changes nothing in the hierarchy: it is
         left out). Raises SolverError on a non-finite Jacobian or reference rate."""
-        out: list[TaskLevel] = []
-        for lv, sl, ap, tl in zip(self.levels, self.slices, a_p, self._task_levels, strict=True):
+        return [self._task_levels[i] for i in self.fill_indices(model, a_p)]
+
+    def fill_indices(self, model: YoubotModel, a_p: FloatArray) -> list[int]:
+        """Like :meth:`fill`, returning the indices of the levels to solve."""
+        out: list[int] = []
+        for i, (lv, sl, ap) in enumerate(zip(self.levels, self.slices, a_p, strict=True)):
             if ap <= 0.0:
                 continue
             for task in lv.tasks:
@@ -124,7 +133,7 @@ class LevelStack:
             a = self.A[sl]
             np.multiply(self.a_int[sl], ap, out=a)
             if a.any():
-                out.append(tl)
+                out.append(i)
         if not (np.isfinite(self.J).all() and np.isfinite(self.xdot).all()):
             bad = [
                 lv.name

@@ -250,6 +250,27 @@ class YoubotModel:
         lin = j[:3] - np.cross(r[:, None], j[3:], axis=0)
         return self._to_ydot(lin)
 
+    def point_normal_jacobian(
+        self, joint: int, point: FloatArray, normal: FloatArray
+    ) -> FloatArray:
+        """Row n^T J_pos(p) (8,) of a world point p rigidly attached to a body, along n.
+
+        Same body convention as :meth:`point_jacobian`. Uses v_p = v_o + omega x r, so
+        n . v_p = n^T J_v + (r x n)^T J_omega (r = p - o): one Pinocchio Jacobian, no cross
+        product of matrices.
+        """
+        jid = self._yaw_jid if joint < 0 else self._arm_jids[joint]
+        j = pin.getJointJacobian(self.model, self.data, jid, pin.LOCAL_WORLD_ALIGNED)
+        o = self.data.oMi[jid].translation
+        r0, r1, r2 = point[0] - o[0], point[1] - o[1], point[2] - o[2]
+        n0, n1, n2 = normal[0], normal[1], normal[2]
+        w = np.array([n0, n1, n2, r1 * n2 - r2 * n1, r2 * n0 - r0 * n2, r0 * n1 - r1 * n0])
+        row_pin = w @ j
+        out = np.empty(N_DOF)
+        out[:ARM_DOF] = row_pin[3:]
+        out[ARM_DOF:] = row_pin[:3] @ self._base_map
+        return out
+
     def link_segments(self) -> list[Segment]:
         """The 5 arm link segments: J1-J2, J2-J3, J3-J4, J4-J5, J5-tool (world) [m]."""
         p = self.chain_points()

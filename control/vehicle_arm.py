@@ -114,7 +114,11 @@ class VehicleArmController:
         actions: the action manager (unified hierarchy and a_p(t)).
         tool_task: the task whose Jacobian defines J_t (x_dot_t and H); usually the
             ToolPoseTask of the hierarchy.
-        solver: TPIK solver used for both TPIK1 and TPIK2 (stateless between calls).
+        solver: TPIK solver over the 8 columns of y_dot (TPIK1; TPIK2 when ``arm_solver``
+            is None).
+        arm_solver: a solver built for n = 5 (e.g. ``IcatSolver(n=5)``): TPIK2 then solves
+            the REDUCED hierarchy (see :meth:`tpik2`). None: TPIK2 stacks the vehicle
+            velocity level literally on top and uses ``solver``.
         limits: the hard bounds.
         h_damping: damping of the pseudo-inverse in H (singular values of J_t Q below it
             count as not admissible) [m/s per unit y_dot].
@@ -126,6 +130,7 @@ class VehicleArmController:
         actions: ActionManager,
         tool_task: Task,
         solver: Solver,
+        arm_solver: Solver | None = None,
         limits: ControllerLimits | None = None,
         h_damping: float = 1e-2,
     ) -> None:
@@ -135,6 +140,7 @@ class VehicleArmController:
         self.actions = actions
         self.tool_task = tool_task
         self.solver = solver
+        self.arm_solver = arm_solver
         self.limits = limits if limits is not None else ControllerLimits()
         self.h_damping = float(h_damping)
         self.vehicle = VehicleVelocityTask()
@@ -160,6 +166,15 @@ class VehicleArmController:
         self._base_limit = np.asarray(self.limits.base_velocity, dtype=float)
         self._bounds_obj = VelocityBounds.__new__(VelocityBounds)
         self._bounds_obj.lower, self._bounds_obj.upper = self._lower, self._upper
+        self._arm_bounds = VelocityBounds.__new__(VelocityBounds)
+        self._arm_bounds.lower = self._lower[ARM_SLICE]
+        self._arm_bounds.upper = self._upper[ARM_SLICE]
+        st = self._stack
+        self._xred = np.zeros_like(st.xdot)
+        self._reduced = [
+            _view(lv.name, st.J[sl, ARM_SLICE], self._xred[sl], st.A[sl])
+            for lv, sl in zip(st.levels, st.slices, strict=True)
+        ]
         self.last_base_twist = np.zeros(BASE_DOF)
 
     # --- bounds --------------------------------------------------------------------------
@@ -209,7 +224,7 @@ class VehicleArmController:
         self._set_cooperative(x_tilde, self._ap1, 1)
         levels = self._stack.fill(self.model, self._ap1)
         result = self.solver.solve(levels, self._bounds(None))
-        ydot = _checked(result.ydot, "TPIK1")
+        ydot = _checked(result.ydot, N_DOF, "TPIK1")
         base = ydot[BASE_SLICE].copy()
         self.last_base_twist[:] = base
         for task in self._base_limit_tasks:
@@ -230,18 +245,33 @@ class VehicleArmController:
     ) -> FloatArray:
         """TPIK2 at configuration ``q`` (8,), MEASURED base twist ``base_twist``
         [vx m/s, vy m/s, wz rad/s] (base frame) and time ``t`` [s] -> arm joint
-        velocities (5,) [rad/s]."""
-        v = np.asarray(base_twist, dtype=float)
-        self.vehicle.set_measured(v)
+        velocities (5,) [rad/s].
+
+        With an ``arm_solver`` the top level (base twist = measured, J = [0 I3], always
+        feasible and full rank) is eliminated exactly instead of solved: its solution
+        manifold is {y_dot : v = v_measured}, so every lower level k is solved over the arm
+        columns alone, J_k,arm q_dot = x_dot_k - J_k,base v_measured (eq. 4 restricted to
+        S_1). That is the same hierarchy with one level and three columns less.
+        """
+        self.vehicle.set_measured(base_twist)
+        v = self.vehicle.xdot
         self.model.update(q)
         self._ap2[0] = 1.0
         self._ap2[2:] = self.actions.activations(t)
         self._set_cooperative(x_tilde, self._ap2, 1)
-        levels = self._stack.fill(self.model, self._ap2)
-        result = self.solver.solve(levels, self._bounds(v))
-        ydot = _checked(result.ydot, "TPIK2")
-        arm: FloatArray = ydot[ARM_SLICE].copy()
-        return arm
+        if self.arm_solver is None:
+            levels = self._stack.fill(self.model, self._ap2)
+            ydot = _checked(self.solver.solve(levels, self._bounds(v)).ydot, N_DOF, "TPIK2")
+            return ydot[ARM_SLICE].copy()
+        self._ap2[0] = 0.0  # the vehicle level is eliminated, not solved
+        idx = self._stack.fill_indices(self.model, self._ap2)
+        st = self._stack
+        for i in idx:  # x_dot_k - J_k,base v_measured
+            sl = st.slices[i]
+            np.subtract(st.xdot[sl], st.J[sl, BASE_SLICE] @ v, out=self._xred[sl])
+        self._bounds(None)
+        result = self.arm_solver.solve([self._reduced[i] for i in idx], self._arm_bounds)
+        return _checked(result.ydot, ARM_DOF, "TPIK2").copy()
 
     # --- cooperation -----------------------------------------------------------------------
     def _admissible(
@@ -260,7 +290,13 @@ class VehicleArmController:
         return h
 
 
-def _checked(ydot: FloatArray, what: str) -> FloatArray:
-    if ydot.shape != (N_DOF,) or not np.all(np.isfinite(ydot)):
+def _checked(ydot: FloatArray, n: int, what: str) -> FloatArray:
+    if ydot.shape != (n,) or not np.all(np.isfinite(ydot)):
         raise SolverError(f"{what}: solver returned a non-finite or mis-shaped y_dot {ydot}")
     return ydot
+
+
+def _view(name: str, j: FloatArray, xdot: FloatArray, a: FloatArray) -> TaskLevel:
+    lv = TaskLevel.__new__(TaskLevel)
+    lv.name, lv.J, lv.xdot, lv.A = name, j, xdot, a
+    return lv

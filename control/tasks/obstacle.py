@@ -125,7 +125,7 @@ class ObstacleTask(Task):
         np.maximum(self.xdot, -self.max_rate, out=self.xdot)
         for row in np.flatnonzero(self.a_int > 0.0):
             n = d[row] / max(dist[row], 1e-9)
-            self.J[row] = n @ model.point_jacobian(int(self.bodies[row]), self.points[row])
+            self.J[row] = model.point_normal_jacobian(int(self.bodies[row]), self.points[row], n)
 
     def _far(self, model: YoubotModel) -> bool:
         """Broad phase: all obstacles farther (in the plane) from the base centre than the
@@ -154,20 +154,24 @@ class ObstacleTask(Task):
             if links:
                 a, ab = chain[:ARM_DOF], chain[1:] - chain[:ARM_DOF]
                 den = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12)
-                s = np.clip(((c - a) * ab).sum(axis=1) / den, 0.0, 1.0)
+                s = np.einsum("ij,ij->i", c - a, ab) / den
+                np.minimum(s, 1.0, out=s)
+                np.maximum(s, 0.0, out=s)
                 self.points[r : r + ARM_DOF] = a + s[:, None] * ab
                 r += ARM_DOF
             if base:
-                self.points[r] = _footprint_closest(model, c)
+                self._footprint_closest(model, c, self.points[r])
 
-
-def _footprint_closest(model: YoubotModel, c: FloatArray) -> FloatArray:
-    """Closest point of the base footprint rectangle (at the box bottom) to c."""
-    q = model.q_view
-    rot = model.base_rotation2()
-    xy = q[ARM_DOF : ARM_DOF + 2]
-    local = np.clip((c[:2] - xy) @ rot, -_HALF, _HALF)
-    out = np.empty(3)
-    out[:2] = rot @ local + xy
-    out[2] = BASE_BOTTOM_Z
-    return out
+    @staticmethod
+    def _footprint_closest(model: YoubotModel, c: FloatArray, out: FloatArray) -> None:
+        """Closest point of the base footprint rectangle (at the box bottom) to c -> out."""
+        q = model.q_view
+        rot = model.base_rotation2()
+        x, y = q[ARM_DOF], q[ARM_DOF + 1]
+        cs, sn = rot[0, 0], rot[1, 0]
+        dx, dy = c[0] - x, c[1] - y
+        lx = min(max(cs * dx + sn * dy, -_HALF[0]), _HALF[0])  # base-frame coordinates
+        ly = min(max(-sn * dx + cs * dy, -_HALF[1]), _HALF[1])
+        out[0] = x + cs * lx - sn * ly
+        out[1] = y + sn * lx + cs * ly
+        out[2] = BASE_BOTTOM_Z
