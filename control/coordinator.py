@@ -3,9 +3,10 @@
 Every base tick (default 50 Hz) :meth:`Coordinator.step`:
 
 1. drains the transport and verifies each packet (control.wire; drops are counted);
-2. watches every agent: lost (no authenticated packet for ``report_timeout``), stale report
-   (during transport, the newest report's timestamp older than ``report_timeout``), an agent
-   reporting FAULT or STOPPED, an authenticated packet with NaN/invalid content, object
+2. watches every agent: lost (no authenticated packet stamped within ``report_timeout``;
+   stamps are the senders' timestamps capped at the coordinator's clock), stale report
+   (during transport, the newest report stamped earlier than that), an agent reporting
+   FAULT or STOPPED, an authenticated packet with NaN/invalid content, object
    pose estimates that disagree. Any of these latches a coordinated stop: a FaultRecord
    (time, agent, code, reason) and, from this very tick on, a stop command to every agent;
 3. runs the mission: IDLE until every agent reports READY/ACTIVE, then TRANSPORT with
@@ -159,9 +160,9 @@ class AgentState:
     agent_id: int
     address: Address | None
     name: str = ""
-    last_heard_s: float | None = None
+    last_heard_s: float | None = None  # newest packet's timestamp, capped at our clock [s]
     report: AgentReport | None = None
-    report_stamp_s: float = -np.inf  # the report's header timestamp [s]
+    report_stamp_s: float = -np.inf  # the same for the newest report [s]
 
 
 @dataclass(frozen=True)
@@ -286,16 +287,17 @@ class Coordinator:
         if agent is None or isinstance(msg, CoordinatorCommand):
             self.unexpected += 1
             return
-        agent.last_heard_s = now
+        # Both watchdogs use one time base: the sender's timestamp, capped at our clock (a
+        # sender clock running ahead must not extend its own liveness).
+        stamp = min(now, packet.header.timestamp_us / 1e6)
+        agent.last_heard_s = max(stamp, agent.last_heard_s or -np.inf)
         if agent.agent_id not in self._configured:
             agent.address = addr  # learned from an authenticated, fresh packet
         if isinstance(msg, Register):
             agent.name = msg.name
-        elif isinstance(msg, AgentReport) and packet.header.timestamp_us / 1e6 >= (
-            agent.report_stamp_s
-        ):
+        elif isinstance(msg, AgentReport) and stamp >= agent.report_stamp_s:
             agent.report = msg
-            agent.report_stamp_s = packet.header.timestamp_us / 1e6
+            agent.report_stamp_s = stamp
 
     # --- watch --------------------------------------------------------------------------------
     def _watch(self, now: float) -> None:
