@@ -19,6 +19,7 @@ import contextlib
 import logging
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 from enum import Enum
 
 from youbot_common.errors import (
@@ -54,6 +55,20 @@ log = logging.getLogger("youbot_driver.devices")
 CLOSE_STOP_CYCLES = 3
 
 
+#: Encoder ticks by which the braking envelope stays inside each position limit: the
+#: reading lags the true position by up to one tick, and the rpm rounding adds a little.
+BRAKE_MARGIN_TICKS = 4
+
+
+def _brake_limits(spec: JointSpec) -> AxisLimits:
+    """The axis limits with the position range shrunk by ``BRAKE_MARGIN_TICKS``."""
+    limits = AxisLimits.from_spec(spec)
+    if limits.lower is None or limits.upper is None:
+        return limits
+    margin = BRAKE_MARGIN_TICKS * abs(spec.ticks_to_angle(1))
+    return replace(limits, lower=limits.lower + margin, upper=limits.upper - margin)
+
+
 class TargetKind(Enum):
     """What an axis is asked to do."""
 
@@ -84,6 +99,7 @@ class MotorDevice:
         self.transport = transport
         self.specs: tuple[JointSpec, ...] = tuple(specs)
         self.limits: tuple[AxisLimits, ...] = tuple(AxisLimits.from_spec(s) for s in specs)
+        self._brake_limits = tuple(_brake_limits(s) for s in specs)
         self.config = config if config is not None else DeviceConfig()
         self.name = name
         self.nodes: tuple[int, ...] = tuple(s.node for s in specs)
@@ -100,6 +116,8 @@ class MotorDevice:
         n = len(self.specs)
         self._targets: list[tuple[TargetKind, float]] = [(TargetKind.VELOCITY, 0.0)] * n
         self._commanded = [0.0] * n
+        self._predicted = [math.nan] * n  # position estimate for the limits [rad]
+        self._predicted_at = [math.nan] * n  # time of that estimate [s]
         self._status: dict[int, JointStatus] = {}
         self._status_time: dict[int, float] = {}
         self._missed = dict.fromkeys(self.nodes, 0)
@@ -158,8 +176,15 @@ class MotorDevice:
         )
 
     def _position(self, i: int) -> float:
-        status = self._status.get(self.specs[i].node)
-        return math.nan if status is None else self.specs[i].ticks_to_angle(status.position)
+        """Position estimate [rad] now: the last status advanced by the velocity commanded
+        since (a status is one cycle old when the next command goes out, more when frames
+        are lost); the limits brake on it."""
+        return self._predicted[i]
+
+    def _predict(self, now: float) -> None:
+        for i in range(len(self.specs)):
+            self._predicted[i] += self._commanded[i] * max(0.0, now - self._predicted_at[i])
+            self._predicted_at[i] = now
 
     # --- lifecycle ---------------------------------------------------------------------
     def configure(self) -> None:
@@ -331,7 +356,9 @@ class MotorDevice:
         dt = min(max(dt, 1e-6), self.config.max_step)
         self._last_write = now
         self._check_application(now)
-        commands = self._compute_commands(dt, max(dt, self.config.period))
+        self._predict(now)
+        brake_dt = max(dt, self.config.period) * self.config.brake_cycles
+        commands = self._compute_commands(dt, brake_dt)
         self._last_commands = commands
         try:
             self.transport.send_commands(commands)
@@ -381,17 +408,29 @@ class MotorDevice:
             if kind is TargetKind.CURRENT:
                 commands[spec.node] = self._current_command(i, value)
             else:
-                self._commanded[i] = velocities[i]
-                commands[spec.node] = JointCommand(
-                    ControllerMode.VELOCITY, spec.velocity_to_rpm(velocities[i])
-                )
+                rpm = self._quantize(i, velocities[i], brake_dt)
+                self._commanded[i] = spec.rpm_to_velocity(rpm)
+                commands[spec.node] = JointCommand(ControllerMode.VELOCITY, rpm)
         return commands
+
+    def _quantize(self, i: int, velocity: float, brake_dt: float) -> int:
+        """Motor rpm of ``velocity``, rounded as the official driver does, or one rpm
+        toward zero when rounding up would leave the braking envelope."""
+        spec = self.specs[i]
+        rpm = spec.velocity_to_rpm(velocity)
+        vq = spec.rpm_to_velocity(rpm)
+        if (
+            rpm
+            and lim.brake_at_limits(self._brake_limits[i], vq, self._position(i), brake_dt) != vq
+        ):
+            rpm -= 1 if rpm > 0 else -1
+        return rpm
 
     def _wanted_velocity(self, i: int, brake_dt: float) -> float:
         kind, value = self._targets[i]
         if kind is TargetKind.POSITION:
             return lim.approach_velocity(
-                self.limits[i], value, self._position(i), brake_dt, self.config.position_gain
+                self._brake_limits[i], value, self._position(i), brake_dt, self.config.position_gain
             )
         return value if kind is TargetKind.VELOCITY else 0.0
 
@@ -399,7 +438,7 @@ class MotorDevice:
         """Each axis on its own: velocity limit, braking before limits, acceleration."""
         return [
             lim.shape_velocity(
-                self.limits[i], w, self._commanded[i], self._position(i), dt, brake_dt
+                self._brake_limits[i], w, self._commanded[i], self._position(i), dt, brake_dt
             )
             for i, w in enumerate(wanted)
         ]
@@ -432,12 +471,14 @@ class MotorDevice:
             fresh = self.transport.receive(self.nodes, timeout)
         except BusError:
             fresh = {}
-        for node in self.nodes:
-            if node in fresh:
-                self._status[node], self._status_time[node] = fresh[node], now
-                self._missed[node] = 0
-            else:
-                self._missed[node] += 1
+        for i, spec in enumerate(self.specs):
+            status = fresh.get(spec.node)
+            if status is None:
+                self._missed[spec.node] += 1
+                continue
+            self._status[spec.node], self._status_time[spec.node] = status, now
+            self._predicted[i], self._predicted_at[i] = spec.ticks_to_angle(status.position), now
+            self._missed[spec.node] = 0
         self._check_nodes(fresh)
         self._after_read(now, fresh)
         return self.joint_state

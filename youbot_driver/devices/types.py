@@ -59,6 +59,8 @@ class DeviceConfig:
         period: nominal cycle time [s]; the braking envelope never assumes a shorter one.
         max_step: longest time step used for one acceleration step [s] (a late cycle does
             not allow a bigger jump than this).
+        brake_cycles: the braking envelope assumes each command may act this many cycles
+            (2: one lost command or one late status does not carry an axis past a limit).
         over_current_cycles: consecutive cycles above the current limit before a fault.
         fault_flags: status bits that fault the device (default: all error bits).
         position_gain: gain of driver-side position targets [1/s].
@@ -71,6 +73,7 @@ class DeviceConfig:
     mailbox_timeout: float = 0.1
     period: float = 0.004
     max_step: float = 0.02
+    brake_cycles: int = 2
     over_current_cycles: int = 3
     fault_flags: int = int(ERROR_FLAGS)
     position_gain: float = 10.0
@@ -82,7 +85,7 @@ class DeviceConfig:
             raise ConfigError(f"device config: timeouts and periods must be > 0, got {times}")
         if not (math.isfinite(self.controller_timeout) and self.controller_timeout >= 0):
             raise ConfigError("device config: controller_timeout must be >= 0")
-        if self.node_timeout_cycles < 1 or self.over_current_cycles < 1:
+        if min(self.node_timeout_cycles, self.over_current_cycles, self.brake_cycles) < 1:
             raise ConfigError("device config: cycle counts must be >= 1")
         if not self.position_gain > 0:
             raise ConfigError("device config: position_gain must be > 0")
