@@ -1,0 +1,65 @@
+"""``youbot-hil jog`` against the simulated youBot over a virtual bus."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from tools.cli import build_parser, main
+from tools.cmd_jog import jog
+from tools.hardware import open_hardware
+from youbot_common.errors import CommandError
+from youbot_driver.devices import DeviceState
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    return build_parser().parse_args(["jog", *argv])
+
+
+def test_joint_jog_moves_only_that_joint_and_stops() -> None:
+    args = _args(
+        "--bus", "virtual:jog-joint", "--with-sim", "joint", "2", "0.3", "--duration", "0.5"
+    )
+    with open_hardware(args) as hw:
+        assert hw.sim is not None
+        before = hw.sim.joint_angles()
+        dev = jog(hw, args)
+        after = hw.sim.joint_angles()
+        assert dev.state is DeviceState.CONNECTED
+        assert dev.fault is None
+        assert max(abs(v) for v in hw.sim.joint_velocities()) < 1e-6
+    moved = [a - b for a, b in zip(after, before, strict=True)]
+    # 0.3 rad/s for 0.5 s plus the ramps (1.5 rad/s^2): ~0.15 rad; a loaded machine may
+    # trip the 50 ms application watchdog early (a safe, shorter move), never a longer one.
+    assert 0.03 < moved[1] < 0.2
+    assert all(abs(m) < 1e-9 for i, m in enumerate(moved) if i != 1)
+
+
+def test_base_jog_drives_forward(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["jog", "--bus", "virtual:jog-base", "--with-sim", "base", "0.2", "0", "0",
+                 "--duration", "0.5"]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert "base after stop" in out
+    x = float(out.split("odometry: x ")[1].split()[0])
+    assert 0.02 < x < 0.12  # 0.2 m/s for 0.5 s (less on a loaded machine), never more
+
+
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [
+        (["joint", "6", "0.1"], "joints 1-5"),
+        (["joint", "1", "nan"], "non-finite"),
+        (["base", "0", "0", "0", "--duration", "-1"], "duration"),
+    ],
+)
+def test_bad_jog_arguments_refused(argv: list[str], match: str) -> None:
+    args = _args("--bus", "virtual:jog-bad", *argv)
+    with pytest.raises(CommandError, match=match):
+        args.func(args)
+
+
+def test_jog_without_anything_on_the_bus_faults_clearly() -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["jog", "--bus", "virtual:nobody-here", "joint", "1", "0.1", "--duration", "0.1"])
+    assert exc.value.code == 2

@@ -1,0 +1,70 @@
+"""Open what ``--bus`` / ``--config`` name, optionally with a simulated youBot beside it.
+
+Shared by ``jog`` and ``bench driver``: the same code talks to a real robot or to the
+simulated one; ``--with-sim`` starts a :class:`SimulatedYoubot` in this process on the
+same bus (the way to use an in-process ``virtual:`` bus from the command line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from sim_backend.youbot_sim import SimulatedYoubot
+from youbot_common.errors import ConfigError
+from youbot_driver.bus import open_bus
+from youbot_driver.can_transport import CanTransport
+from youbot_driver.config import DriverConfig, load_driver_config, open_transport
+from youbot_driver.transport import Transport
+
+DEFAULT_BUS = "virtual:youbot"
+
+
+def add_hardware_arguments(p: Any) -> None:
+    """``--bus``, ``--config`` and ``--with-sim`` on a subcommand parser."""
+    p.add_argument("--bus", help=f"python-can bus INTERFACE:CHANNEL (default {DEFAULT_BUS})")
+    p.add_argument("--config", type=Path, help="robot TOML file; its [driver] table is used")
+    p.add_argument(
+        "--with-sim",
+        action="store_true",
+        help="start a simulated youBot in this process on the same bus (needed for virtual:)",
+    )
+
+
+@dataclass
+class Hardware:
+    """An open transport, and the in-process simulated youBot when one was asked for."""
+
+    transport: Transport
+    sim: SimulatedYoubot | None
+    description: str
+
+
+@contextlib.contextmanager
+def open_hardware(args: argparse.Namespace) -> Iterator[Hardware]:
+    """Open the transport of ``args`` (and the simulation); close both on exit."""
+    if args.config is not None and args.bus is not None:
+        raise ConfigError("give --bus or --config, not both")
+    cfg = (
+        load_driver_config(args.config)
+        if args.config
+        else DriverConfig(bus=args.bus or DEFAULT_BUS)
+    )
+    if args.with_sim and cfg.transport != "can":
+        raise ConfigError("--with-sim needs a CAN bus (the simulated youBot speaks CAN)")
+    sim_bus = open_bus(cfg.bus) if args.with_sim else None
+    sim = SimulatedYoubot(sim_bus, owns_bus=True) if sim_bus is not None else None
+    transport = CanTransport(open_bus(cfg.bus)) if cfg.transport == "can" else open_transport(cfg)
+    where = cfg.bus if cfg.transport == "can" else f"ethercat:{cfg.interface}"
+    try:
+        if sim is not None:
+            sim.start()
+        yield Hardware(transport, sim, where + (" (simulated youBot in-process)" if sim else ""))
+    finally:
+        transport.close()
+        if sim is not None:
+            sim.close()
