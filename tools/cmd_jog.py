@@ -14,7 +14,7 @@ from typing import Any
 from tools.hardware import Hardware, add_hardware_arguments, open_hardware
 from youbot_common.clock import WallClock
 from youbot_common.errors import CommandError, DeviceFault
-from youbot_driver.devices import Arm, Base, DeviceState, JointStates, MotorDevice
+from youbot_driver.devices import BASE_CONFIG, Arm, Base, DeviceState, JointStates, MotorDevice
 
 STOP_TIMEOUT = 3.0  # [s] longest wait for the ramp down
 REPORT_EVERY = 0.5  # [s] progress lines while holding
@@ -82,7 +82,12 @@ def _extra(dev: MotorDevice) -> str:
 def jog(hw: Hardware, args: argparse.Namespace) -> MotorDevice:
     """Run one jog on ``hw``; returns the device (stopped) for inspection."""
     clock = WallClock()
-    dev: MotorDevice = Base(hw.transport) if args.target == "base" else Arm(hw.transport)
+    device_config = hw.config.device_config(BASE_CONFIG if args.target == "base" else None)
+    dev: MotorDevice = (
+        Base(hw.transport, hw.config.base_specs(), device_config)
+        if args.target == "base"
+        else Arm(hw.transport, hw.config.arm_specs(), device_config)
+    )
     period = dev.config.period
     dev.configure()
     dev.cycle(clock.now(), timeout=0.1)

@@ -27,6 +27,7 @@ DEFAULT_BUS = "virtual:youbot"
 def add_hardware_arguments(p: Any) -> None:
     """``--bus``, ``--config`` and ``--with-sim`` on a subcommand parser."""
     p.add_argument("--bus", help=f"python-can bus INTERFACE:CHANNEL (default {DEFAULT_BUS})")
+    p.add_argument("--ethercat", metavar="IFACE", help="EtherCAT on this network interface")
     p.add_argument("--config", type=Path, help="robot TOML file; its [driver] table is used")
     p.add_argument(
         "--with-sim",
@@ -42,6 +43,19 @@ class Hardware:
     transport: Transport
     sim: SimulatedYoubot | None
     description: str
+    config: DriverConfig
+
+
+def driver_config(args: argparse.Namespace) -> DriverConfig:
+    """The driver config that ``--bus``, ``--ethercat`` or ``--config`` name."""
+    given = [a for a in ("bus", "ethercat", "config") if getattr(args, a) is not None]
+    if len(given) > 1:
+        raise ConfigError(f"give one of --bus, --ethercat, --config (got {given})")
+    if args.config is not None:
+        return load_driver_config(args.config)
+    if args.ethercat is not None:
+        return DriverConfig(transport="ethercat", interface=args.ethercat)
+    return DriverConfig(bus=args.bus or DEFAULT_BUS)
 
 
 @contextlib.contextmanager
@@ -63,7 +77,8 @@ def open_hardware(args: argparse.Namespace) -> Iterator[Hardware]:
     try:
         if sim is not None:
             sim.start()
-        yield Hardware(transport, sim, where + (" (simulated youBot in-process)" if sim else ""))
+        label = where + (" (simulated youBot in-process)" if sim else "")
+        yield Hardware(transport, sim, label, cfg)
     finally:
         transport.close()
         if sim is not None:
