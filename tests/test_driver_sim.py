@@ -23,6 +23,7 @@ import pytest
 
 from sim_backend.faults import FaultConfig
 from sim_backend.youbot_sim import SimulatedYoubot
+from youbot_common.clock import WallClock
 from youbot_common.errors import CommandError
 from youbot_driver.bus import open_bus
 from youbot_driver.can_transport import CanTransport
@@ -216,6 +217,37 @@ def test_drive_to_stop_homing_finds_the_stops(rig: SimRig) -> None:
     for angle, spec in zip(rig.sim.joint_angles(), ARM_JOINTS, strict=True):
         stop = spec.lower - 0.01 if spec.lower > 0 else spec.upper + 0.01  # type: ignore[operator]
         assert angle == pytest.approx(stop, abs=2e-3)  # the simulator's mechanical stop
+
+
+def test_real_time_on_the_wall_clock(bus_url: str) -> None:
+    """The same cycle API on the wall clock, the simulator in its own thread (no timed
+    assertion: only that the loop works and the arm follows)."""
+    slack = DeviceConfig(node_timeout_cycles=25, app_timeout=0.2, mailbox_timeout=0.5)
+    rig = SimRig(bus_url, arm_config=slack)
+    clock = WallClock()
+    try:
+        rig.sim.start(clock)
+        rig.arm.configure()
+        rig.arm.cycle(clock.now(), timeout=0.1)
+        rig.arm.enable()
+        next_t = clock.now()
+        for _ in range(150):  # 0.6 s at 250 Hz
+            rig.arm.set_joint_velocities(QDOT)
+            rig.arm.cycle(clock.now(), timeout=0.01)
+            next_t += ARM_DT
+            clock.sleep_until(next_t)
+        assert rig.arm.state is DeviceState.ENABLED, rig.arm.fault
+        assert rig.arm.joint_state.velocities == pytest.approx(QDOT, abs=0.05)
+        rig.arm.stop()
+        for _ in range(200):
+            rig.arm.cycle(clock.now(), timeout=0.01)
+            if rig.arm.state is DeviceState.CONFIGURED:
+                break
+            next_t += ARM_DT
+            clock.sleep_until(next_t)
+        assert rig.arm.state is DeviceState.CONFIGURED
+    finally:
+        rig.close()
 
 
 # --- fault tests that measure ------------------------------------------------------------------

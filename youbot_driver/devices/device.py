@@ -291,10 +291,7 @@ class MotorDevice:
     # --- commands ----------------------------------------------------------------------
     def _set_targets(self, kind: TargetKind, values: Sequence[float]) -> None:
         """Validate and store one target per axis; refusing stops the device."""
-        if self._state is not DeviceState.ENABLED:
-            raise DeviceStateError(
-                self._state_message(f"a {kind.value} command", DeviceState.ENABLED)
-            )
+        self._require_enabled(f"a {kind.value} command")
         try:
             lim.require_length(self.name, values, len(self.specs))
             checked = [self._check_target(kind, i, v) for i, v in enumerate(values)]
@@ -303,6 +300,10 @@ class MotorDevice:
             raise
         self._targets = [(kind, v) for v in checked]
         self._serial += 1
+
+    def _require_enabled(self, what: str) -> None:
+        if self._state is not DeviceState.ENABLED:
+            raise DeviceStateError(self._state_message(what, DeviceState.ENABLED))
 
     def _check_target(self, kind: TargetKind, i: int, value: float) -> float:
         if kind is TargetKind.POSITION:

@@ -8,7 +8,7 @@ from collections.abc import Sequence
 from youbot_common.errors import CommandError
 from youbot_driver import limits as lim
 from youbot_driver.devices.device import MotorDevice, TargetKind
-from youbot_driver.devices.types import DeviceConfig, DeviceState, JointStates
+from youbot_driver.devices.types import DeviceConfig, JointStates
 from youbot_driver.mecanum import (
     YOUBOT_BASE,
     MecanumGeometry,
@@ -61,8 +61,7 @@ class Base(MotorDevice):
             DeviceStateError: not ENABLED.
             CommandError: NaN or inf (the base stops).
         """
-        if self._state is not DeviceState.ENABLED:
-            self._set_targets(TargetKind.VELOCITY, ())  # raises DeviceStateError
+        self._require_enabled("a twist command")
         try:
             twist = Twist2D(
                 *(
