@@ -35,7 +35,7 @@ from sim_backend.motor_controller import DEFAULT_CONFIG, ControllerConfig, Motor
 from youbot_common.clock import Clock, WallClock
 from youbot_common.errors import ConfigError, FrameError
 from youbot_driver.can_codec import CommandFrame, MailboxRequestFrame, decode_frame
-from youbot_driver.can_layout import MessageKind, split_id
+from youbot_driver.can_layout import MAX_NODE, MessageKind, split_id
 from youbot_driver.mecanum import (
     YOUBOT_BASE,
     MecanumGeometry,
@@ -57,6 +57,8 @@ def _default_angle(spec: JointSpec) -> float:
 
 DEFAULT_ARM_ANGLES: tuple[float, ...] = tuple(_default_angle(s) for s in ARM_JOINTS)
 """Folded pose near home: each joint 0.05 rad inside its limit nearest the stop [rad]."""
+
+_REQUEST_BASES = frozenset({int(MessageKind.COMMAND), int(MessageKind.MBX_REQ)})
 
 BasePose = Pose2D
 """The base pose in the world frame: x, y [m], yaw [rad] in (-pi, pi]."""
@@ -155,6 +157,7 @@ class SimulatedYoubot:
         self._next_tick = 0.0
         self._offset = 0.0
         self._frozen = False
+        self._silent: frozenset[int] = frozenset()
         self.set_faults(self._faults)
 
     @staticmethod
@@ -195,6 +198,7 @@ class SimulatedYoubot:
         """Change the fault injection (takes effect on the next frame)."""
         with self._lock:
             self._faults = faults
+            self._silent = faults.silent_nodes
             for link in self._links:
                 link.out.config = faults
                 link.inc.config = faults
@@ -281,19 +285,16 @@ class SimulatedYoubot:
     def _dispatch(self, link: _Link, frame: WireFrame, now: float) -> None:
         if frame.error:
             return
-        parsed = split_id(frame.arbitration_id)
-        if parsed is None:
-            self.stats.foreign_frames += 1
-            return
-        kind, node = parsed
+        arbitration_id = frame.arbitration_id
+        node, base = arbitration_id & MAX_NODE, arbitration_id & ~MAX_NODE
         ctrl = self._nodes.get(node)
-        is_request = kind in (MessageKind.COMMAND, MessageKind.MBX_REQ)
-        if (
-            ctrl is None
-            or not is_request
-            or self._link_of[node] is not link
-            or node in self._faults.silent_nodes
-        ):
+        if base not in _REQUEST_BASES:
+            if split_id(arbitration_id) is None:
+                self.stats.foreign_frames += 1
+            else:
+                self.stats.ignored_frames += 1  # statuses, other nodes' traffic
+            return
+        if ctrl is None or self._link_of[node] is not link or node in self._silent:
             self.stats.ignored_frames += 1
             return
         try:

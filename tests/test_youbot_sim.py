@@ -379,3 +379,22 @@ def test_frozen_serving_lets_a_lockstep_host_use_the_mailbox(
     assert rig.sim.time == pytest.approx(rig.t)
     assert rig.sim.base_pose().x > pose_before.x
     assert not any(rig.sim.controller(n).timed_out for n in ALL_NODES)
+
+
+def test_bad_frames_to_the_sim_are_counted_not_answered(rig_factory: Callable[..., Rig]) -> None:
+    rig = rig_factory()
+    bad = [
+        can.Message(arbitration_id=0x105, data=b"\x00\x00\x00\x00\x05", is_extended_id=False),
+        can.Message(arbitration_id=0x105, data=b"\x00\x00\x00", is_extended_id=False),
+        can.Message(arbitration_id=0x605, data=b"\x06\x5a", is_extended_id=False),
+        can.Message(arbitration_id=0x7F0, data=b"\x01", is_extended_id=False),
+        can.Message(arbitration_id=0x105, data=bytes(5), is_extended_id=True),
+        can.Message(arbitration_id=0x110, data=bytes(5), is_extended_id=False),  # no node 16
+    ]
+    for msg in bad:
+        rig.host_bus.send(msg)
+    rig.sim.step(0.004)
+    assert rig.host_bus.recv(0.0) is None
+    stats = rig.sim.stats
+    assert (stats.decode_errors, stats.foreign_frames, stats.ignored_frames) == (3, 2, 1)
+    assert stats.commands == 0
