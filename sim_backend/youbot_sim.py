@@ -22,6 +22,7 @@ tests and the simulated MoCap server; the driver never sees them.
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import threading
 from collections.abc import Sequence
@@ -58,6 +59,7 @@ def _default_angle(spec: JointSpec) -> float:
 DEFAULT_ARM_ANGLES: tuple[float, ...] = tuple(_default_angle(s) for s in ARM_JOINTS)
 """Folded pose near home: each joint 0.05 rad inside its limit nearest the stop [rad]."""
 
+log = logging.getLogger(__name__)
 _REQUEST_BASES = frozenset({int(MessageKind.COMMAND), int(MessageKind.MBX_REQ)})
 
 BasePose = Pose2D
@@ -158,6 +160,8 @@ class SimulatedYoubot:
         self._offset = 0.0
         self._frozen = False
         self._silent: frozenset[int] = frozenset()
+        self.error: Exception | None = None
+        """The exception that ended the real-time threads, if one did."""
         self.set_faults(self._faults)
 
     @staticmethod
@@ -343,6 +347,7 @@ class SimulatedYoubot:
             raise ConfigError("simulated youBot is already running")
         self._clock = clock if clock is not None else WallClock()
         self._stop.clear()
+        self.error = None
         with self._lock:
             self._frozen = frozen
             self._offset = self._t - self._clock.now()
@@ -362,18 +367,26 @@ class SimulatedYoubot:
         return self._t if self._frozen else max(self._clock.now() + self._offset, self._t)
 
     def _run(self, link: _Link) -> None:
-        while not self._stop.is_set():
-            wait = self._tick if self._frozen else self._next_tick - self._sim_now()
-            msg = self._recv(link, max(0.0, min(self._tick, wait)))
-            with self._lock:
-                now = self._sim_now()
-                if msg is not None:
-                    self._receive(link, msg, now)
-                if not self._frozen and now >= self._next_tick:
-                    self._advance(now)
-                    self._release(now)
-                    self.stats.steps += 1
-                    self._next_tick = max(self._next_tick + self._tick, now)
+        try:
+            while not self._stop.is_set():
+                self._serve_once(link)
+        except Exception as exc:  # a bug must not leave a silently dead simulator behind
+            log.exception("simulated youBot: real-time thread failed")
+            self.error = exc
+            self._stop.set()
+
+    def _serve_once(self, link: _Link) -> None:
+        wait = self._tick if self._frozen else self._next_tick - self._sim_now()
+        msg = self._recv(link, max(0.0, min(self._tick, wait)))
+        with self._lock:
+            now = self._sim_now()
+            if msg is not None:
+                self._receive(link, msg, now)
+            if not self._frozen and now >= self._next_tick:
+                self._advance(now)
+                self._release(now)
+                self.stats.steps += 1
+                self._next_tick = max(self._next_tick + self._tick, now)
 
     def stop(self) -> None:
         """Stop the real-time threads (if any); never raises."""

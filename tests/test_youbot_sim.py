@@ -398,3 +398,21 @@ def test_bad_frames_to_the_sim_are_counted_not_answered(rig_factory: Callable[..
     stats = rig.sim.stats
     assert (stats.decode_errors, stats.foreign_frames, stats.ignored_frames) == (3, 2, 1)
     assert stats.commands == 0
+
+
+def test_a_failing_real_time_thread_is_reported(
+    rig_factory: Callable[..., Rig], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rig = rig_factory()
+
+    def broken(command: JointCommand, now: float) -> list[tuple[int, bytes]]:
+        raise RuntimeError("firmware bug")
+
+    monkeypatch.setattr(rig.sim.controller(1), "command", broken)
+    rig.sim.start()
+    try:
+        rig.transport.send_commands({1: JointCommand(ControllerMode.VELOCITY, 0)})
+        assert _wait_for(lambda: rig.sim.error is not None)
+        assert "firmware bug" in str(rig.sim.error)
+    finally:
+        rig.sim.stop()

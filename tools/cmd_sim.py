@@ -50,7 +50,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def run(args: argparse.Namespace) -> int:
-    """Serve until SIGINT/SIGTERM or ``--duration``; returns 0."""
+    """Serve until SIGINT/SIGTERM or ``--duration``; 0, or 1 when the simulator failed."""
     if args.status_every < 0 or (args.duration is not None and args.duration <= 0):
         raise ConfigError("sim: --status-every must be >= 0 and --duration > 0")
     faults = FaultConfig.parse(args.fault)
@@ -73,6 +73,9 @@ def run(args: argparse.Namespace) -> int:
               f"seed {args.seed}); ready, SIGINT/SIGTERM stops", flush=True)  # fmt: skip
         _serve(sim, done, args.status_every, args.duration)
     print(f"youbot-hil sim: stopped at t={sim.time:.3f} s; {_counters(sim)}", flush=True)
+    if sim.error is not None:
+        print(f"youbot-hil sim: failed: {sim.error!r}", flush=True)
+        return 1
     return 0
 
 
@@ -80,7 +83,7 @@ def _serve(sim: SimulatedYoubot, done: threading.Event, every: float,
            duration: float | None) -> None:  # fmt: skip
     start = sim.time
     period = every if every > 0 else 0.5
-    while not done.is_set():
+    while not done.is_set() and sim.error is None:
         elapsed = sim.time - start
         if duration is not None and elapsed >= duration:
             return
