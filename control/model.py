@@ -40,7 +40,7 @@ BASE_LENGTH = 0.58  # [m] along x (user manual)
 BASE_WIDTH = 0.376  # [m] along y
 BASE_BOTTOM_Z = 0.014  # [m] height of the base box bottom above the floor
 
-READY_POSE = (2.95, 1.0, -2.0, 2.4, 2.92)  # [rad] arm bent forward, tool ahead of the base
+READY_POSE = (2.95, 1.5, -0.55, 0.54, 2.92)  # [rad] elbow bent ~115 deg, tool ahead
 
 # q (ours) -> q_pin: q_pin = q[_PIN_FROM_OURS]
 _PIN_FROM_OURS = np.array([5, 6, 7, 0, 1, 2, 3, 4])

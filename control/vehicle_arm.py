@@ -42,6 +42,7 @@ from typing import Protocol
 import numpy as np
 
 from control.actions import ActionManager, Level, LevelStack
+from control.icat import IcatConfig
 from control.levels import (
     ARM_DOF,
     ARM_SLICE,
@@ -57,6 +58,13 @@ from control.model import YoubotModel
 from control.tasks import BaseVelocityLimitTask, CooperativeVelocityTask, Task
 from control.tasks.velocity import VehicleVelocityTask
 from youbot_common.errors import ConfigError, SolverError
+
+YOUBOT_ICAT = IcatConfig(s_th=1e-3, lambda_=1e-4)
+"""iCAT parameters for the youBot hierarchy: damping starts below s_th = 1e-3 in the squared
+units of X^T A X (sigma < 0.03). The youBot tool Jacobian's weakest useful directions have
+sigma ~ 0.1 (its small arm: 0.155 m and 0.135 m links); the generic s_th = 0.01 would damp
+them, and an inexactly projected tool level lets the lower levels (arm shape) leak into it
+(measured: 4 cm tool drift in the reach simulation, 7 mm with this setting)."""
 
 
 class Solver(Protocol):

@@ -188,3 +188,16 @@ def test_bad_input_is_refused() -> None:
         YoubotModel(gripper_opening=0.05)
     with pytest.raises(ModelError):
         YoubotModel(urdf_path="/nonexistent.urdf")
+
+
+@settings(max_examples=20, deadline=None)
+@given(configurations(), st.integers(-1, 4), st.lists(st.floats(-1, 1), min_size=6, max_size=6))
+def test_point_normal_jacobian(q: np.ndarray, body: int, v: list[float]) -> None:
+    m = YoubotModel()
+    m.update(q)
+    point = m.chain_points()[max(body, 0)] + 0.1 * np.array(v[:3])
+    n = np.array(v[3:]) + np.array([0.0, 0.0, 1e-3])
+    n /= np.linalg.norm(n)
+    np.testing.assert_allclose(
+        m.point_normal_jacobian(body, point, n), n @ m.point_jacobian(body, point), atol=1e-12
+    )

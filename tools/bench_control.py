@@ -21,6 +21,7 @@ VelocityLimit (the same joint position and velocity limits).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -30,12 +31,12 @@ from typing import Any
 import numpy as np
 
 from control.hqp import HqpSolver
-from control.icat import IcatConfig, IcatSolver
+from control.icat import IcatSolver
 from control.levels import FloatArray
 from control.model import READY_POSE, YoubotModel
 from control.tasks import Hemisphere
 from control.tasks.stack import default_stack
-from control.vehicle_arm import Solver, VehicleArmController
+from control.vehicle_arm import YOUBOT_ICAT, Solver, VehicleArmController
 
 DT = 0.02  # [s] TPIK1 period of the recorded run
 ATOM_SLOWDOWN = (4.0, 6.0)  # Atom D510 vs this machine, per core (assumed range)
@@ -53,7 +54,7 @@ def _controller(solver: Solver, arm_solver: Solver | None = None) -> VehicleArmC
 
 def _record(n: int) -> list[tuple[FloatArray, FloatArray]]:
     """(q, measured base twist) along a closed-loop run."""
-    ctrl = _controller(IcatSolver(), IcatSolver(n=5))
+    ctrl = _controller(IcatSolver(YOUBOT_ICAT), IcatSolver(YOUBOT_ICAT, n=5))
     q = ctrl.model.neutral()
     out = []
     for k in range(n):
@@ -96,7 +97,7 @@ def _pink_step(samples: list[tuple[FloatArray, FloatArray]]) -> Callable[[int], 
     from pink.limits import ConfigurationLimit, VelocityLimit
     from pink.tasks import FrameTask, PostureTask
 
-    ctrl = _controller(IcatSolver())
+    ctrl = _controller(IcatSolver(YOUBOT_ICAT))
     model = ctrl.model
     target = ctrl.tool_task.target  # type: ignore[attr-defined]
     ready = model.to_pinocchio(np.array([*READY_POSE, 0.0, 0.0, 0.0]))
@@ -119,7 +120,7 @@ def run(iterations: int = 2000, warmup: int = 100) -> dict[str, Any]:
     """Run the benchmark; returns the JSON-ready result dict (times in microseconds)."""
     samples = _record(max(50, min(iterations, 400)))
     steps: dict[str, Callable[[int], object]] = {}
-    icat = IcatConfig(copy_result=False)
+    icat = dataclasses.replace(YOUBOT_ICAT, copy_result=False)
     pairs: dict[str, tuple[Solver, Solver | None]] = {
         "icat": (IcatSolver(icat), IcatSolver(icat, n=5)),
         "qp": (HqpSolver(), HqpSolver(n=5)),

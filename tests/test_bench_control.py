@@ -1,0 +1,38 @@
+"""`youbot-hil bench control` runs end to end and writes the promised JSON (no timing limits)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from tools.bench_control import register
+from tools.cli import main
+
+
+def test_bench_control_writes_json(tmp_path: Path) -> None:
+    out = tmp_path / "bench.json"
+    assert (
+        main(["bench", "control", "--iterations", "20", "--warmup", "2", "--json", str(out)]) == 0
+    )
+    res = json.loads(out.read_text())
+    expected = {"tpik1_icat", "tpik2_icat", "tpik1_qp", "tpik2_qp", "tpik2_icat_stacked", "pink"}
+    assert set(res["steps"]) == expected
+    for figures in res["steps"].values():
+        for key in ("median_us", "p99_us"):
+            assert math.isfinite(figures[key]) and figures[key] > 0.0
+        assert figures["p99_us"] >= figures["median_us"]
+    ratios = res["ratios"]
+    for key in ("tpik2_vs_pink", "tpik1_vs_pink", "tpik2_qp_vs_pink", "tpik1_qp_vs_pink"):
+        assert math.isfinite(ratios[key]) and ratios[key] > 0.0
+    assert ratios["tpik2_vs_pink"] == ratios["tpik2_icat_vs_pink"]
+    assert len(res["atom_d510"]["share_of_250hz_period"]) == 2
+
+
+def test_register_adds_the_control_target() -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers())
+    args = parser.parse_args(["control", "--iterations", "5"])
+    assert args.iterations == 5 and callable(args.func)
