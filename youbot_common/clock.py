@@ -56,5 +56,4 @@ class VirtualClock:
 
     def sleep_until(self, deadline: float) -> None:
         """Jump to ``deadline`` [s] if it lies ahead."""
-        if deadline > self._now:
-            self._now = deadline
+        self._now = max(self._now, deadline)

@@ -318,7 +318,8 @@ class MotorDevice:
         self._record(kind, reason, node)
         self._state = DeviceState.STOPPING
         self._targets = [(TargetKind.VELOCITY, 0.0)] * len(self.specs)
-        log.warning("%s: stopping: %s", self.name, self._last_stop)
+        level = logging.INFO if kind is StopKind.USER else logging.WARNING
+        log.log(level, "%s: stopping: %s", self.name, self._last_stop)
 
     def _enter_fault(self, kind: StopKind, reason: str, node: int | None) -> None:
         """Go to FAULT (the first fault wins; never raises)."""
