@@ -26,6 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import NDArray
 
 from control.levels import ARM_DOF, N_DOF, FloatArray
 from youbot_common.errors import ModelError
@@ -113,7 +114,13 @@ class YoubotModel:
         self._q_pin = np.zeros(N_DOF)
         self._base_map = np.eye(3)
         self._joint_pos = np.zeros((ARM_DOF + 1, 3))  # 5 arm joint frames + tool origin
+        self._body_jac = np.zeros(
+            (ARM_DOF + 1, 6, N_DOF)
+        )  # arm joints 1..5, base (Pinocchio order)
+        self._body_org = np.zeros((ARM_DOF + 1, 3))
+        self._body_valid = False
         self._joint_pos_valid = False
+        self._body_valid = False
         self.update(self.neutral())
 
     @staticmethod
@@ -157,6 +164,7 @@ class YoubotModel:
         self.model.frames[self.tool_frame_id].placement = self._tool_link_placement * offset
         pin.updateFramePlacement(self.model, self.data, self.tool_frame_id)
         self._joint_pos_valid = False
+        self._body_valid = False
 
     # --- configuration ---------------------------------------------------------------------
     @property
@@ -190,6 +198,7 @@ class YoubotModel:
         pin.computeJointJacobians(self.model, self.data, self._q_pin)
         pin.updateFramePlacements(self.model, self.data)
         self._joint_pos_valid = False
+        self._body_valid = False
 
     def _to_ydot(self, j_pin: FloatArray) -> FloatArray:
         out = np.empty_like(j_pin)
@@ -269,6 +278,38 @@ class YoubotModel:
         out = np.empty(N_DOF)
         out[:ARM_DOF] = row_pin[3:]
         out[ARM_DOF:] = row_pin[:3] @ self._base_map
+        return out
+
+    def _bodies(self) -> tuple[FloatArray, FloatArray]:
+        """Cached joint Jacobians (Pinocchio columns, LWA) and origins of the 5 arm joints
+        and the base (index 5), computed once per update on first use."""
+        if not self._body_valid:
+            for k, jid in enumerate([*self._arm_jids, self._yaw_jid]):
+                self._body_jac[k] = pin.getJointJacobian(
+                    self.model, self.data, jid, pin.LOCAL_WORLD_ALIGNED
+                )
+                self._body_org[k] = self.data.oMi[jid].translation
+            self._body_valid = True
+        return self._body_jac, self._body_org
+
+    def points_normal_jacobian(
+        self, bodies: NDArray[np.int64], points: FloatArray, normals: FloatArray
+    ) -> FloatArray:
+        """Rows n_k^T J_pos(p_k), shape (k, 8), for many points at once (vectorized
+        :meth:`point_normal_jacobian`; bodies as there: 0..4 arm, -1 base)."""
+        jac, org = self._bodies()
+        idx = np.where(bodies < 0, ARM_DOF, bodies)
+        r = points - org[idx]
+        n = normals
+        w = np.empty((len(idx), 6))
+        w[:, :3] = n
+        w[:, 3] = r[:, 1] * n[:, 2] - r[:, 2] * n[:, 1]
+        w[:, 4] = r[:, 2] * n[:, 0] - r[:, 0] * n[:, 2]
+        w[:, 5] = r[:, 0] * n[:, 1] - r[:, 1] * n[:, 0]
+        rows: FloatArray = np.einsum("ki,kij->kj", w, jac[idx])
+        out = np.empty_like(rows)
+        out[:, :ARM_DOF] = rows[:, 3:]
+        np.matmul(rows[:, :3], self._base_map, out=out[:, ARM_DOF:])
         return out
 
     def link_segments(self) -> list[Segment]:

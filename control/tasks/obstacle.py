@@ -123,9 +123,9 @@ class ObstacleTask(Task):
         self.xdot *= self.gain
         np.minimum(self.xdot, self.max_rate, out=self.xdot)
         np.maximum(self.xdot, -self.max_rate, out=self.xdot)
-        for row in np.flatnonzero(self.a_int > 0.0):
-            n = d[row] / max(dist[row], 1e-9)
-            self.J[row] = model.point_normal_jacobian(int(self.bodies[row]), self.points[row], n)
+        rows = np.flatnonzero(self.a_int > 0.0)
+        n = d[rows] / np.maximum(dist[rows], 1e-9)[:, None]
+        self.J[rows] = model.points_normal_jacobian(self.bodies[rows], self.points[rows], n)
 
     def _far(self, model: YoubotModel) -> bool:
         """Broad phase: all obstacles farther (in the plane) from the base centre than the
