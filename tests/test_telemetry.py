@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import socket
 import struct
 import threading
 from pathlib import Path
@@ -119,6 +120,8 @@ def test_rrd_has_every_entity_and_every_scalar_row(tmp_path: Path) -> None:
             assert rows[f"/world/robots/{agent}/{part}"] == n
     assert rows["/events"] == 1
     assert {"/world", "/world/obstacles", "/world/goal"} <= static_paths(rrd)
+    # sizes and colours of the robots are static, poses temporal
+    assert {f"/world/robots/{a}/{p}" for a in "ab" for p in ("base", "links")} <= static_paths(rrd)
 
     times, values = scalar_values(rrd, "/ts/object/desired_velocity")
     assert values.shape == (n, 6)
@@ -353,6 +356,15 @@ def test_spawn_without_a_display_fails_clearly(monkeypatch: pytest.MonkeyPatch) 
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     with pytest.raises(ConfigError, match="no display"):
         telemetry_from_args(parse(["--rerun-spawn"]), "app")
+
+
+def test_connect_to_a_closed_port_fails_clearly() -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    # nothing listens on ``port`` any more
+    with pytest.raises(ConfigError, match="no Rerun viewer is listening"):
+        telemetry_from_args(parse(["--rerun-connect", f"127.0.0.1:{port}"]), "app")
 
 
 def test_connect_addresses() -> None:

@@ -13,7 +13,7 @@ import numpy as np
 import pinocchio as pin
 
 from control.levels import FloatArray
-from control.model import BASE_LENGTH, BASE_WIDTH, YoubotModel
+from control.model import ARM_JOINTS, BASE_LENGTH, BASE_WIDTH, YoubotModel
 from youbot_common.errors import ModelError
 
 BASE_HEIGHT = 0.14  # [m] URDF base_link box
@@ -58,28 +58,41 @@ def quat_xyzw(rotation: FloatArray) -> FloatArray:
     return out
 
 
-def z_to(direction: FloatArray) -> FloatArray:
-    """Quaternion xyzw of the shortest rotation taking +z onto ``direction`` (any length)."""
-    norm = float(np.linalg.norm(direction))
-    if norm < 1e-12:
-        return np.array([0.0, 0.0, 0.0, 1.0])
-    d = direction / norm
-    axis = np.array([-d[1], d[0], 0.0])  # z x d
-    s = float(np.linalg.norm(axis))
-    if s < 1e-12:
-        return np.array([0.0, 0.0, 0.0, 1.0]) if d[2] > 0 else np.array([1.0, 0.0, 0.0, 0.0])
-    angle = float(np.arctan2(s, d[2]))
-    return np.concatenate([axis / s * np.sin(angle / 2), [np.cos(angle / 2)]])
+def z_to(directions: FloatArray) -> FloatArray:
+    """Quaternions xyzw of the shortest rotations taking +z onto each direction (any length).
+
+    ``directions`` (3,) or (n, 3) -> (4,) or (n, 4); a zero direction gives the identity.
+    """
+    d = np.atleast_2d(np.asarray(directions, dtype=float))
+    norm = np.linalg.norm(d, axis=1)
+    safe = np.where(norm > 1e-12, norm, 1.0)
+    u = d / safe[:, None]
+    axis = np.stack([-u[:, 1], u[:, 0], np.zeros(len(u))], axis=1)  # z x u
+    s = np.linalg.norm(axis, axis=1)
+    half = np.arctan2(s, u[:, 2]) / 2
+    unit_axis = np.where(s[:, None] > 1e-12, axis / np.where(s > 1e-12, s, 1.0)[:, None], [1, 0, 0])
+    q = np.concatenate([unit_axis * np.sin(half)[:, None], np.cos(half)[:, None]], axis=1)
+    q[norm <= 1e-12] = [0.0, 0.0, 0.0, 1.0]
+    out: FloatArray = q[0] if np.ndim(directions) == 1 else q
+    return out
 
 
 class RobotDrawer:
     """Computes a :class:`RobotShape` from base pose, arm angles and gripper spacing.
 
-    Not thread-safe: one drawer per thread (the telemetry consumer owns one).
+    Runs Pinocchio's frame forward kinematics on ``model`` (a :class:`YoubotModel`, its
+    packaged URDF) with a private ``Data``: no Jacobians, a few microseconds. Not
+    thread-safe: one drawer per thread (the telemetry consumer owns one).
     """
 
     def __init__(self, model: YoubotModel | None = None) -> None:
         self.model = model if model is not None else YoubotModel()
+        pm = self.model.model
+        self._data = pm.createData()
+        self._base = pm.getFrameId("base_link")
+        self._mount = pm.getFrameId("arm_link_0")
+        self._tool = pm.getFrameId("tool_link")
+        self._joints = [pm.getJointId(n) for n in ARM_JOINTS]
 
     def shape(
         self,
@@ -88,39 +101,34 @@ class RobotDrawer:
         gripper_spacing: float,
     ) -> RobotShape:
         """Forward kinematics and shapes; raises ModelError on a bad configuration."""
-        if len(q_arm) != 5 or len(base_pose) != 3:
-            raise ModelError(f"robot: need 5 arm angles and (x, y, yaw), got {q_arm} {base_pose}")
-        self.model.update(np.array([*q_arm, *base_pose], dtype=float))
+        q = np.array([*q_arm, *base_pose], dtype=float)
+        if len(q_arm) != 5 or len(base_pose) != 3 or not np.all(np.isfinite(q)):
+            raise ModelError(
+                f"robot: need 5 arm angles and (x, y, yaw), finite: {q_arm} {base_pose}"
+            )
+        pin.framesForwardKinematics(self.model.model, self._data, self.model.to_pinocchio(q))
+        joints = np.array([self._data.oMi[j].translation for j in self._joints])
         return RobotShape(
-            self._base(),
-            self._links(),
-            self.model.joint_positions(),
-            self._gripper(gripper_spacing),
+            self._base_box(), self._links(joints), joints, self._gripper(gripper_spacing)
         )
 
-    def _base(self) -> Boxes:
-        placement = self.model.frame_placement("base_link")
+    def _base_box(self) -> Boxes:
+        placement = self._data.oMf[self._base]
         return Boxes(
             placement.translation.reshape(1, 3).copy(),
             np.array([[BASE_LENGTH / 2, BASE_WIDTH / 2, BASE_HEIGHT / 2]]),
             quat_xyzw(placement.rotation).reshape(1, 4),
         )
 
-    def _links(self) -> Capsules:
-        mount = self.model.frame_placement("arm_link_0").translation
-        joints = self.model.joint_positions()
-        tool = self.model.frame_placement("tool_link").translation
+    def _links(self, joints: FloatArray) -> Capsules:
+        mount = self._data.oMf[self._mount].translation
+        tool = self._data.oMf[self._tool].translation
         points = np.vstack([mount, joints, tool])
         starts, deltas = points[:-1], np.diff(points, axis=0)
-        return Capsules(
-            starts.copy(),
-            np.linalg.norm(deltas, axis=1),
-            np.array(LINK_RADII),
-            np.array([z_to(d) for d in deltas]),
-        )
+        return Capsules(starts, np.linalg.norm(deltas, axis=1), np.array(LINK_RADII), z_to(deltas))
 
     def _gripper(self, spacing: float) -> Boxes:
-        tool = self.model.frame_placement("tool_link")
+        tool = self._data.oMf[self._tool]
         rot, origin = tool.rotation, tool.translation
         y_off = max(float(spacing), 0.0) / 2 + FINGER_HALF_WIDTH
         local = np.array([[0.0, 0.0, PALM_OFFSET_Z], [0.0, y_off, 0.0], [0.0, -y_off, 0.0]])

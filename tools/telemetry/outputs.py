@@ -7,10 +7,12 @@ option that caused them.
 from __future__ import annotations
 
 import os
+import socket
 import sys
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import rerun as rr
 import rerun.blueprint as rrb
@@ -78,6 +80,21 @@ def check_display() -> None:
         )
 
 
+def check_listening(url: str, timeout: float = 2.0) -> None:
+    """Raise ConfigError unless something accepts TCP connections at the URL's host:port
+    (the SDK itself would retry silently for seconds and then drop the data)."""
+    parsed = urlsplit(url.replace("rerun+", "", 1).replace("rerun://", "http://", 1))
+    if parsed.hostname is None or parsed.port is None:
+        return
+    try:
+        socket.create_connection((parsed.hostname, parsed.port), timeout=timeout).close()
+    except OSError as exc:
+        raise ConfigError(
+            f"--rerun-connect: no Rerun viewer is listening at {parsed.hostname}:{parsed.port} "
+            f"({exc}); start one with `rerun`, or use --rerun-save PATH"
+        ) from exc
+
+
 def open_stream(
     application_id: str,
     outputs: TelemetryOutputs,
@@ -103,7 +120,9 @@ def open_stream(
             raise ConfigError(f"--rerun-spawn: could not start the Rerun viewer: {exc}") from exc
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{outputs.spawn_port}/proxy"))
     if outputs.connect is not None:
-        sinks.append(rr.GrpcSink(grpc_url(outputs.connect)))
+        url = grpc_url(outputs.connect)
+        check_listening(url)
+        sinks.append(rr.GrpcSink(url))
     try:
         rec.set_sinks(*sinks, default_blueprint=blueprint)
     except Exception as exc:

@@ -7,6 +7,7 @@ them into panels. The table of paths is in the package docstring (``tools.teleme
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 from youbot_common.errors import ConfigError
 
@@ -47,31 +48,37 @@ def check_path(path: str) -> str:
     return path
 
 
+@lru_cache(maxsize=1024)
 def robot_path(agent: str, part: str) -> str:
     """``world/robots/{agent}/{part}``; parts: base, links, joints, gripper."""
     return f"{ROBOTS}/{check_name(agent, 'agent')}/{part}"
 
 
+@lru_cache(maxsize=1024)
 def noncoop_path(agent: str) -> str:
     """Non-cooperative tool velocity of one agent (Fig. 7c/7d)."""
     return f"{NONCOOP_VELOCITY}/{check_name(agent, 'agent')}"
 
 
+@lru_cache(maxsize=1024)
 def activation_path(agent: str) -> str:
     """Avoidance-task activation of one agent (Fig. 7e)."""
     return f"{AVOID_ACTIVATION}/{check_name(agent, 'agent')}"
 
 
+@lru_cache(maxsize=1024)
 def reference_rate_path(agent: str) -> str:
     """Avoidance-task reference rate of one agent (Fig. 7f)."""
     return f"{AVOID_REFERENCE_RATE}/{check_name(agent, 'agent')}"
 
 
+@lru_cache(maxsize=1024)
 def step_time_path(loop: str) -> str:
     """Step time [s] of one control loop (e.g. ``a_arm``)."""
     return f"{STEP_TIME}/{check_name(loop, 'loop')}"
 
 
+@lru_cache(maxsize=1024)
 def misses_path(loop: str) -> str:
     """Cumulative deadline misses of one control loop."""
     return f"{DEADLINE_MISSES}/{check_name(loop, 'loop')}"

@@ -4,6 +4,11 @@ A producer call builds a record and appends it to a bounded deque under a lock h
 a few hundred nanoseconds; when the deque is full the record is dropped and counted. The
 consumer thread drains the deque, keeps the decimated series for the PNG plot and writes
 to Rerun. :meth:`Telemetry.close` flushes, writes the plot, joins, and never raises.
+
+The consumer gives the GIL away (``time.sleep(0)``) after at most 0.2 ms of work, so a
+control thread waiting for the interpreter waits about that long, not a whole switch
+interval (5 ms by default: measured, an unyielding Python consumer delays a 250 Hz loop's
+wake-ups by ~5 ms). Shapes and series are sent to Rerun in column batches.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ log = logging.getLogger(__name__)
 
 _STOP = object()
 _SEND_PERIOD = 0.25  # [s] wall time: buffered series go out at least this often when idle
+_YIELD_EVERY = 2e-4  # [s] the longest the consumer runs before giving the GIL away
 _LOGGED_ERRORS = 5  # log the first few consumer errors in full, then only count them
 
 
@@ -206,6 +212,7 @@ class Telemetry(_Api):
 
     def _run(self) -> None:
         last_send = time.monotonic()
+        last_yield = time.perf_counter()
         try:
             while True:
                 item = self._pop()
@@ -225,6 +232,9 @@ class Telemetry(_Api):
                 if self._guard(lambda it=item: self._handle(it), "record"):  # type: ignore[misc]
                     with self._lock:
                         self._written += 1
+                if time.perf_counter() - last_yield > _YIELD_EVERY:
+                    time.sleep(0)  # hand the GIL to a waiting control thread
+                    last_yield = time.perf_counter()
         finally:
             self._finish()
 

@@ -1,19 +1,21 @@
 """Writes telemetry records into one Rerun RecordingStream (consumer thread only).
 
-Series are buffered per entity path and sent as columns (``send_columns``) every
-``batch_rows`` samples and on :meth:`RerunWriter.flush`: one Rerun call per batch instead of
-one per sample. 3D shapes and text are logged at once on the ``sim_time`` timeline.
+Series and moving shapes are buffered per entity path and sent as columns
+(``send_columns``) every ``batch_rows`` samples and on :meth:`RerunWriter.flush`: one Rerun
+call per batch instead of one per sample. The constant parts of a shape (sizes, radii,
+colours) are logged once, statically. Text and static scene items are logged at once.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import rerun as rr
 
+from control.levels import FloatArray
 from tools.telemetry import paths
-from tools.telemetry.geometry import RobotDrawer
+from tools.telemetry.geometry import RobotDrawer, RobotShape
 from tools.telemetry.records import Goal, ObjectPose, ObstacleSet, RobotState, TextEvent
 
 PALETTE: tuple[tuple[int, int, int], ...] = (
@@ -25,6 +27,8 @@ PALETTE: tuple[tuple[int, int, int], ...] = (
     (140, 86, 75),
 )
 OBJECT_COLOR = (230, 200, 40)
+LINK_COLOR = (255, 140, 0)
+GRIPPER_COLOR = (90, 90, 90)
 OBSTACLE_COLOR = (200, 60, 60)
 GOAL_COLOR = (40, 200, 90)
 
@@ -38,26 +42,53 @@ class _Column:
         self.values: list[tuple[float, ...]] = []
 
 
+class _Shapes:
+    """Buffered samples of one shape entity: ``instances`` shapes per sample, each field an
+    array of ``instances`` rows per sample, sent with ``send_columns``."""
+
+    __slots__ = ("archetype", "fields", "instances", "times")
+
+    def __init__(self, archetype: Any, instances: int) -> None:
+        self.archetype = archetype
+        self.instances = instances
+        self.times: list[float] = []
+        self.fields: dict[str, list[FloatArray]] = {}
+
+    def add(self, t: float, **fields: FloatArray) -> None:
+        self.times.append(t)
+        for name, value in fields.items():
+            self.fields.setdefault(name, []).append(value)
+
+    def send(self, rec: rr.RecordingStream, path: str) -> None:
+        if not self.times:
+            return
+        n = len(self.times)
+        columns = self.archetype.columns(
+            **{k: np.concatenate(v) for k, v in self.fields.items()}
+        ).partition([self.instances] * n)
+        times = np.array(self.times, dtype=float)
+        self.times, self.fields = [], {}
+        rec.send_columns(
+            path, indexes=[rr.TimeColumn(paths.TIMELINE, duration=times)], columns=columns
+        )
+
+
 class RerunWriter:
-    """Logs records into ``rec``; ``on_new_agent`` is told each new agent name (blueprint).
+    """Logs records into ``rec``.
 
     Args:
         rec: the sink's own recording stream (already connected to its outputs).
-        batch_rows: samples buffered per series before a ``send_columns``.
-        on_new_agent: called with the agent list when an agent appears for the first time.
+        batch_rows: samples buffered per series before a ``send_columns`` (shapes: 1/8).
     """
 
-    def __init__(
-        self,
-        rec: rr.RecordingStream,
-        batch_rows: int = 512,
-        on_new_agent: Callable[[tuple[str, ...]], None] | None = None,
-    ) -> None:
+    def __init__(self, rec: rr.RecordingStream, batch_rows: int = 512) -> None:
         self.rec = rec
         self.batch_rows = max(1, batch_rows)
+        self.shape_rows = max(1, batch_rows // 8)
         self._columns: dict[str, _Column] = {}
+        self._shape_buffers: dict[str, _Shapes] = {}
         self._agents: list[str] = []
-        self._on_new_agent = on_new_agent
+        self._object_static = False
         self._drawer: RobotDrawer | None = None
         rec.log(paths.WORLD, rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
@@ -90,74 +121,97 @@ class RerunWriter:
         )
 
     def flush(self) -> None:
-        """Send every buffered series sample."""
+        """Send every buffered sample (series and shapes)."""
         for path, col in self._columns.items():
             self._send(path, col)
-
-    # --- agents ----------------------------------------------------------------------------
-    def agent(self, name: str) -> int:
-        """Index of agent ``name`` (its colour); tells ``on_new_agent`` about new ones."""
-        if name not in self._agents:
-            self._agents.append(name)
-            if self._on_new_agent is not None:
-                self._on_new_agent(tuple(self._agents))
-        return self._agents.index(name)
+        for path, buf in self._shape_buffers.items():
+            buf.send(self.rec, path)
 
     # --- 3D --------------------------------------------------------------------------------
+    def _shapes(self, path: str, archetype: Any, instances: int) -> _Shapes:
+        buf = self._shape_buffers.get(path)
+        if buf is None or buf.instances != instances:
+            if buf is not None:
+                buf.send(self.rec, path)
+            buf = self._shape_buffers[path] = _Shapes(archetype, instances)
+        return buf
+
+    def _shape_added(self, path: str, buf: _Shapes) -> None:
+        if len(buf.times) >= self.shape_rows:
+            buf.send(self.rec, path)
+
     def robot(self, s: RobotState) -> None:
-        """Draw one robot: base box, link capsules, joint points, gripper boxes."""
+        """Draw one robot: base box, link capsules, joint points, gripper boxes.
+
+        Constant parts (sizes, radii, colours) are logged once, statically; each sample
+        adds only poses, sent in batches."""
         if self._drawer is None:
             self._drawer = RobotDrawer()
         shape = self._drawer.shape(s.base_pose, s.q_arm, s.gripper_spacing)
-        color = PALETTE[self.agent(s.agent) % len(PALETTE)]
-        self.rec.set_time(paths.TIMELINE, duration=s.t)
+        if s.agent not in self._agents:
+            self._robot_static(s.agent, shape)
         b, lk, g = shape.base, shape.links, shape.gripper
-        self.rec.log(
-            paths.robot_path(s.agent, "base"),
-            rr.Boxes3D(
-                centers=b.centers,
-                half_sizes=b.half_sizes,
-                quaternions=b.quaternions,
-                colors=[color],
-                fill_mode="solid",
-                labels=[s.agent],
+        parts: tuple[tuple[str, Any, int, dict[str, FloatArray]], ...] = (
+            ("base", rr.Boxes3D, 1, {"centers": b.centers, "quaternions": b.quaternions}),
+            (
+                "links",
+                rr.Capsules3D,
+                len(lk.lengths),
+                {"translations": lk.translations, "quaternions": lk.quaternions},
             ),
+            ("joints", rr.Points3D, len(shape.joints), {"positions": shape.joints}),
+            ("gripper", rr.Boxes3D, 3, {"centers": g.centers, "quaternions": g.quaternions}),
         )
-        self.rec.log(
-            paths.robot_path(s.agent, "links"),
-            rr.Capsules3D(
-                lengths=lk.lengths,
-                radii=lk.radii,
-                translations=lk.translations,
-                quaternions=lk.quaternions,
-                colors=[(255, 140, 0)],
+        for part, archetype, count, fields in parts:
+            path = paths.robot_path(s.agent, part)
+            buf = self._shapes(path, archetype, count)
+            buf.add(s.t, **fields)
+            self._shape_added(path, buf)
+
+    def _robot_static(self, agent: str, shape: RobotShape) -> None:
+        self._agents.append(agent)
+        color = PALETTE[(len(self._agents) - 1) % len(PALETTE)]
+        log = self.rec.log
+        log(
+            paths.robot_path(agent, "base"),
+            rr.Boxes3D.from_fields(
+                half_sizes=shape.base.half_sizes, colors=[color], fill_mode="solid", labels=[agent]
             ),
+            static=True,
         )
-        self.rec.log(paths.robot_path(s.agent, "joints"), rr.Points3D(shape.joints, radii=0.02))
-        self.rec.log(
-            paths.robot_path(s.agent, "gripper"),
-            rr.Boxes3D(
-                centers=g.centers,
-                half_sizes=g.half_sizes,
-                quaternions=g.quaternions,
-                colors=[(90, 90, 90)],
-                fill_mode="solid",
+        log(
+            paths.robot_path(agent, "links"),
+            rr.Capsules3D.from_fields(
+                lengths=shape.links.lengths, radii=shape.links.radii, colors=[LINK_COLOR]
             ),
+            static=True,
+        )
+        log(paths.robot_path(agent, "joints"), rr.Points3D.from_fields(radii=0.02), static=True)
+        log(
+            paths.robot_path(agent, "gripper"),
+            rr.Boxes3D.from_fields(
+                half_sizes=shape.gripper.half_sizes, colors=[GRIPPER_COLOR], fill_mode="solid"
+            ),
+            static=True,
         )
 
     def object_pose(self, o: ObjectPose) -> None:
-        """Draw the object box."""
-        self.rec.set_time(paths.TIMELINE, duration=o.t)
-        self.rec.log(
-            paths.OBJECT,
-            rr.Boxes3D(
-                centers=[o.position],
-                half_sizes=[o.half_sizes],
-                quaternions=[o.quaternion_xyzw],
-                colors=[OBJECT_COLOR],
-                fill_mode="solid",
-            ),
-        )
+        """Draw the object box (batched like the robots)."""
+        if not self._object_static:
+            self.rec.log(
+                paths.OBJECT,
+                rr.Boxes3D.from_fields(colors=[OBJECT_COLOR], fill_mode="solid"),
+                static=True,
+            )
+            self._object_static = True
+        fields = {
+            "centers": np.array([o.position], dtype=float).reshape(1, 3),
+            "quaternions": np.array([o.quaternion_xyzw], dtype=float).reshape(1, 4),
+            "half_sizes": np.array([o.half_sizes], dtype=float).reshape(1, 3),
+        }
+        buf = self._shapes(paths.OBJECT, rr.Boxes3D, 1)
+        buf.add(o.t, **fields)
+        self._shape_added(paths.OBJECT, buf)
 
     def obstacles(self, o: ObstacleSet) -> None:
         """Draw the obstacles (static): spheres; hemispheres are spheres centred on the floor."""
