@@ -74,7 +74,7 @@ def log_scene(tel: Telemetry | NullTelemetry, n: int) -> None:
         tel.noncooperative_velocity(t, "b", xd)
         tel.avoidance(t, "a", min(1.0, 0.05 * k), 0.02)
         tel.avoidance(t, "b", 0.0, 0.0)
-        tel.weights(t, {"a": 3.0, "b": 1.0})
+        tel.weights(t, {"b": 1.0, "a": 3.0})  # logged in sorted agent order
         tel.loop_timing(t, "a_base", 1e-3, k // 10)
         tel.scalars(t, {"ts/misc/battery_v": 24.0, "ts/misc/can_frames": float(k)})
         tel.robot(t, "a", (0.1 * t, 0.5, 0.0), READY, 0.01)

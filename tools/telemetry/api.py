@@ -229,11 +229,14 @@ class _Api:
         return a and r
 
     def weights(self, t: float, mu: Mapping[str, float]) -> bool:
-        """Coordinator weights: logs mu_i / sum(mu) per agent (pass the raw mu_i of eq. 12)."""
+        """Coordinator weights: logs mu_i / sum(mu) per agent (pass the raw mu_i of eq. 12),
+        one series per agent, in sorted agent order."""
+        if not self._enabled:
+            return False
+        names = sorted(mu)
         total = float(sum(mu.values()))
-        if not total > 0:
-            total = float("nan")
-        return self.vector(t, paths.WEIGHTS, [v / total for v in mu.values()], tuple(mu))
+        scale = 1.0 / total if total > 0 else float("nan")
+        return self.vector(t, paths.WEIGHTS, [mu[n] * scale for n in names], names)
 
     def loop_timing(self, t: float, loop: str, step_time: float, deadline_misses: int) -> bool:
         """Loop timing at time ``t`` [s]: one step's duration [s], cumulative misses."""

@@ -1,4 +1,5 @@
-"""The Fig. 7 panels as a PNG (matplotlib, Agg backend), from the sink's in-memory series."""
+"""The Fig. 7 panels as a PNG (matplotlib's Agg canvas, no pyplot: thread-safe, no display),
+from the sink's in-memory series."""
 
 from __future__ import annotations
 
@@ -23,10 +24,7 @@ def write_plot(store: SeriesStore, path: Path, title: str = "youbot-hil telemetr
     Panels without data are drawn empty with "no data", so the layout is always the same
     for a given set of agents. Returns ``path``.
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # no pyplot: Agg canvas, no global backend change
 
     panels = paths.panels(agents_in(store))
     rows = math.ceil(len(panels) / COLUMNS)
