@@ -35,6 +35,7 @@ from typing import Literal
 
 import numpy as np
 
+from control import _kernels
 from control.levels import N_DOF, FloatArray, SolveResult, TaskLevel, VelocityBounds
 from youbot_common.errors import ConfigError, SolverError
 
@@ -44,6 +45,9 @@ try:  # one LAPACK call per symmetric 8x8 decomposition (about half of numpy's o
     _dsyevd = _lapack.dsyevd
 except ImportError:  # pragma: no cover - scipy ships with qpsolvers
     _dsyevd = None
+
+
+_F64 = np.dtype(np.float64)
 
 
 @dataclass(frozen=True)
@@ -99,6 +103,13 @@ class IcatSolver:
         self._ratio = np.empty(n)
         self._half_pi_over_sth = 0.5 * np.pi / self.config.s_th
         self._sqrt_lambda = float(np.sqrt(self.config.lambda_))
+        cfg = self.config
+        self._params = _kernels.icat_params(
+            cfg.lambda_, cfg.s_th, cfg.eta, cfg.sat_tol, cfg.delta_eps
+        )
+        self._no_box = (np.zeros(n), np.zeros(n))
+        self.jit = _kernels.JIT_ENABLED
+        """Use the compiled level kernel (``control._kernels``); False: the numpy reference."""
 
     def solve(
         self, levels: Sequence[TaskLevel], bounds: VelocityBounds | None = None
@@ -121,7 +132,7 @@ class IcatSolver:
                 if level.J.shape[1] != n:
                     raise SolverError(f"level {level.name!r}: J has {level.J.shape[1]} != {n} cols")
                 Qk = self._q_buffer(k)
-                if self._level(level, Q, q_is_eye, rho, Qk, box):
+                if self._level_any(level, Q, q_is_eye, rho, Qk, box):
                     q_is_eye = False
                 else:
                     np.copyto(Qk, Q)
@@ -144,6 +155,29 @@ class IcatSolver:
         while len(self._q_buffers) <= k:
             self._q_buffers.append(np.empty((self.n, self.n)))
         return self._q_buffers[k]
+
+    def _level_any(
+        self,
+        level: TaskLevel,
+        Q: FloatArray,
+        q_is_eye: bool,
+        rho: FloatArray,
+        Qk: FloatArray,
+        box: tuple[FloatArray, FloatArray] | None,
+    ) -> bool:
+        """One level through the compiled kernel when possible, else :meth:`_level`."""
+        J, xdot, a = level.J, level.xdot, level.A
+        if not (self.jit and J.dtype is _F64 and xdot.dtype is _F64 and a.dtype is _F64):
+            return self._level(level, Q, q_is_eye, rho, Qk, box)
+        lo, hi = box if box is not None else self._no_box
+        try:
+            return bool(
+                _kernels.icat_level_c(
+                    J, xdot, a, Q, q_is_eye, rho, Qk, lo, hi, box is not None, self._params
+                )
+            )
+        except (ValueError, np.linalg.LinAlgError) as exc:  # non-finite input to eigh
+            raise SolverError(f"iCAT level {level.name!r}: {exc}") from exc
 
     def _level(
         self,

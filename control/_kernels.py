@@ -1,0 +1,382 @@
+"""Compiled (numba) kernels of the control hot path, with the pure-numpy code as reference.
+
+The 250 Hz TPIK2 step is dominated by Python/numpy call overhead on tiny arrays (8 x 8 and
+smaller), not by arithmetic. These kernels do the same computations as the numpy reference
+implementations (``IcatSolver._level`` in :mod:`control.icat`, ``ObstacleTask`` in
+:mod:`control.tasks.obstacle`) in explicit loops compiled by numba, so that one call replaces
+~25 numpy calls. The eigendecompositions are LAPACK ``dsyevd`` in both (numba's
+``np.linalg.eigh``), so the results agree to floating-point noise (property tests in
+``tests/test_kernels.py``).
+
+JIT is used when numba is importable and the environment variable ``YOUBOT_HIL_NO_JIT`` is not
+``1``; otherwise :data:`JIT_ENABLED` is False and the callers use their numpy reference code.
+Compiled code is cached on disk (``cache=True``, next to this module in ``__pycache__``); the
+first call of each signature compiles (seconds) or loads the cache (milliseconds): call
+:func:`warmup` before enabling motors so that no control tick pays for it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable
+from typing import Any, TypeVar, cast
+
+import numpy as np
+
+from control.levels import FloatArray
+
+_numba: Any
+try:
+    import numba as _numba  # type: ignore[import-untyped, no-redef, unused-ignore]
+except ImportError:  # pragma: no cover - numba is optional
+    _numba = None
+
+JIT_ENABLED: bool = _numba is not None and os.environ.get("YOUBOT_HIL_NO_JIT", "") != "1"
+"""True when the compiled kernels are used (numba importable and YOUBOT_HIL_NO_JIT != 1)."""
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+# layout of the iCAT parameter vector
+P_SQRT_LAMBDA, P_HALF_PI_OVER_STH, P_STH, P_ETA, P_SAT_TOL, P_DELTA_EPS = range(6)
+
+
+def _compile(fn: F) -> F:
+    """numba.njit(cache=True) of ``fn`` when JIT is enabled, else ``fn`` itself (Python)."""
+    if not JIT_ENABLED:
+        return fn
+    return cast(F, _numba.njit(cache=True, nogil=True, fastmath=False)(fn))
+
+
+def _gain(w: float, p: FloatArray) -> float:
+    """s/(s^2 + lambda cos^2(pi min(s, s_th)/(2 s_th))), as ``IcatSolver._gain``."""
+    c = math.cos(min(w, p[P_STH]) * p[P_HALF_PI_OVER_STH]) * p[P_SQRT_LAMBDA]
+    den = math.hypot(w, c)
+    return w / den / den
+
+
+_gain_c = _compile(_gain)
+
+
+JACOBI_MAX_N = 6
+"""Symmetric matrices up to this size are diagonalised by cyclic Jacobi rotations in the
+kernel (about 3x faster than a LAPACK call on 5 x 5); larger ones by LAPACK dsyevd."""
+
+
+def _jacobi_eigh(M: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Eigenvalues w and eigenvectors V (columns) of the symmetric M (cyclic Jacobi).
+
+    Converges quadratically; stops when the off-diagonal mass is below 1e-36 of the
+    diagonal's (eigenvalues accurate to rounding, V orthonormal to rounding).
+    """
+    n = M.shape[0]
+    A = np.empty((n, n))
+    for i in range(n):  # symmetrised from the lower triangle, as LAPACK's uplo="L"
+        for j in range(i + 1):
+            A[i, j] = M[i, j]
+            A[j, i] = M[i, j]
+    Vt = np.eye(n)
+    for _ in range(60):
+        off = 0.0
+        diag = 0.0
+        for p in range(n):
+            diag += A[p, p] * A[p, p]
+            for q in range(p + 1, n):
+                off += A[p, q] * A[p, q]
+        if off == 0.0 or off <= 1e-36 * diag:
+            break
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                _rotate_c(A, Vt, p, q)
+    w = np.empty(n)
+    for i in range(n):
+        w[i] = A[i, i]
+    return w, Vt.T.copy()
+
+
+def _rotate(A: FloatArray, Vt: FloatArray, p: int, q: int) -> None:
+    """One Jacobi rotation zeroing A[p, q] (A symmetric, updated in full; Vt rows)."""
+    apq = A[p, q]
+    if apq == 0.0:
+        return
+    app = A[p, p]
+    aqq = A[q, q]
+    theta = (aqq - app) / (2.0 * apq)
+    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+    if theta < 0.0:
+        t = -t
+    c = 1.0 / math.sqrt(t * t + 1.0)
+    s = t * c
+    A[p, p] = app - t * apq
+    A[q, q] = aqq + t * apq
+    A[p, q] = 0.0
+    A[q, p] = 0.0
+    n = A.shape[0]
+    for k in range(n):
+        if k != p and k != q:  # noqa: PLR1714 (numba loop)
+            akp = A[p, k]
+            akq = A[q, k]
+            new_p = c * akp - s * akq
+            new_q = s * akp + c * akq
+            A[p, k] = new_p
+            A[k, p] = new_p
+            A[q, k] = new_q
+            A[k, q] = new_q
+    for k in range(n):
+        vp = Vt[p, k]
+        vq = Vt[q, k]
+        Vt[p, k] = c * vp - s * vq
+        Vt[q, k] = s * vp + c * vq
+
+
+_rotate_c = _compile(_rotate)
+_jacobi_eigh_c = _compile(_jacobi_eigh)
+
+
+def _sym_eigh(M: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(w, V) of the symmetric M: Jacobi up to JACOBI_MAX_N, else LAPACK."""
+    if M.shape[0] <= JACOBI_MAX_N:
+        return _jacobi_eigh_c(M)
+    w, V = np.linalg.eigh(M)
+    return w, V
+
+
+_sym_eigh_c = _compile(_sym_eigh)
+
+
+def _damped_apply(M: FloatArray, R: FloatArray, p: FloatArray) -> FloatArray:
+    """V diag(g(w)) V^T R for the symmetric (n, n) M = V diag(w) V^T, R (n, m)."""
+    w, V = _sym_eigh_c(M)
+    n, m = R.shape
+    Y = np.zeros((n, m))
+    for k in range(n):
+        g = _gain_c(w[k], p)
+        for j in range(m):
+            s = 0.0
+            for i in range(n):
+                s += V[i, k] * R[i, j]
+            Y[k, j] = s * g
+    out = np.zeros((n, m))
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for k in range(n):
+                s += V[i, k] * Y[k, j]
+            out[i, j] = s
+    return out
+
+
+_damped_apply_c = _compile(_damped_apply)
+
+
+def _pinv_identity(
+    X: FloatArray, a: FloatArray, M: FloatArray, XtA2: FloatArray, p: FloatArray
+) -> FloatArray:
+    """X^{#,A,I} (n, m): closed form for one row, else through eigh(X^T A X)."""
+    m, n = X.shape
+    if m == 1:
+        nx2 = 0.0
+        for j in range(n):
+            nx2 += X[0, j] * X[0, j]
+        out = np.zeros((n, 1))
+        if nx2 == 0.0:
+            return out
+        g = _gain_c(a[0] * nx2, p)
+        for j in range(n):
+            out[j, 0] = XtA2[j, 0] * g
+        return out
+    return _damped_apply_c(M, XtA2, p)
+
+
+_pinv_identity_c = _compile(_pinv_identity)
+
+
+def _scale_into(
+    rho: FloatArray, delta: FloatArray, lower: FloatArray, upper: FloatArray, p: FloatArray
+) -> None:
+    """rho += alpha delta, alpha the largest in [0, 1] keeping rho inside the box (+ sat_tol)."""
+    n = rho.shape[0]
+    inside = True
+    for j in range(n):
+        c = rho[j] + delta[j]
+        if not (c <= upper[j] and c >= lower[j]):
+            inside = False
+            break
+    if inside:
+        for j in range(n):
+            rho[j] += delta[j]
+        return
+    alpha = math.inf
+    for j in range(n):
+        mag = abs(delta[j])
+        if mag > p[P_DELTA_EPS]:
+            room = upper[j] - rho[j] if delta[j] > 0.0 else rho[j] - lower[j]
+            alpha = min(alpha, (room + p[P_SAT_TOL]) / mag)
+    alpha = min(max(alpha, 0.0), 1.0)
+    for j in range(n):
+        rho[j] += alpha * delta[j]
+
+
+_scale_into_c = _compile(_scale_into)
+
+
+def icat_level(
+    J: FloatArray,
+    xdot: FloatArray,
+    a: FloatArray,
+    Q: FloatArray,
+    q_is_eye: bool,
+    rho: FloatArray,
+    Qk: FloatArray,
+    lower: FloatArray,
+    upper: FloatArray,
+    use_box: bool,
+    p: FloatArray,
+) -> bool:
+    """One iCAT level (same maths as ``IcatSolver._level``): writes Q_k into ``Qk`` and adds
+    the (saturated) level contribution to ``rho``. Returns False (nothing written) if every
+    activation is 0. ``p`` is the parameter vector (``P_*`` indices)."""
+    m_all, n = J.shape
+    idx = np.empty(m_all, np.int64)
+    m = 0
+    for i in range(m_all):
+        if a[i] != 0.0:
+            idx[m] = i
+            m += 1
+    if m == 0:
+        return False
+    X = np.zeros((m, n))
+    av = np.zeros(m)
+    r = np.zeros(m)
+    for ii in range(m):
+        i = idx[ii]
+        av[ii] = a[i]
+        s = xdot[i]
+        for j in range(n):
+            s -= J[i, j] * rho[j]
+        r[ii] = s
+        if q_is_eye:
+            for j in range(n):
+                X[ii, j] = J[i, j]
+        else:
+            for j in range(n):
+                t = 0.0
+                for k in range(n):
+                    t += J[i, k] * Q[k, j]
+                X[ii, j] = t
+    XtA2 = np.zeros((n, m))
+    M = np.zeros((n, n))
+    for ii in range(m):
+        for j in range(n):
+            xa = X[ii, j] * av[ii]
+            XtA2[j, ii] = xa * av[ii]
+            for k in range(n):
+                M[j, k] += xa * X[ii, k]
+    pinv_i = _pinv_identity_c(X, av, M, XtA2, p)
+    v = np.zeros(n)
+    if q_is_eye:  # X^{#,A,Q} = X^{#,A,I} = T
+        T = pinv_i
+        for j in range(n):
+            s = 0.0
+            for ii in range(m):
+                s += T[j, ii] * r[ii]
+            v[j] = s
+    else:
+        B = M.copy()
+        eta = p[P_ETA]
+        for j in range(n):
+            for k in range(n):
+                s = 0.0
+                for i in range(n):
+                    s += ((1.0 if i == j else 0.0) - Q[i, j]) * ((1.0 if i == k else 0.0) - Q[i, k])
+                B[j, k] += eta * s
+        u = np.zeros((n, 1))
+        for j in range(n):
+            s = 0.0
+            for ii in range(m):
+                s += XtA2[j, ii] * r[ii]
+            u[j, 0] = s
+        vq = _damped_apply_c(B, u, p)
+        for j in range(n):
+            v[j] = vq[j, 0]
+        T = np.zeros((n, m))
+        for i in range(n):
+            for ii in range(m):
+                s = 0.0
+                for k in range(n):
+                    s += Q[i, k] * pinv_i[k, ii]
+                T[i, ii] = s
+    xv = np.zeros(m)
+    for ii in range(m):
+        s = 0.0
+        for j in range(n):
+            s += X[ii, j] * v[j]
+        xv[ii] = s
+    delta = np.zeros(n)
+    for j in range(n):
+        s = 0.0
+        for ii in range(m):
+            s += T[j, ii] * xv[ii]
+        delta[j] = s
+        for k in range(n):
+            t = 0.0
+            for ii in range(m):
+                t += T[j, ii] * X[ii, k]
+            Qk[j, k] = Q[j, k] - t
+    if use_box:
+        _scale_into_c(rho, delta, lower, upper, p)
+    else:
+        for j in range(n):
+            rho[j] += delta[j]
+    return True
+
+
+icat_level_c = _compile(icat_level)
+
+
+def icat_params(
+    lambda_: float, s_th: float, eta: float, sat_tol: float, delta_eps: float
+) -> FloatArray:
+    """The parameter vector of :func:`icat_level`."""
+    p = np.zeros(6)
+    p[P_SQRT_LAMBDA] = math.sqrt(lambda_)
+    p[P_HALF_PI_OVER_STH] = 0.5 * math.pi / s_th
+    p[P_STH] = s_th
+    p[P_ETA] = eta
+    p[P_SAT_TOL] = sat_tol
+    p[P_DELTA_EPS] = delta_eps
+    return p
+
+
+def warmup() -> dict[str, float]:
+    """Compile (or load from the disk cache) every kernel signature the controller uses.
+
+    Call once at start-up, before enabling motors. Returns the wall time [s] per kernel
+    group (``{"icat": ...}``); all zero when JIT is disabled.
+    """
+    times: dict[str, float] = {"icat": 0.0}
+    if not JIT_ENABLED:
+        return times
+    t0 = time.perf_counter()
+    _warm_icat()
+    times["icat"] = time.perf_counter() - t0
+    return times
+
+
+def _warm_icat() -> None:
+    p = icat_params(1e-4, 1e-3, 1.0, 1e-9, 1e-12)
+    for n in (8, 5):
+        stack = np.eye(8)[:, :n].copy() if n == 5 else np.eye(8)
+        full = np.zeros((3, 8))
+        full[:, :n] = stack[:3]
+        views = (stack[:3], full[:, :n])  # C-contiguous and strided (reduced TPIK2) rows
+        for J in views:
+            Q = np.eye(n)
+            Qk = np.empty((n, n))
+            rho = np.zeros(n)
+            lo, hi = -np.ones(n), np.ones(n)
+            xd, act = np.ones(3), np.ones(3)
+            for eye in (True, False):
+                for box in (True, False):
+                    icat_level_c(J, xd, act, Q, eye, rho, Qk, lo, hi, box, p)

@@ -1,0 +1,78 @@
+"""Compiled kernels (control/_kernels.py) equal their numpy reference on random problems."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from control import _kernels
+from control.icat import IcatConfig, IcatSolver
+from control.levels import TaskLevel, VelocityBounds
+
+needs_jit = pytest.mark.skipif(not _kernels.JIT_ENABLED, reason="numba not available or disabled")
+seeds = st.integers(0, 2**32 - 1)
+
+
+def _levels(rng: np.random.Generator, n: int, ms: list[int]) -> list[TaskLevel]:
+    out = []
+    for k, m in enumerate(ms):
+        a = rng.uniform(size=m)
+        a[rng.uniform(size=m) < 0.3] = 0.0
+        a[rng.uniform(size=m) < 0.3] = 1.0
+        J = rng.normal(size=(m, n)) * rng.choice([1e-3, 0.1, 1.0])
+        if rng.uniform() < 0.3:  # a strided view, like the reduced TPIK2 rows
+            J = np.hstack([J, rng.normal(size=(m, 3))])[:, :n]
+        out.append(TaskLevel(f"L{k}", J, rng.normal(size=m), a))
+    return out
+
+
+@needs_jit
+@settings(max_examples=80, deadline=None)
+@given(
+    seeds,
+    st.sampled_from([5, 8]),
+    st.lists(st.integers(1, 9), min_size=1, max_size=6),
+    st.sampled_from([1.0, 5.0]),
+    st.booleans(),
+)
+def test_icat_kernel_equals_numpy_reference(
+    seed: int, n: int, ms: list[int], eta: float, bounded: bool
+) -> None:
+    rng = np.random.default_rng(seed)
+    levels = _levels(rng, n, ms)
+    lim = rng.uniform(0.05, 2.0, size=n)
+    bounds = VelocityBounds(-lim, lim) if bounded else None
+    cfg = IcatConfig(eta=eta, s_th=float(rng.choice([1e-3, 1e-2])))
+    ref, jit = IcatSolver(cfg, n=n), IcatSolver(cfg, n=n)
+    ref.jit = False
+    assert jit.jit
+    r_ref, r_jit = ref.solve(levels, bounds), jit.solve(levels, bounds)
+    scale = 1.0 + float(np.abs(r_ref.ydot).max())
+    np.testing.assert_allclose(r_jit.ydot, r_ref.ydot, rtol=0, atol=1e-8 * scale)
+    for p_jit, p_ref in zip(r_jit.projectors, r_ref.projectors, strict=True):
+        np.testing.assert_allclose(p_jit, p_ref, rtol=0, atol=1e-8)
+
+
+@needs_jit
+@settings(max_examples=60, deadline=None)
+@given(seeds, st.integers(1, 8))
+def test_jacobi_eigh_decomposes_symmetric_matrices(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    X = rng.normal(size=(rng.integers(1, 9), n)) * rng.choice([1e-4, 1.0, 10.0])
+    M = X.T @ X
+    w, V = _kernels._jacobi_eigh_c(M)
+    np.testing.assert_allclose(V.T @ V, np.eye(n), atol=1e-12)
+    np.testing.assert_allclose((V * w) @ V.T, M, atol=1e-12 * (1.0 + np.abs(M).max()))
+    np.testing.assert_allclose(
+        np.sort(w), np.linalg.eigvalsh(M), atol=1e-12 * (1 + np.abs(M).max())
+    )
+
+
+def test_warmup_reports_times() -> None:
+    times = _kernels.warmup()
+    assert set(times) >= {"icat"}
+    assert all(t >= 0.0 for t in times.values())
+    if not _kernels.JIT_ENABLED:
+        assert all(t == 0.0 for t in times.values())
