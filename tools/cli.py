@@ -17,6 +17,7 @@ from youbot_common.errors import YoubotHilError
 COMMAND_MODULES: tuple[str, ...] = (
     "tools.cmd_sim",
     "tools.cmd_jog",
+    "tools.cmd_home",
     "tools.cmd_decode",
     "tools.cmd_mocap",
     "tools.cmd_keygen",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from youbot_common.errors import CommandError, DeviceStateError
@@ -10,11 +11,14 @@ from youbot_driver.devices.device import MotorDevice, TargetKind
 from youbot_driver.devices.gripper import Gripper
 from youbot_driver.devices.homing import HOMING_SPEED, DriveToStop, HomingMethod
 from youbot_driver.devices.types import DeviceConfig, DeviceState, StopKind
-from youbot_driver.process_image import ControllerMode, JointCommand, JointStatus
+from youbot_driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
 from youbot_driver.specs import ARM_JOINTS, GRIPPER, GripperSpec, JointSpec
 from youbot_driver.transport import Transport
 
 SET_REFERENCE = JointCommand(ControllerMode.SET_POSITION_TO_REFERENCE, 0)
+#: After a joint reached its stop in drive-to-stop homing, its OVER_CURRENT flag is expected
+#: this long [s] while the stall current decays (the zero command acts one cycle later).
+STALL_GRACE = 0.1
 
 
 class Arm(MotorDevice):
@@ -38,6 +42,7 @@ class Arm(MotorDevice):
         super().__init__(transport, specs, config, name)
         self.homed = False
         self._homing: DriveToStop | None = None
+        self._stall_until = [-math.inf] * len(self.specs)
         self._gripper = (
             Gripper(transport, gripper, self.config.mailbox_timeout) if gripper else None
         )
@@ -148,6 +153,7 @@ class Arm(MotorDevice):
         for i in homing.update(self.joint_state.currents):
             self._commanded[i] = 0.0  # stalled in its stop: zero at once
             self._overrides[self.specs[i].node] = SET_REFERENCE
+            self._stall_until[i] = now + STALL_GRACE
         if homing.finished:
             self._homing, self.homed = None, True
             self._last_command_time = None
@@ -155,6 +161,17 @@ class Arm(MotorDevice):
             self._homing = None
             reason = f"drive-to-stop not done after {homing.timeout:.0f} s (done: {homing.done})"
             self._enter_fault(StopKind.HOMING, reason, None)
+
+    def _fault_mask(self, i: int) -> int:
+        """While a joint homes, and for ``STALL_GRACE`` after it reached its stop, its
+        OVER_CURRENT flag is expected (it pushes into the stop on purpose); every other
+        error bit still faults the arm, and so does the driver's own current limit."""
+        mask = super()._fault_mask(i)
+        homing = self._homing
+        pushing = homing is not None and not homing.done[i]
+        if pushing or self._now < self._stall_until[i]:
+            mask &= ~int(StatusFlag.OVER_CURRENT)
+        return mask
 
     # --- gripper -----------------------------------------------------------------------
     @property

@@ -500,7 +500,7 @@ class MotorDevice:
             status = fresh.get(node)
             if status is None:
                 continue
-            bad = status.flags & self.config.fault_flags
+            bad = status.flags & self._fault_mask(i)
             if bad:
                 self._enter_fault(
                     StopKind.NODE_ERROR,
@@ -508,6 +508,10 @@ class MotorDevice:
                     node,
                 )
             self._check_current(i, status)
+
+    def _fault_mask(self, i: int) -> int:
+        """Status bits of axis ``i`` that fault the device now (hook for homing)."""
+        return self.config.fault_flags
 
     def _check_current(self, i: int, status: JointStatus) -> None:
         node, amps = self.specs[i].node, abs(status.current) / 1000.0
