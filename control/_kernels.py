@@ -24,6 +24,7 @@ from collections.abc import Callable
 from typing import Any, TypeVar, cast
 
 import numpy as np
+from numpy.typing import NDArray
 
 from control.levels import FloatArray
 
@@ -353,15 +354,28 @@ def warmup() -> dict[str, float]:
     """Compile (or load from the disk cache) every kernel signature the controller uses.
 
     Call once at start-up, before enabling motors. Returns the wall time [s] per kernel
-    group (``{"icat": ...}``); all zero when JIT is disabled.
+    group (``{"icat": ..., "tasks": ...}``); all zero when JIT is disabled.
     """
-    times: dict[str, float] = {"icat": 0.0}
+    times: dict[str, float] = {"icat": 0.0, "tasks": 0.0}
     if not JIT_ENABLED:
         return times
     t0 = time.perf_counter()
     _warm_icat()
-    times["icat"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    _warm_tasks()
+    times["icat"] = t1 - t0
+    times["tasks"] = time.perf_counter() - t1
     return times
+
+
+def _warm_tasks() -> None:
+    from control.model import YoubotModel
+    from control.tasks.obstacle import Hemisphere, ObstacleTask
+
+    model = YoubotModel()
+    tip = model.chain_points()[-1]
+    task = ObstacleTask([Hemisphere((float(tip[0]), float(tip[1]), 0.0), 0.1)])
+    task.update(model)
 
 
 def _warm_icat() -> None:
@@ -380,3 +394,130 @@ def _warm_icat() -> None:
             for eye in (True, False):
                 for box in (True, False):
                     icat_level_c(J, xd, act, Q, eye, rho, Qk, lo, hi, box, p)
+
+
+def obstacle_rows(
+    chain: FloatArray,
+    centers: FloatArray,
+    families: NDArray[np.int64],
+    base: FloatArray,
+    hi: FloatArray,
+    par: FloatArray,
+    points: FloatArray,
+    d: FloatArray,
+    x: FloatArray,
+    xdot: FloatArray,
+    a_int: FloatArray,
+    J: FloatArray,
+) -> int:
+    """Narrow phase of ``ObstacleTask.update`` without the Jacobians; returns the number
+    of active rows (0: every row beyond its band, xdot = hi - x unscaled, a = 0).
+
+    ``families`` = (joints, links, base) flags; ``base`` = (x, y, cos yaw, sin yaw, half
+    length, half width, bottom z); ``par`` = (gain, max_rate, -1 / delta).
+    """
+    per = points.shape[0] // centers.shape[0]
+    for k in range(centers.shape[0]):
+        r = k * per
+        c0, c1, c2 = centers[k, 0], centers[k, 1], centers[k, 2]
+        if families[0]:
+            for i in range(5):
+                for j in range(3):
+                    points[r + i, j] = chain[i, j]
+            r += 5
+        if families[1]:
+            for i in range(5):
+                ab0 = chain[i + 1, 0] - chain[i, 0]
+                ab1 = chain[i + 1, 1] - chain[i, 1]
+                ab2 = chain[i + 1, 2] - chain[i, 2]
+                den = max(ab0 * ab0 + ab1 * ab1 + ab2 * ab2, 1e-12)
+                s = (c0 - chain[i, 0]) * ab0 + (c1 - chain[i, 1]) * ab1 + (c2 - chain[i, 2]) * ab2
+                s = max(min(s / den, 1.0), 0.0)
+                points[r + i, 0] = chain[i, 0] + s * ab0
+                points[r + i, 1] = chain[i, 1] + s * ab1
+                points[r + i, 2] = chain[i, 2] + s * ab2
+            r += 5
+        if families[2]:
+            bx, by, cs, sn = base[0], base[1], base[2], base[3]
+            dx, dy = c0 - bx, c1 - by
+            lx = min(max(cs * dx + sn * dy, -base[4]), base[4])
+            ly = min(max(-sn * dx + cs * dy, -base[5]), base[5])
+            points[r, 0] = bx + cs * lx - sn * ly
+            points[r, 1] = by + sn * lx + cs * ly
+            points[r, 2] = base[6]
+    rows = points.shape[0]
+    any_in = False
+    for i in range(rows):
+        k = i // per
+        s = 0.0
+        for j in range(3):
+            d[i, j] = points[i, j] - centers[k, j]
+            s += d[i, j] * d[i, j]
+        x[i] = math.sqrt(s)
+        xdot[i] = hi[i] - x[i]
+        if xdot[i] > 0.0:
+            any_in = True
+        for j in range(J.shape[1]):
+            J[i, j] = 0.0
+    if not any_in:
+        for i in range(rows):
+            a_int[i] = 0.0
+        return 0
+    active = 0
+    gain, rate, inv = par[0], par[1], par[2]
+    for i in range(rows):
+        u = min(max((x[i] - hi[i]) * inv, 0.0), 1.0)
+        a_int[i] = 0.5 * (1.0 - math.cos(math.pi * u))
+        xdot[i] = max(min(xdot[i] * gain, rate), -rate)
+        if a_int[i] > 0.0:
+            active += 1
+    return active
+
+
+obstacle_rows_c = _compile(obstacle_rows)
+
+
+def obstacle_jacobian(
+    bodies: NDArray[np.int64],
+    points: FloatArray,
+    d: FloatArray,
+    x: FloatArray,
+    a_int: FloatArray,
+    jac: FloatArray,
+    org: FloatArray,
+    base_map: FloatArray,
+    J: FloatArray,
+) -> None:
+    """Rows n^T J_pos(p) of the active obstacle rows (``YoubotModel.points_normal_jacobian``):
+    ``jac`` (6, 6, 8) LWA joint Jacobians in Pinocchio columns (arm joints 0..4, base 5),
+    ``org`` (6, 3) their origins, ``base_map`` the 3x3 base-twist map of the model."""
+    w = np.empty(6)
+    row = np.empty(jac.shape[2])
+    for i in range(points.shape[0]):
+        if not a_int[i] > 0.0:
+            continue
+        b = bodies[i] if bodies[i] >= 0 else 5
+        dist = max(x[i], 1e-9)
+        n0, n1, n2 = d[i, 0] / dist, d[i, 1] / dist, d[i, 2] / dist
+        r0 = points[i, 0] - org[b, 0]
+        r1 = points[i, 1] - org[b, 1]
+        r2 = points[i, 2] - org[b, 2]
+        w[0], w[1], w[2] = n0, n1, n2
+        w[3] = r1 * n2 - r2 * n1
+        w[4] = r2 * n0 - r0 * n2
+        w[5] = r0 * n1 - r1 * n0
+        for j in range(jac.shape[2]):
+            s = 0.0
+            for k in range(6):
+                s += w[k] * jac[b, k, j]
+            row[j] = s
+        na = jac.shape[2] - 3
+        for j in range(na):
+            J[i, j] = row[3 + j]
+        for j in range(3):
+            J[i, na + j] = (
+                row[0] * base_map[0, j] + row[1] * base_map[1, j] + row[2] * base_map[2, j]
+            )
+
+
+obstacle_jacobian_c = _compile(obstacle_jacobian)

@@ -292,6 +292,18 @@ class YoubotModel:
             self._body_valid = True
         return self._body_jac, self._body_org
 
+    def body_jacobians(self) -> tuple[FloatArray, FloatArray]:
+        """LWA joint Jacobians in PINOCCHIO columns [x, y, yaw; arm] of the 5 arm joints and
+        the base (index 5), shape (6, 6, 8), and their origins [m] (6, 3): cached arrays,
+        valid until the next :meth:`update` (do not modify). Map base columns with
+        :meth:`base_map`."""
+        return self._bodies()
+
+    def base_map(self) -> FloatArray:
+        """blkdiag(R(yaw), 1) (3, 3) of the last update: base columns of a Pinocchio
+        Jacobian times it give the y_dot base columns (a view, do not modify)."""
+        return self._base_map
+
     def points_normal_jacobian(
         self, bodies: NDArray[np.int64], points: FloatArray, normals: FloatArray
     ) -> FloatArray:

@@ -76,3 +76,35 @@ def test_warmup_reports_times() -> None:
     assert all(t >= 0.0 for t in times.values())
     if not _kernels.JIT_ENABLED:
         assert all(t == 0.0 for t in times.values())
+
+
+@needs_jit
+@settings(max_examples=60, deadline=None)
+@given(seeds, st.integers(1, 3), st.booleans(), st.booleans(), st.booleans())
+def test_obstacle_kernel_equals_numpy_reference(
+    seed: int, count: int, joints: bool, links: bool, base: bool
+) -> None:
+    from control.model import YoubotModel
+    from control.tasks.obstacle import Hemisphere, ObstacleTask
+
+    if not (joints or links or base):
+        joints = True
+    rng = np.random.default_rng(seed)
+    model = YoubotModel()
+    q = model.neutral()
+    q[:5] += rng.uniform(-0.8, 0.8, size=5)
+    q[5:] = rng.uniform(-0.5, 0.5, size=3)
+    model.update(q)
+    obs = []
+    for _ in range(count):
+        near = model.chain_points()[rng.integers(0, 6)]
+        c = near[:2] + rng.normal(scale=0.25, size=2)
+        obs.append(Hemisphere((float(c[0]), float(c[1]), 0.0), float(rng.uniform(0.05, 0.4))))
+    ref = ObstacleTask(obs, joints=joints, links=links, base=base)
+    jit = ObstacleTask(obs, joints=joints, links=links, base=base)
+    ref.jit = False
+    assert jit.jit
+    ref.update(model)
+    jit.update(model)
+    for name in ("x", "xdot", "a_int", "J", "points"):
+        np.testing.assert_allclose(getattr(jit, name), getattr(ref, name), rtol=0, atol=1e-12)

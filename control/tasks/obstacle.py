@@ -28,6 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from control import _kernels
 from control.activation import bell_into
 from control.levels import ARM_DOF, FloatArray
 from control.model import BASE_BOTTOM_Z, BASE_LENGTH, BASE_WIDTH, YoubotModel
@@ -91,6 +92,12 @@ class ObstacleTask(Task):
         self.bodies = np.tile(bodies, len(obstacles))  # body of each row (-1: base)
         self.points = np.zeros((self.dim, 3))
         self._idle = False
+        self._families = np.array([joints, links, base], dtype=np.int64)
+        self._d = np.zeros((self.dim, 3))
+        self._base = np.zeros(7)
+        self._base[4:] = (*_HALF, BASE_BOTTOM_Z)
+        self.jit = _kernels.JIT_ENABLED
+        """Use the compiled kernels (``control._kernels``); False: the numpy reference."""
         self.set_obstacles(obstacles)
 
     def set_obstacles(self, obstacles: Sequence[Hemisphere]) -> None:
@@ -105,10 +112,14 @@ class ObstacleTask(Task):
         self._inv = np.full(self.dim, -1.0 / self.delta)
         self._c_rep = np.repeat(self.centers, self.per, axis=0)
         self._far2 = (ROBOT_REACH + self.radii + self.margin + self.delta) ** 2
+        self._par = np.array([self.gain, self.max_rate, -1.0 / self.delta])
         self._idle = False
 
     def update(self, model: YoubotModel) -> None:
         if self._far(model):
+            return
+        if self.jit:
+            self._update_compiled(model)
             return
         self._fill_points(model)
         d = self.points - self._c_rep
@@ -126,6 +137,23 @@ class ObstacleTask(Task):
         rows = np.flatnonzero(self.a_int > 0.0)
         n = d[rows] / np.maximum(dist[rows], 1e-9)[:, None]
         self.J[rows] = model.points_normal_jacobian(self.bodies[rows], self.points[rows], n)
+
+    def _update_compiled(self, model: YoubotModel) -> None:
+        """The narrow phase of :meth:`update` in two compiled calls (same results)."""
+        q = model.q_view
+        rot = model.base_rotation2()
+        base = self._base
+        base[0], base[1], base[2], base[3] = q[ARM_DOF], q[ARM_DOF + 1], rot[0, 0], rot[1, 0]
+        active = _kernels.obstacle_rows_c(
+            model.chain_points(), self.centers, self._families, base, self._hi, self._par,
+            self.points, self._d, self.x, self.xdot, self.a_int, self.J,
+        )  # fmt: skip
+        if active:
+            jac, org = model.body_jacobians()
+            _kernels.obstacle_jacobian_c(
+                self.bodies, self.points, self._d, self.x, self.a_int, jac, org,
+                model.base_map(), self.J,
+            )  # fmt: skip
 
     def _far(self, model: YoubotModel) -> bool:
         """Broad phase: all obstacles farther (in the plane) from the base centre than the
