@@ -1,0 +1,137 @@
+"""The demo in lockstep: the seed experiment's results, determinism, three agents, scenarios."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from tools.cli import main
+from tools.demo import LockstepDemo, lockstep_results
+from tools.scenario import load_scenario, parse_scenario, with_agents
+from youbot_common.errors import ConfigError
+
+
+def run_demo(agents: int = 2, duration: float | None = None, seed: int = 0) -> dict[str, Any]:
+    scenario = with_agents(load_scenario(), agents)
+    demo = LockstepDemo(scenario, seed=seed)
+    try:
+        demo.start()
+        demo.run(duration)
+    finally:
+        demo.close()
+    return lockstep_results(demo)
+
+
+@pytest.fixture(scope="module")
+def results() -> dict[str, Any]:
+    return run_demo()
+
+
+def test_goal_reached_without_faults(results: dict[str, Any]) -> None:
+    assert results["goal_reached"] is True
+    assert results["faults"] == []
+    assert results["final_object_error_m"] <= 0.02 + 1e-6
+    assert results["run"]["end"] == "stopped"
+
+
+def test_obstacle_kept_clear_and_grasp_held(results: dict[str, Any]) -> None:
+    assert set(results["min_clearance_m"]) == {"a", "b"}
+    assert all(c > 0.0 for c in results["min_clearance_m"].values())
+    assert results["max_grasp_error_m"] < 0.02
+    assert results["max_grasp_error_rad"] < 0.05
+    assert results["limits"]["max_joint_velocity_ratio"] <= 1.0
+    assert results["limits"]["min_position_limit_margin_rad"] > 0.0
+
+
+def test_avoidance_on_a_only_and_weights_lean_toward_a(results: dict[str, Any]) -> None:
+    peak = results["peak_avoidance_activation"]
+    assert peak["a"] > 0.5
+    assert peak["b"] == 0.0
+    assert results["avoiding_samples"] > 10
+    assert results["mean_weight_toward_avoiding_agent"] > 0.5
+
+
+def test_timing_and_counters_reported(results: dict[str, Any]) -> None:
+    assert results["deadline_miss_ratio"] == 0.0  # lockstep: the virtual clock never slips
+    for name in ("a_arm", "a_base", "b_arm", "b_base"):
+        assert results["timing"][name]["ticks"] > 0
+    for can in results["can"].values():
+        assert can["driver"]["frames_sent"] > 0
+        assert can["driver"]["decode_errors"] == 0
+    assert results["wire"]["coordinator"]["accepted"] > 0
+    json.dumps(results)  # JSON-ready
+
+
+def test_deterministic_for_a_seed() -> None:
+    first = run_demo(duration=1.5, seed=3)
+    second = run_demo(duration=1.5, seed=3)
+    for key in ("final_object_error_m", "min_clearance_m", "max_grasp_error_m"):
+        assert first[key] == second[key]
+
+
+@pytest.mark.slow
+def test_three_agents() -> None:
+    res = run_demo(agents=3, duration=30.0)
+    assert res["run"]["agents"] == 3
+    assert res["faults"] == []
+    assert res["goal_reached"] is True
+    assert len(res["min_clearance_m"]) == 3
+    assert all(c > 0.0 for c in res["min_clearance_m"].values())
+    assert res["max_grasp_error_m"] < 0.03
+
+
+def test_cli_writes_json(tmp_path: Path) -> None:
+    out = tmp_path / "demo.json"
+    code = main(["demo", "--duration", "0.5", "--quiet", "--json", str(out)])
+    data = json.loads(out.read_text())
+    assert code == 1  # cut short: goal not reached
+    assert data["goal_reached"] is False
+    assert data["faults"] == []
+    assert (tmp_path / "demo.rrd").stat().st_size > 0
+
+
+def test_default_scenario_loads() -> None:
+    sc = load_scenario()
+    assert [r.name for r in sc.robots] == ["a", "b"]
+    assert sc.obstacles and sc.arm_rate_hz == 250.0 and sc.base_rate_hz == 50.0
+
+
+@pytest.mark.parametrize(
+    ("doc", "message"),
+    [
+        ({"robot": [{"name": "a", "base_pose": [0, 0, 0]}]}, "two"),
+        (
+            {
+                "robot": [
+                    {"name": "a", "base_pose": [0, 0, 0]},
+                    {"name": "a", "base_pose": [1, 0, 0]},
+                ]
+            },
+            "unique",
+        ),
+        ({"robot": [{"name": "a"}, {"name": "b", "base_pose": [1, 0, 0]}]}, "base_pose"),
+        ({"bogus": {}}, "unknown"),
+        ({"rates": {"arm_hz": 250.0, "base_hz": 60.0}}, "multiple"),
+        ({"fault": [{"kind": "meteor", "at_s": 1.0}]}, "kind"),
+        ({"fault": [{"kind": "kill_agent", "at_s": 1.0, "agent": "zz"}]}, "agent"),
+        ({"noise": {"can_drop": 2.0}}, "outside"),
+        ({"obstacle": [{"center": [1, 2], "radius": 0.2}]}, "3 numbers"),
+    ],
+)
+def test_bad_scenarios_are_refused(doc: dict[str, Any], message: str) -> None:
+    base = {
+        "robot": [{"name": "a", "base_pose": [0, 0.4, 0]}, {"name": "b", "base_pose": [0, -0.4, 0]}]
+    }
+    with pytest.raises(ConfigError, match=message):
+        parse_scenario({**base, **doc}, "test.toml")
+
+
+def test_with_agents_adds_robots_on_the_line() -> None:
+    sc = with_agents(load_scenario(), 3)
+    assert [r.name for r in sc.robots] == ["a", "b", "c"]
+    assert sc.robots[2].base_pose[1] == pytest.approx(-1.35)
+    assert dataclasses.replace(sc).robots[2].agent_id == 3
