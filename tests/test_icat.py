@@ -99,14 +99,21 @@ def _sweep(solve, levels: list[TaskLevel], k: int, row: int | None, grid: np.nda
 
 
 def _continuity_metrics(solve, levels, k, row) -> tuple[float, float, float]:
-    """(max step / (h scale), worst step, the worst step's largest sub-step after 10x refine)."""
+    """(max step / (h scale), worst step, its largest sub-step after refining it 100x)."""
     h = 2e-3
     grid = np.linspace(0.0, 1.0, 501)
     ys = _sweep(solve, levels, k, row, grid)
     steps = np.linalg.norm(np.diff(ys, axis=0), axis=1)
     i = int(np.argmax(steps))
-    fine = _sweep(solve, levels, k, row, np.linspace(grid[i], grid[i + 1], 11))
-    sub = float(np.linalg.norm(np.diff(fine, axis=0), axis=1).max())
+    lo, hi = grid[i], grid[i + 1]
+    for _ in range(2):  # refine the worst step 10x, twice: a jump stays whole, a steep
+        # but continuous transition shrinks (one refinement alone can keep > half of it)
+        fine_grid = np.linspace(lo, hi, 11)
+        fine = _sweep(solve, levels, k, row, fine_grid)
+        sub_steps = np.linalg.norm(np.diff(fine, axis=0), axis=1)
+        j = int(np.argmax(sub_steps))
+        lo, hi = fine_grid[j], fine_grid[j + 1]
+    sub = float(sub_steps.max())
     scale = max(1.0, float(np.linalg.norm(ys, axis=1).max()))
     return float(steps[i] / (h * scale)), float(steps[i]), sub
 
