@@ -95,7 +95,7 @@ def test_nan_report() -> None:
 
 @pytest.mark.parametrize("kind", ["kill_coordinator", "stop_mocap"])
 def test_stopped_agents_stay_stopped(kind: str) -> None:
-    demo, res = run_with(FaultSpec(kind, FAULT_AT))
+    demo, _ = run_with(FaultSpec(kind, FAULT_AT))
     for m in demo.members:
         assert m.agent.stopped
         assert not m.agent.moving_allowed
