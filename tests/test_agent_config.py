@@ -1,0 +1,108 @@
+"""Robot config, loop timing and real-time settings of the agent."""
+
+from __future__ import annotations
+
+import gc
+from pathlib import Path
+
+import pytest
+
+from control.agent import AgentParams, sharpen_admissible
+from control.agent_config import load_agent_config
+from control.realtime import RealtimeSettings, apply_realtime
+from control.timing import LoopTimer
+from youbot_common.errors import ConfigError
+
+GOOD = """
+[agent]
+id = 2
+name = "b"
+coordinator = "127.0.0.1:47100"
+key_file = "group.key"
+arm_rate_hz = 200.0
+base_rate_hz = 50.0
+[[agent.obstacle]]
+center = [1.0, 0.5, 0.0]
+radius = 0.2
+[driver]
+transport = "can"
+bus = "virtual:robot-b"
+[mocap]
+unicast = true
+[[mocap.bodies]]
+robot = "b"
+id = 2
+[realtime]
+gc = "freeze"
+"""
+
+
+def test_loads_a_robot_config(tmp_path: Path) -> None:
+    path = tmp_path / "robot.toml"
+    path.write_text(GOOD)
+    cfg = load_agent_config(path)
+    assert cfg.params.agent_id == 2 and cfg.params.ratio == 4
+    assert cfg.params.obstacles[0].radius == 0.2
+    assert cfg.coordinator == ("127.0.0.1", 47100)
+    assert cfg.key_file == (tmp_path / "group.key").resolve()
+    assert cfg.driver.bus == "virtual:robot-b" and cfg.mocap.unicast
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (("id = 2", "id = 0"), "1..65535"),
+        (("arm_rate_hz = 200.0", "arm_rate_hz = 210.0"), "integer multiple"),
+        (('name = "b"', 'name = "b"\ntypo = 1'), "unknown"),
+        (('bus = "virtual:robot-b"', 'bus = "virtual:robot-b"\nfoo = 1'), "unknown"),
+        (('gc = "freeze"', 'gc = "sometimes"'), "gc"),
+    ],
+)
+def test_bad_configs_name_the_entry(tmp_path: Path, edit: tuple[str, str], message: str) -> None:
+    path = tmp_path / "robot.toml"
+    path.write_text(GOOD.replace(*edit))
+    with pytest.raises(ConfigError, match=message):
+        load_agent_config(path)
+
+
+def test_missing_file() -> None:
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_agent_config("/nonexistent/robot.toml")
+
+
+def test_loop_timer_counts_misses_and_skips() -> None:
+    t = LoopTimer("x", 0.01)
+    t.begin(0.0, 0.0)
+    assert t.end(0.005) is False
+    t.begin(0.01, 0.012)
+    assert t.end(0.025) is True  # finished after the next release
+    t.skip(2)
+    st = t.stats()
+    assert (st.ticks, st.misses, st.skipped, st.max_consecutive_misses) == (2, 3, 2, 3)
+    assert st.jitter_max_s == pytest.approx(0.002)
+
+
+def test_realtime_refusal_is_reported_not_raised() -> None:
+    report, gc_control = apply_realtime(RealtimeSettings(priority=0, cpus=(10_000,)))
+    gc_control.restore()
+    assert report.refused and "CPU affinity" in report.refused[0]
+    with pytest.raises(ConfigError):
+        RealtimeSettings(priority=150)
+
+
+def test_gc_off_is_restored() -> None:
+    _, gc_control = apply_realtime(RealtimeSettings(gc="off"))
+    assert not gc.isenabled()
+    gc_control.restore()
+    assert gc.isenabled()
+
+
+def test_sharpened_admissible_is_exact_at_the_ends() -> None:
+    import numpy as np
+
+    h = np.diag([0.999, 0.998, 0.997, 0.996, 0.0001, 0.5])
+    out = sharpen_admissible(h)
+    assert np.allclose(np.diag(out)[:4], 1.0) and abs(out[4, 4]) < 1e-12
+    assert 0.0 < out[5, 5] < 1.0
+    with pytest.raises(ConfigError):
+        AgentParams(agent_id=1, name="a", admissible_band=(0.9, 0.1))
