@@ -370,12 +370,18 @@ def warmup() -> dict[str, float]:
 
 def _warm_tasks() -> None:
     from control.model import YoubotModel
+    from control.tasks.limits import JointLimitsTask
     from control.tasks.obstacle import Hemisphere, ObstacleTask
 
     model = YoubotModel()
     tip = model.chain_points()[-1]
     task = ObstacleTask([Hemisphere((float(tip[0]), float(tip[1]), 0.0), 0.1)])
     task.update(model)
+    limits = JointLimitsTask(model.arm_lower, model.arm_upper)
+    q = model.neutral()
+    q[0] = model.arm_lower_view[0] + 0.1  # inside a band
+    model.update(q)
+    limits.update(model)
 
 
 def _warm_icat() -> None:
@@ -521,3 +527,40 @@ def obstacle_jacobian(
 
 
 obstacle_jacobian_c = _compile(obstacle_jacobian)
+
+
+def joint_limit_rows(
+    q: FloatArray,
+    lo_in: FloatArray,
+    hi_in: FloatArray,
+    inv: FloatArray,
+    par: FloatArray,
+    x: FloatArray,
+    xdot: FloatArray,
+    a_int: FloatArray,
+) -> None:
+    """``JointLimitsTask.update``: x = q; a = decreasing on [lo, lo + band] + increasing on
+    [hi - band, hi]; xdot = clip(gain (inner edge - q), +-max_rate), all 0 if every joint is
+    outside its bands. ``par`` = (gain, max_rate)."""
+    n = q.shape[0]
+    free = True
+    for j in range(n):
+        x[j] = q[j]
+        if not (q[j] >= lo_in[j] and q[j] <= hi_in[j]):
+            free = False
+    if free:
+        for j in range(n):
+            a_int[j] = 0.0
+            xdot[j] = 0.0
+        return
+    gain, rate = par[0], par[1]
+    for j in range(n):
+        u_lo = min(max((q[j] - lo_in[j]) * -inv[j], 0.0), 1.0)
+        u_hi = min(max((q[j] - hi_in[j]) * inv[j], 0.0), 1.0)
+        a_lo = 0.5 * (1.0 - math.cos(math.pi * u_lo))
+        a_int[j] = a_lo + 0.5 * (1.0 - math.cos(math.pi * u_hi))
+        target = lo_in[j] if a_lo > 0.0 else hi_in[j]
+        xdot[j] = max(min((target - q[j]) * gain, rate), -rate)
+
+
+joint_limit_rows_c = _compile(joint_limit_rows)

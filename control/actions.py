@@ -19,6 +19,7 @@ A :class:`MissionManager` sequences actions on events or conditions
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -99,6 +100,8 @@ class LevelStack:
                 r = self._adopt(task, r)
             self.slices.append(sl)
             self._task_levels.append(_level(lv.name, self.J[sl], self.xdot[sl], self.A[sl]))
+        self._row_level = np.repeat(np.arange(len(self.levels)), [lv.dim for lv in self.levels])
+        self._starts = np.array([sl.start for sl in self.slices], dtype=np.intp)
 
     def _adopt(self, task: Task, r: int) -> int:
         if getattr(task, "_stack", None) is not None:
@@ -123,25 +126,37 @@ class LevelStack:
         return [self._task_levels[i] for i in self.fill_indices(model, a_p)]
 
     def fill_indices(self, model: YoubotModel, a_p: FloatArray) -> list[int]:
-        """Like :meth:`fill`, returning the indices of the levels to solve."""
-        out: list[int] = []
-        for i, (lv, sl, ap) in enumerate(zip(self.levels, self.slices, a_p, strict=True)):
-            if ap <= 0.0:
-                continue
-            for task in lv.tasks:
-                task.update(model)
-            a = self.A[sl]
-            np.multiply(self.a_int[sl], ap, out=a)
-            if a.any():
-                out.append(i)
-        if not (np.isfinite(self.J).all() and np.isfinite(self.xdot).all()):
-            bad = [
-                lv.name
-                for lv, sl in zip(self.levels, self.slices, strict=True)
-                if not (np.isfinite(self.J[sl]).all() and np.isfinite(self.xdot[sl]).all())
-            ]
+        """Like :meth:`fill`, returning the indices of the levels to solve.
+
+        The activations A = a_int * a_p of the whole stack are formed in one pass after the
+        task updates (rows of a level with a_p = 0 get A = 0; it is not returned either).
+        """
+        aps = a_p.tolist()
+        if len(aps) != len(self.levels):
+            raise SolverError(f"{len(aps)} action activations for {len(self.levels)} levels")
+        for lv, ap in zip(self.levels, aps, strict=True):
+            if ap > 0.0:
+                for task in lv.tasks:
+                    task.update(model)
+        np.multiply(self.a_int, a_p[self._row_level], out=self.A)
+        sums = np.add.reduceat(self.A, self._starts).tolist()
+        if not math.isfinite(float(self.J.sum()) + float(self.xdot.sum())):
+            self._check_finite()
+        # "not <= 0" keeps a level whose activation is NaN (the solver then rejects it)
+        return [
+            i for i, (ap, s) in enumerate(zip(aps, sums, strict=True)) if ap > 0.0 and not s <= 0.0
+        ]
+
+    def _check_finite(self) -> None:
+        """Raise SolverError naming the levels with a non-finite J or x_dot (the fast sum
+        test can also trip on a finite overflow: then nothing is raised)."""
+        bad = [
+            lv.name
+            for lv, sl in zip(self.levels, self.slices, strict=True)
+            if not (np.isfinite(self.J[sl]).all() and np.isfinite(self.xdot[sl]).all())
+        ]
+        if bad:
             raise SolverError(f"levels {bad}: non-finite Jacobian or reference rate")
-        return out
 
 
 def _level(name: str, j: FloatArray, xdot: FloatArray, a: FloatArray) -> TaskLevel:

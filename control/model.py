@@ -20,6 +20,7 @@ one ``updateFramePlacements``); every query after it reads the cached kinematics
 
 from __future__ import annotations
 
+import math
 from importlib import resources
 from pathlib import Path
 from typing import NamedTuple
@@ -120,7 +121,8 @@ class YoubotModel:
         self._body_org = np.zeros((ARM_DOF + 1, 3))
         self._body_valid = False
         self._joint_pos_valid = False
-        self._body_valid = False
+        self._tool_valid = False
+        self._tool_jac = np.zeros((6, N_DOF))
         self.update(self.neutral())
 
     @staticmethod
@@ -165,6 +167,7 @@ class YoubotModel:
         pin.updateFramePlacement(self.model, self.data, self.tool_frame_id)
         self._joint_pos_valid = False
         self._body_valid = False
+        self._tool_valid = False
 
     # --- configuration ---------------------------------------------------------------------
     @property
@@ -199,6 +202,7 @@ class YoubotModel:
         pin.updateFramePlacements(self.model, self.data)
         self._joint_pos_valid = False
         self._body_valid = False
+        self._tool_valid = False
 
     def _to_ydot(self, j_pin: FloatArray) -> FloatArray:
         out = np.empty_like(j_pin)
@@ -219,9 +223,23 @@ class YoubotModel:
         return self.data.oMf[self.tool_frame_id].copy()
 
     def tool_jacobian(self) -> FloatArray:
-        """Tool frame Jacobian (6, 8), LOCAL_WORLD_ALIGNED, y_dot columns."""
-        j = pin.getFrameJacobian(self.model, self.data, self.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)
-        return self._to_ydot(j)
+        """Tool frame Jacobian (6, 8), LOCAL_WORLD_ALIGNED, y_dot columns (a new array)."""
+        return self._to_ydot(self._tool_jac_pin())
+
+    def tool_jacobian_into(self, out: FloatArray) -> None:
+        """:meth:`tool_jacobian` written into ``out`` (6, 8) (no allocation)."""
+        j = self._tool_jac_pin()
+        out[:, :ARM_DOF] = j[:, 3:]
+        np.matmul(j[:, :3], self._base_map, out=out[:, ARM_DOF:])
+
+    def _tool_jac_pin(self) -> FloatArray:
+        """The tool frame LWA Jacobian in Pinocchio columns, cached per update (read only)."""
+        if not self._tool_valid:
+            self._tool_jac = pin.getFrameJacobian(
+                self.model, self.data, self.tool_frame_id, pin.LOCAL_WORLD_ALIGNED
+            )
+            self._tool_valid = True
+        return self._tool_jac
 
     def chain_points(self) -> FloatArray:
         """World positions [m] of the 5 arm joint frames then the tool frame origin,
@@ -350,8 +368,7 @@ class YoubotModel:
     def manipulability(self) -> float:
         """Arm manipulability mu = sqrt(det(Jp Jp^T)) of the tool position w.r.t. the 5 arm
         joints (the base is left out: it would hide the arm's own singularities) [m^3]."""
-        j = pin.getFrameJacobian(self.model, self.data, self.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)
-        return _mu(j)
+        return _mu(self._tool_jac_pin())
 
     def manipulability_gradient(self, step: float = 1e-6) -> tuple[float, FloatArray]:
         """mu and d mu / d y_dot (shape (8,); the base columns are zero).
@@ -380,4 +397,6 @@ class YoubotModel:
 
 def _mu(j_pin: FloatArray) -> float:
     jp = j_pin[:3, 3:]
-    return float(np.sqrt(max(float(np.linalg.det(jp @ jp.T)), 0.0)))
+    (a, b, c), (_, e, f), (_, _, i) = (jp @ jp.T).tolist()  # symmetric 3x3 Gram matrix
+    det = a * (e * i - f * f) - b * (b * i - f * c) + c * (b * f - e * c)
+    return math.sqrt(max(det, 0.0))

@@ -167,8 +167,11 @@ class VehicleArmController:
         self._base_limit_tasks = [
             t for lv in actions.hierarchy for t in lv.tasks if isinstance(t, BaseVelocityLimitTask)
         ]
-        self._lower = np.zeros(N_DOF)
-        self._upper = np.zeros(N_DOF)
+        self._box = np.zeros((2, N_DOF))  # rows: lower, upper
+        self._lower = self._box[0]
+        self._upper = self._box[1]
+        self._box_arm = self._box[:, ARM_SLICE]
+        self._arm_limits = np.stack([model.arm_lower_view, model.arm_upper_view])
         self._ap1 = np.zeros(len(self._stack.levels))
         self._ap2 = np.zeros(len(self._stack.levels))
         self._base_limit = np.asarray(self.limits.base_velocity, dtype=float)
@@ -178,6 +181,7 @@ class VehicleArmController:
         self._arm_bounds.lower = self._lower[ARM_SLICE]
         self._arm_bounds.upper = self._upper[ARM_SLICE]
         st = self._stack
+        self._j_base = st.J[:, BASE_SLICE]
         self._xred = np.zeros_like(st.xdot)
         self._reduced = [
             _view(lv.name, st.J[sl, ARM_SLICE], self._xred[sl], st.A[sl])
@@ -188,16 +192,13 @@ class VehicleArmController:
     # --- bounds --------------------------------------------------------------------------
     def _bounds(self, base_extra: FloatArray | None) -> VelocityBounds:
         lim = self.limits
-        q = self.model.q_view[:ARM_DOF]
         vmax = lim.arm_velocity
-        up, lo = self._upper[ARM_SLICE], self._lower[ARM_SLICE]
-        np.subtract(self.model.arm_upper_view, q, out=up)
-        np.subtract(self.model.arm_lower_view, q, out=lo)
-        for arr in (up, lo):
-            np.multiply(arr, lim.brake_gain, out=arr)
-            np.minimum(arr, vmax, out=arr)
-            np.maximum(arr, -vmax, out=arr)
-        np.minimum(lo, up, out=lo)
+        arm = self._box_arm  # [lower; upper] - q, braked, clipped to the velocity limit
+        np.subtract(self._arm_limits, self.model.q_view[:ARM_DOF], out=arm)
+        np.multiply(arm, lim.brake_gain, out=arm)
+        np.minimum(arm, vmax, out=arm)
+        np.maximum(arm, -vmax, out=arm)
+        np.minimum(arm[0], arm[1], out=arm[0])
         vb = self._upper[BASE_SLICE]
         vb[:] = self._base_limit
         if base_extra is not None:
@@ -274,9 +275,9 @@ class VehicleArmController:
         self._ap2[0] = 0.0  # the vehicle level is eliminated, not solved
         idx = self._stack.fill_indices(self.model, self._ap2)
         st = self._stack
-        for i in idx:  # x_dot_k - J_k,base v_measured
-            sl = st.slices[i]
-            np.subtract(st.xdot[sl], st.J[sl, BASE_SLICE] @ v, out=self._xred[sl])
+        # x_dot_k - J_k,base v_measured, for the whole stack at once (rows of levels that
+        # are not solved are never read)
+        np.subtract(st.xdot, self._j_base.dot(v), out=self._xred)
         self._bounds(None)
         result = self.arm_solver.solve([self._reduced[i] for i in idx], self._arm_bounds)
         return _checked(result.ydot, ARM_DOF, "TPIK2").copy()

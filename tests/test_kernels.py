@@ -108,3 +108,27 @@ def test_obstacle_kernel_equals_numpy_reference(
     jit.update(model)
     for name in ("x", "xdot", "a_int", "J", "points"):
         np.testing.assert_allclose(getattr(jit, name), getattr(ref, name), rtol=0, atol=1e-12)
+
+
+@needs_jit
+@settings(max_examples=80, deadline=None)
+@given(seeds, st.floats(0.0, 1.0))
+def test_joint_limits_kernel_equals_numpy_reference(seed: int, near: float) -> None:
+    from control.model import YoubotModel
+    from control.tasks.limits import JointLimitsTask
+
+    rng = np.random.default_rng(seed)
+    model = YoubotModel()
+    lo, hi = model.arm_lower_view, model.arm_upper_view
+    q = model.neutral()
+    # near the limits with probability `near`, else anywhere in range
+    edge = np.where(rng.uniform(size=5) < 0.5, lo, hi) + rng.uniform(-0.3, 0.3, size=5)
+    q[:5] = np.where(rng.uniform(size=5) < near, edge, rng.uniform(lo, hi))
+    model.update(q)
+    ref, jit = JointLimitsTask(lo, hi), JointLimitsTask(lo, hi)
+    ref.jit = False
+    assert jit.jit
+    ref.update(model)
+    jit.update(model)
+    for name in ("x", "xdot", "a_int", "J"):
+        np.testing.assert_allclose(getattr(jit, name), getattr(ref, name), rtol=0, atol=1e-12)

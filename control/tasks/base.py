@@ -9,6 +9,7 @@ activation a_p (eq. 3) is applied by :meth:`Task.activation`.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 
 import numpy as np
@@ -27,7 +28,7 @@ def check_positive(name: str, **values: float) -> None:
 
 def saturate(v: FloatArray, limit: float) -> None:
     """Scale ``v`` in place so that its norm is at most ``limit`` (keeps its direction)."""
-    n = float(np.linalg.norm(v))
+    n = math.sqrt(float(v.dot(v)))  # = np.linalg.norm(v), without its dispatch overhead
     if n > limit:
         v *= limit / n
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from control import _kernels
 from control.activation import bell_into
 from control.levels import ARM_DOF, FloatArray
 from control.model import YoubotModel
@@ -47,9 +48,17 @@ class JointLimitsTask(Task):
         self._lo_in = self.lo + band  # inner edges of the bands: the targets
         self._hi_in = self.hi - band
         self._a_hi = np.zeros(ARM_DOF)
+        self._par = np.array([self.gain, self.max_rate])
+        self.jit = _kernels.JIT_ENABLED
+        """Use the compiled kernel (``control._kernels``); False: the numpy reference."""
 
     def update(self, model: YoubotModel) -> None:
         q = model.q_view[:ARM_DOF]
+        if self.jit:
+            _kernels.joint_limit_rows_c(
+                q, self._lo_in, self._hi_in, self._inv, self._par, self.x, self.xdot, self.a_int
+            )
+            return
         self.x[:] = q
         if (q >= self._lo_in).all() and (q <= self._hi_in).all():  # all outside the bands
             self.a_int[:] = 0.0

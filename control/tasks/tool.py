@@ -45,8 +45,8 @@ class ToolPoseTask(Task):
         tool = model.data.oMf[model.tool_frame_id]
         self.x[:3] = self.target.translation - tool.translation
         self.x[3:] = pin.log3(self.target.rotation @ tool.rotation.T)
-        self.J[:] = model.tool_jacobian()
-        self.xdot[:] = self.gain * self.x
+        model.tool_jacobian_into(self.J)
+        np.multiply(self.x, self.gain, out=self.xdot)
         saturate(self.xdot[:3], self.max_rate)
         saturate(self.xdot[3:], self.max_angular)
         self.xdot += self.feedforward
