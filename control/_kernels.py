@@ -372,6 +372,7 @@ def _warm_tasks() -> None:
     from control.model import YoubotModel
     from control.tasks.limits import JointLimitsTask
     from control.tasks.obstacle import Hemisphere, ObstacleTask
+    from control.tasks.velocity import BaseVelocityLimitTask
 
     model = YoubotModel()
     tip = model.chain_points()[-1]
@@ -382,6 +383,9 @@ def _warm_tasks() -> None:
     q[0] = model.arm_lower_view[0] + 0.1  # inside a band
     model.update(q)
     limits.update(model)
+    base = BaseVelocityLimitTask()
+    base.observe(np.array([0.45, -0.1, 0.0]))
+    base.update(model)
 
 
 def _warm_icat() -> None:
@@ -489,35 +493,36 @@ def obstacle_jacobian(
     d: FloatArray,
     x: FloatArray,
     a_int: FloatArray,
-    jac: FloatArray,
-    org: FloatArray,
+    jw: FloatArray,
+    ncols: NDArray[np.int64],
     base_map: FloatArray,
     J: FloatArray,
 ) -> None:
-    """Rows n^T J_pos(p) of the active obstacle rows (``YoubotModel.points_normal_jacobian``):
-    ``jac`` (6, 6, 8) LWA joint Jacobians in Pinocchio columns (arm joints 0..4, base 5),
-    ``org`` (6, 3) their origins, ``base_map`` the 3x3 base-twist map of the model."""
+    """Rows n^T J_pos(p) of the active obstacle rows (``YoubotModel.points_normal_jacobian``)
+    from the WORLD-frame Jacobian ``jw`` (6, 8) in Pinocchio columns: n . v_p =
+    [n; p x n]^T jw over the ``ncols[b]`` leading columns that move body b (arm joints 0..4,
+    base 5; ``YoubotModel.body_columns``); ``base_map`` the 3x3 base-twist map."""
     w = np.empty(6)
-    row = np.empty(jac.shape[2])
+    nv = jw.shape[1]
+    row = np.zeros(nv)
+    na = nv - 3
     for i in range(points.shape[0]):
         if not a_int[i] > 0.0:
             continue
         b = bodies[i] if bodies[i] >= 0 else 5
         dist = max(x[i], 1e-9)
         n0, n1, n2 = d[i, 0] / dist, d[i, 1] / dist, d[i, 2] / dist
-        r0 = points[i, 0] - org[b, 0]
-        r1 = points[i, 1] - org[b, 1]
-        r2 = points[i, 2] - org[b, 2]
+        p0, p1, p2 = points[i, 0], points[i, 1], points[i, 2]
         w[0], w[1], w[2] = n0, n1, n2
-        w[3] = r1 * n2 - r2 * n1
-        w[4] = r2 * n0 - r0 * n2
-        w[5] = r0 * n1 - r1 * n0
-        for j in range(jac.shape[2]):
+        w[3] = p1 * n2 - p2 * n1
+        w[4] = p2 * n0 - p0 * n2
+        w[5] = p0 * n1 - p1 * n0
+        for j in range(nv):
             s = 0.0
-            for k in range(6):
-                s += w[k] * jac[b, k, j]
+            if j < ncols[b]:
+                for k in range(6):
+                    s += w[k] * jw[k, j]
             row[j] = s
-        na = jac.shape[2] - 3
         for j in range(na):
             J[i, j] = row[3 + j]
         for j in range(3):
@@ -564,3 +569,24 @@ def joint_limit_rows(
 
 
 joint_limit_rows_c = _compile(joint_limit_rows)
+
+
+def base_limit_rows(
+    v: FloatArray,
+    start: FloatArray,
+    inv: FloatArray,
+    x: FloatArray,
+    xdot: FloatArray,
+    a_int: FloatArray,
+) -> None:
+    """``BaseVelocityLimitTask.update``: x = v; a = increasing(|v|) on [start, v_max];
+    xdot = sign(v) start."""
+    for j in range(v.shape[0]):
+        x[j] = v[j]
+        u = min(max((abs(v[j]) - start[j]) * inv[j], 0.0), 1.0)
+        a_int[j] = 0.5 * (1.0 - math.cos(math.pi * u))
+        sign = 1.0 if v[j] > 0.0 else (-1.0 if v[j] < 0.0 else 0.0)
+        xdot[j] = sign * start[j]
+
+
+base_limit_rows_c = _compile(base_limit_rows)

@@ -94,11 +94,16 @@ class YoubotModel:
             if name not in names:
                 raise ModelError(f"URDF {path} lacks joint {name!r}; joints: {names}")
         self._arm_jids = [self.model.getJointId(n) for n in ARM_JOINTS]
+        self._yaw_jid = self.model.getJointId("base_yaw")
+        self.body_columns: NDArray[np.int64] = np.array(
+            [self._support_columns(j) for j in (*self._arm_jids, self._yaw_jid)], dtype=np.int64
+        )
+        """Per body (arm joints 0..4, base 5): how many leading Pinocchio velocity columns
+        move it (the chain is serial: base x, y, yaw, then arm joints 1..5)."""
         self.arm_lower_view: FloatArray = np.array(self.model.lowerPositionLimit[3:], dtype=float)
         self.arm_upper_view: FloatArray = np.array(self.model.upperPositionLimit[3:], dtype=float)
         self.arm_lower_view.flags.writeable = False
         self.arm_upper_view.flags.writeable = False
-        self._yaw_jid = self.model.getJointId("base_yaw")
         parent = self.model.frames[self.model.getFrameId(TOOL_LINK)]
         placement = parent.placement * (
             tool_offset if tool_offset is not None else pin.SE3.Identity()
@@ -124,6 +129,12 @@ class YoubotModel:
         self._tool_valid = False
         self._tool_jac = np.zeros((6, N_DOF))
         self.update(self.neutral())
+
+    def _support_columns(self, jid: int) -> int:
+        cols = sorted(self.model.joints[j].idx_v for j in self.model.supports[jid] if j > 0)
+        if cols != list(range(len(cols))):
+            raise ModelError(f"joint {jid}: support columns {cols} are not a leading block")
+        return len(cols)
 
     @staticmethod
     def _build(path: Path, opening: float) -> pin.Model:
@@ -188,12 +199,15 @@ class YoubotModel:
     def update(self, q: FloatArray) -> None:
         """Run the kinematics at configuration ``q`` (shape (8,)); all queries then read it."""
         q = np.asarray(q, dtype=float)
-        if q.shape != (N_DOF,) or not np.all(np.isfinite(q)):
+        # one dot product tests finiteness (an overflow to inf falls back to the exact test)
+        if q.shape != (N_DOF,) or (
+            not math.isfinite(float(q.dot(q))) and not np.all(np.isfinite(q))
+        ):
             raise ModelError(f"configuration must be 8 finite values [arm 5; x, y, yaw]: {q}")
         self._q[:] = q
-        self._q_pin[:3] = q[ARM_DOF:]
-        self._q_pin[3:] = q[:ARM_DOF]
-        c, s = np.cos(q[7]), np.sin(q[7])
+        np.take(q, _PIN_FROM_OURS, out=self._q_pin)
+        yaw = float(q[7])
+        c, s = math.cos(yaw), math.sin(yaw)
         self._base_map[0, 0] = c
         self._base_map[0, 1] = -s
         self._base_map[1, 0] = s
@@ -247,8 +261,9 @@ class YoubotModel:
         if not self._joint_pos_valid:
             pts = self._joint_pos
             pts.flags.writeable = True
+            omi = self.data.oMi
             for i, jid in enumerate(self._arm_jids):
-                pts[i] = self.data.oMi[jid].translation
+                pts[i] = omi[jid].translation
             pts[ARM_DOF] = self.data.oMf[self.tool_frame_id].translation
             pts.flags.writeable = False
             self._joint_pos_valid = True
@@ -309,6 +324,15 @@ class YoubotModel:
                 self._body_org[k] = self.data.oMi[jid].translation
             self._body_valid = True
         return self._body_jac, self._body_org
+
+    def spatial_jacobian(self) -> FloatArray:
+        """The WORLD-frame joint Jacobian of the last update (Pinocchio's ``data.J``, (6, 8),
+        PINOCCHIO columns [x, y, yaw; arm]; a view, do not modify). For a point p of a body
+        whose joints are the first ``body_columns[b]`` columns, n . v_p = [n; p x n]^T J
+        over those columns (rows [v (3); omega (3)]: v is the velocity of the body point at
+        the world origin)."""
+        j: FloatArray = self.data.J
+        return j
 
     def body_jacobians(self) -> tuple[FloatArray, FloatArray]:
         """LWA joint Jacobians in PINOCCHIO columns [x, y, yaw; arm] of the 5 arm joints and

@@ -132,3 +132,21 @@ def test_joint_limits_kernel_equals_numpy_reference(seed: int, near: float) -> N
     jit.update(model)
     for name in ("x", "xdot", "a_int", "J"):
         np.testing.assert_allclose(getattr(jit, name), getattr(ref, name), rtol=0, atol=1e-12)
+
+
+@needs_jit
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-1.5, 1.5) | st.just(0.0), min_size=3, max_size=3))
+def test_base_limit_kernel_equals_numpy_reference(v: list[float]) -> None:
+    from control.model import YoubotModel
+    from control.tasks.velocity import BaseVelocityLimitTask
+
+    model = YoubotModel()
+    ref, jit = BaseVelocityLimitTask(), BaseVelocityLimitTask()
+    ref.jit = False
+    assert jit.jit
+    for task in (ref, jit):
+        task.observe(np.array(v))
+        task.update(model)
+    for name in ("x", "xdot", "a_int", "J"):
+        np.testing.assert_allclose(getattr(jit, name), getattr(ref, name), rtol=0, atol=1e-12)

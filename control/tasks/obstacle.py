@@ -51,7 +51,7 @@ def closest_on_segment(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArra
     """The point of segment [a, b] closest to c."""
     ab = b - a
     den = float(ab @ ab)
-    s = 0.0 if den < 1e-12 else min(max(float((c - a) @ ab) / den, 0.0), 1.0)
+    s = 0.0 if den <= 0.0 else min(max(float((c - a) @ ab) / den, 0.0), 1.0)
     out: FloatArray = a + s * ab
     return out
 
@@ -149,10 +149,9 @@ class ObstacleTask(Task):
             self.points, self._d, self.x, self.xdot, self.a_int, self.J,
         )  # fmt: skip
         if active:
-            jac, org = model.body_jacobians()
             _kernels.obstacle_jacobian_c(
-                self.bodies, self.points, self._d, self.x, self.a_int, jac, org,
-                model.base_map(), self.J,
+                self.bodies, self.points, self._d, self.x, self.a_int,
+                model.spatial_jacobian(), model.body_columns, model.base_map(), self.J,
             )  # fmt: skip
 
     def _far(self, model: YoubotModel) -> bool:

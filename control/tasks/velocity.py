@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from control import _kernels
 from control.activation import bell_into
 from control.levels import BASE_DOF, BASE_SLICE, N_DOF, FloatArray
 from control.model import YoubotModel
@@ -87,12 +88,19 @@ class BaseVelocityLimitTask(Task):
         self._start = self.v_max - self.band
         self._inv = 1.0 / self.band
         self._abs = np.zeros(BASE_DOF)
+        self.jit = _kernels.JIT_ENABLED
+        """Use the compiled kernel (``control._kernels``); False: the numpy reference."""
 
     def observe(self, twist: FloatArray) -> None:
         """The last commanded (or measured) base twist [m/s, m/s, rad/s]."""
         self._v[:] = _finite(self.name, twist, BASE_DOF)
 
     def update(self, model: YoubotModel) -> None:
+        if self.jit:
+            _kernels.base_limit_rows_c(
+                self._v, self._start, self._inv, self.x, self.xdot, self.a_int
+            )
+            return
         self.x[:] = self._v
         np.abs(self._v, out=self._abs)
         bell_into(self._abs, self._start, self._inv, self.a_int)
