@@ -14,7 +14,8 @@ What it models (YOUBOT_FACTS.md, can_layout):
   and a stall current that rises to the current limit (param 6 [mA]) while the motor pushes
   into a mechanical stop, which raises OVER_CURRENT. The coefficients are plausible
   magnitudes (20 % of the current limit at full acceleration or full speed), not identified;
-- mechanical stops ``stop_margin`` beyond the joint's software limits (none on a wheel);
+- mechanical stops at the joint's zero (home) and ``stop_margin`` beyond its far software
+  limit (none on a wheel);
 - the communication timeout (param 90 [ms], default 100 ms, 0 = off): armed by the first
   COMMAND; when no COMMAND arrives in time the motor brakes to zero, flag 0x10000 latches and
   motion commands are ignored until SAP 158 clears it;
@@ -74,7 +75,7 @@ class ControllerConfig:
 
     Attributes:
         timeout_ms: communication timeout at power-up (param 90) [ms]; 0 disables it.
-        stop_margin: mechanical stops this far beyond each software limit [rad].
+        stop_margin: the far mechanical stop lies this far beyond the far limit [rad].
         acceleration_factor: default acceleration (param 11) = factor x the spec's limit.
         velocity_factor: motor speed limit = factor x the spec's velocity limit.
         stall_rise_time: time for the stall current to reach the current limit [s].
@@ -210,8 +211,11 @@ class MotorController:
     def _stops(spec: JointSpec, margin: float) -> tuple[float, float]:
         if spec.lower is None or spec.upper is None:
             return -math.inf, math.inf
+        # The home-side stop is the driver convention's zero (YOUBOT_FACTS.md: "zero of each
+        # joint is its mechanical stop"); the far stop lies ``margin`` beyond the far limit.
         k = spec.sign * spec.ticks_per_rev / (spec.gear_ratio * TWO_PI)
-        a, b = (spec.lower - margin) * k, (spec.upper + margin) * k
+        lo, hi = (0.0, spec.upper + margin) if spec.lower >= 0.0 else (spec.lower - margin, 0.0)
+        a, b = lo * k, hi * k
         return min(a, b), max(a, b)
 
     # --- ground truth (SI, driver convention) ---------------------------------------

@@ -8,7 +8,6 @@ from tools.cli import build_parser
 from tools.cmd_home import home
 from tools.hardware import open_hardware
 from youbot_common.errors import CommandError
-from youbot_driver.specs import ARM_JOINTS
 
 
 def test_manual_homing_makes_the_current_position_zero() -> None:
@@ -22,19 +21,16 @@ def test_manual_homing_makes_the_current_position_zero() -> None:
     assert arm.joint_state.positions == pytest.approx([0.0] * 5, abs=1e-9)
 
 
-def test_drive_to_stop_finds_the_stops_without_a_fault() -> None:
+def test_drive_to_stop_homes_without_a_fault() -> None:
+    """The CLI path on the wall clock. That every joint ends exactly in its stop is
+    asserted deterministically in lockstep by tests/test_driver_sim.py."""
     argv = ["home", "--bus", "virtual:home-dts", "--with-sim", "--drive-to-stop", "--i-am-watching"]
     args = build_parser().parse_args(argv)
     with open_hardware(args) as hw:
         assert hw.sim is not None
         arm = home(hw, drive_to_stop=True)
-        angles = hw.sim.joint_angles()
     assert arm.homed and arm.fault is None  # the stall's OVER_CURRENT flag is expected
     assert arm.joint_state.positions == pytest.approx([0.0] * 5, abs=3e-3)
-    for angle, spec in zip(angles, ARM_JOINTS, strict=True):
-        assert spec.lower is not None and spec.upper is not None
-        home_limit = spec.lower if spec.lower > 0 else spec.upper
-        assert abs(angle) < abs(home_limit) + 0.02  # at (or in) the mechanical stop
 
 
 def test_drive_to_stop_needs_explicit_confirmation() -> None:

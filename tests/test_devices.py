@@ -43,6 +43,7 @@ class Controllers:
         self.nodes = nodes
         self.positions = dict.fromkeys(nodes, 0)  # [ticks]
         self.currents = dict.fromkeys(nodes, 0)  # [mA]
+        self.stalled: set[int] = set()  # nodes held by a stop: report 0 rpm
         self.flags = dict.fromkeys(nodes, 0)
         self.silent: set[int] = set()
         self.commands: dict[int, JointCommand] = {}
@@ -94,7 +95,8 @@ class Controllers:
         for node, cmd in self.commands.items():
             if node in self.silent:
                 continue
-            rpm = cmd.value if cmd.mode is ControllerMode.VELOCITY else 0
+            moving = cmd.mode is ControllerMode.VELOCITY and node not in self.stalled
+            rpm = cmd.value if moving else 0
             status = JointStatus(self.positions[node], self.currents[node], rpm, self.flags[node])
             self._send(cc.encode_flags(node, self.flags[node]))
             self._send(cc.encode_status(node, status))
@@ -401,8 +403,11 @@ def test_drive_to_stop_homing_on_current(arm_rig: Rig) -> None:
     assert sent[7].value > 0  # joint 3 (range negative, not inverse) drives up: +rpm
     for spec in ARM_JOINTS:  # every joint reaches its stop: current above its threshold
         arm_rig.ctl.currents[spec.node] = round(spec.homing_current * 1000) + 10
-    sent = arm_rig.step()
-    sent = arm_rig.step()
+    sent = arm_rig.step()  # still moving: a current spike is not a stop
+    assert not any(c.mode is ControllerMode.SET_POSITION_TO_REFERENCE for c in sent.values())
+    arm_rig.ctl.stalled = set(arm_rig.ctl.nodes)  # now held by the stops
+    for _ in range(3):  # a status one cycle late, then CONFIRM_CYCLES stalled reads
+        sent = arm_rig.step()
     assert all(
         c == JointCommand(ControllerMode.SET_POSITION_TO_REFERENCE, 0) for c in sent.values()
     )
@@ -460,3 +465,17 @@ def test_base_saturation_scales_all_wheels(base_rig: Rig) -> None:
     w = [BASE_WHEELS[i].rpm_to_velocity(sent[i + 1].value) for i in range(4)]
     assert max(abs(x) for x in w) == pytest.approx(BASE_WHEELS[0].max_velocity, rel=1e-3)
     assert w[1] == pytest.approx(-w[2], rel=1e-3) and abs(w[0]) < 1e-2  # vx = vy direction
+
+
+def test_homing_ignores_a_current_spike_while_the_joint_moves() -> None:
+    from youbot_driver.devices.homing import CONFIRM_CYCLES, DriveToStop
+
+    homing = DriveToStop.for_joints(ARM_JOINTS)
+    moving = [homing.speed] * 5
+    spike = [3.0] * 5  # above every threshold
+    assert homing.update(spike, moving) == []  # moving: an acceleration transient
+    still = [0.0] * 5
+    for _ in range(CONFIRM_CYCLES - 1):
+        assert homing.update(spike, still) == []
+    assert homing.update(spike, still) == [0, 1, 2, 3, 4]
+    assert homing.finished

@@ -215,8 +215,7 @@ def test_drive_to_stop_homing_finds_the_stops(rig: SimRig) -> None:
         rig.step()
     assert rig.arm.joint_state.positions == pytest.approx([0.0] * 5, abs=2e-3)
     for angle, spec in zip(rig.sim.joint_angles(), ARM_JOINTS, strict=True):
-        stop = spec.lower - 0.01 if spec.lower > 0 else spec.upper + 0.01  # type: ignore[operator]
-        assert angle == pytest.approx(stop, abs=2e-3)  # the simulator's mechanical stop
+        assert angle == pytest.approx(0.0, abs=2e-3), spec.name  # the home stop is zero
 
 
 def test_real_time_on_the_wall_clock(bus_url: str) -> None:

@@ -143,7 +143,7 @@ def test_inverse_joint_reports_in_controller_direction() -> None:
 
 def test_stop_raises_current_and_over_current() -> None:
     ctrl = MotorController(J1, angle=0.2)
-    stop = J1.lower - ctrl.config.stop_margin  # type: ignore[operator]
+    stop = 0.0  # the home-side stop is the driver convention's zero
     t, homing_seen = 0.0, None
     while t < 3.0:
         t += 0.004
@@ -169,7 +169,17 @@ def test_upper_stop_of_a_non_inverse_joint() -> None:
     for _ in range(500):
         t += 0.004
         ctrl.command(vel(1000), t)
-    assert ctrl.angle == pytest.approx(J3.upper + ctrl.config.stop_margin)  # type: ignore[operator]
+    assert ctrl.angle == pytest.approx(0.0, abs=1e-9)  # J3's home stop (its range is negative)
+    assert flags_now(ctrl) & StatusFlag.OVER_CURRENT
+
+
+def test_far_stop_lies_beyond_the_far_limit() -> None:
+    ctrl = MotorController(J1, angle=J1.upper - 0.05)  # type: ignore[operator]
+    t = 0.0
+    for _ in range(500):
+        t += 0.004
+        ctrl.command(vel(-1000), t)  # -rpm = away from home on inverse J1
+    assert ctrl.angle == pytest.approx(J1.upper + ctrl.config.stop_margin)  # type: ignore[operator]
     assert flags_now(ctrl) & StatusFlag.OVER_CURRENT
 
 

@@ -21,6 +21,7 @@ from youbot_driver.devices import Arm, DeviceState, HomingMethod
 from youbot_driver.devices.homing import HOMING_TIMEOUT
 
 SETTLE_CYCLES = 5
+FIRST_STATUS_TIMEOUT = 0.1  # [s] wait for every node's first status after configure()
 
 
 def register(sub: Any) -> None:
@@ -53,7 +54,7 @@ def home(hw: Hardware, drive_to_stop: bool) -> Arm:
     arm = Arm(hw.transport, hw.config.arm_specs(), hw.config.device_config())
     t0 = clock.now()
     arm.configure()
-    _cycles(arm, clock, 1)
+    arm.cycle(clock.now(), timeout=FIRST_STATUS_TIMEOUT)
     print(format_states("arm before homing", arm.joint_state, t0))
     try:
         if drive_to_stop:
@@ -79,7 +80,8 @@ def _drive_to_stop(arm: Arm, clock: WallClock) -> None:
     while arm.homing and arm.state is DeviceState.ENABLED and clock.now() < deadline:
         arm.cycle(clock.now(), timeout=arm.config.period / 2)
         cur = " ".join(f"{c:6.2f}" for c in arm.joint_state.currents)
-        print(f"\r  homing: currents [A] {cur}", end="", file=sys.stderr, flush=True)
+        if sys.stderr.isatty():
+            print(f"\r  homing: currents [A] {cur}", end="", file=sys.stderr, flush=True)
         next_t += arm.config.period
         clock.sleep_until(next_t)
     print(file=sys.stderr)

@@ -150,7 +150,8 @@ class Arm(MotorDevice):
             return
         if homing.started is None:
             homing.started = now
-        for i in homing.update(self.joint_state.currents):
+        state = self.joint_state
+        for i in homing.update(state.currents, state.velocities):
             self._commanded[i] = 0.0  # stalled in its stop: zero at once
             self._overrides[self.specs[i].node] = SET_REFERENCE
             self._stall_until[i] = now + STALL_GRACE

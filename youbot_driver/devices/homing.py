@@ -7,8 +7,10 @@ reference (controller mode SET_POSITION_TO_REFERENCE, value 0).
 DRIVE_TO_STOP (the official driver's calibration, only on explicit request): each joint
 drives toward its stop at one joint revolution per minute (``1/gear`` motor rpm) until its
 current exceeds the joint's threshold (J1 2.0 A, J2 0.5, J3 1.0, J4 0.5, J5 0.5), then it
-stops and its encoder is set to 0. Position limits are not applied to a joint while it
-homes (it has to leave its range to reach the stop); velocity and acceleration limits are.
+stops and its encoder is set to 0. Unlike the official driver, a joint only counts as
+stalled when it also stopped moving, on two reads in a row (no zero from a current spike).
+Position limits are not applied to a joint while it homes (it has to leave its range to
+reach the stop); velocity and acceleration limits are.
 """
 
 from __future__ import annotations
@@ -23,6 +25,10 @@ from youbot_driver.specs import JointSpec
 
 #: One joint revolution per minute [rad/s]: the official driver's 1/gear motor rpm.
 HOMING_SPEED = 2.0 * math.pi / 60.0
+#: A joint counts as stalled below this fraction of the homing speed.
+STALL_SPEED_RATIO = 0.25
+#: Consecutive reads a joint must stall (current above threshold, no motion) to be home.
+CONFIRM_CYCLES = 2
 #: Longest time a drive-to-stop homing may take before the arm faults [s].
 HOMING_TIMEOUT = 120.0
 
@@ -60,6 +66,7 @@ class DriveToStop:
     timeout: float = HOMING_TIMEOUT
     started: float | None = None
     done: list[bool] = field(default_factory=list)
+    stalled: list[int] = field(default_factory=list)
 
     @classmethod
     def for_joints(
@@ -85,15 +92,27 @@ class DriveToStop:
         """Homing velocity of joint ``i`` [rad/s] (0 once it is done)."""
         return 0.0 if self.done[i] else self.directions[i] * self.speed
 
-    def update(self, currents: Sequence[float]) -> list[int]:
-        """Mark joints whose |current| [A] reached the threshold; returns the new ones."""
-        new = [
-            i
-            for i, (amps, limit) in enumerate(zip(currents, self.thresholds, strict=True))
-            if not self.done[i] and abs(amps) >= limit
-        ]
-        for i in new:
-            self.done[i] = True
+    def update(self, currents: Sequence[float], velocities: Sequence[float]) -> list[int]:
+        """Mark joints that stalled in their stop; returns the new ones.
+
+        A joint has stalled when its |current| [A] is at or above its threshold while its
+        measured |velocity| [rad/s] is below ``STALL_SPEED_RATIO`` of the homing speed, for
+        ``CONFIRM_CYCLES`` reads in a row: a current spike while the joint still moves (an
+        acceleration transient, a late cycle) does not set a wrong zero.
+        """
+        if not self.stalled:
+            self.stalled = [0] * len(self.done)
+        slow = self.speed * STALL_SPEED_RATIO
+        new = []
+        for i, (amps, vel, limit) in enumerate(
+            zip(currents, velocities, self.thresholds, strict=True)
+        ):
+            if self.done[i]:
+                continue
+            self.stalled[i] = self.stalled[i] + 1 if abs(amps) >= limit and abs(vel) < slow else 0
+            if self.stalled[i] >= CONFIRM_CYCLES:
+                self.done[i] = True
+                new.append(i)
         return new
 
     @property
