@@ -19,7 +19,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 demo: $(STAMP)
-	$(BIN)/youbot-hil demo
+	$(BIN)/youbot-hil demo --json out/demo.json --plot out/demo.png
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
