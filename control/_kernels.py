@@ -386,6 +386,8 @@ def _warm_tasks() -> None:
     base = BaseVelocityLimitTask()
     base.observe(np.array([0.45, -0.1, 0.0]))
     base.update(model)
+    all_far_c(task.centers, model.q_view, 5, task._far2)
+    arm_bounds_c(model.q_view, np.zeros((2, 5)), 10.0, 1.5, np.zeros((2, 8)))
 
 
 def _warm_icat() -> None:
@@ -404,6 +406,10 @@ def _warm_icat() -> None:
             for eye in (True, False):
                 for box in (True, False):
                     icat_level_c(J, xd, act, Q, eye, rho, Qk, lo, hi, box, p)
+            rows = np.array([0, 1], dtype=np.int64), np.array([1, 3], dtype=np.int64)
+            Qs = np.empty((2, n, n))
+            for box in (True, False):
+                icat_solve_rows_c(J, xd, act, *rows, Q, Qs, rho, lo, hi, box, p)
 
 
 def obstacle_rows(
@@ -590,3 +596,64 @@ def base_limit_rows(
 
 
 base_limit_rows_c = _compile(base_limit_rows)
+
+
+def icat_solve_rows(
+    J: FloatArray,
+    xdot: FloatArray,
+    a: FloatArray,
+    starts: NDArray[np.int64],
+    ends: NDArray[np.int64],
+    eye: FloatArray,
+    Qs: FloatArray,
+    rho: FloatArray,
+    lower: FloatArray,
+    upper: FloatArray,
+    use_box: bool,
+    p: FloatArray,
+) -> None:
+    """The whole iCAT hierarchy in one call: level k is rows [starts[k], ends[k]) of the
+    stacked J, xdot, a; Q_k is written into Qs[k] and y_dot into rho (zeroed first)."""
+    for j in range(rho.shape[0]):
+        rho[j] = 0.0
+    q_is_eye = True
+    for k in range(starts.shape[0]):
+        s, e = starts[k], ends[k]
+        Q = eye if k == 0 else Qs[k - 1]
+        if icat_level_c(
+            J[s:e], xdot[s:e], a[s:e], Q, q_is_eye, rho, Qs[k], lower, upper, use_box, p
+        ):
+            q_is_eye = False
+        else:
+            Qs[k, :, :] = Q
+
+
+icat_solve_rows_c = _compile(icat_solve_rows)
+
+
+def all_far(centers: FloatArray, q: FloatArray, base: int, far2: FloatArray) -> bool:
+    """``ObstacleTask._far`` test: every obstacle centre's planar squared distance to the base
+    (q[base], q[base + 1]) exceeds its ``far2``."""
+    for k in range(centers.shape[0]):
+        dx = centers[k, 0] - q[base]
+        dy = centers[k, 1] - q[base + 1]
+        if not dx * dx + dy * dy > far2[k]:
+            return False
+    return True
+
+
+all_far_c = _compile(all_far)
+
+
+def arm_bounds(
+    q: FloatArray, limits: FloatArray, brake: float, vmax: float, box: FloatArray
+) -> None:
+    """``VehicleArmController._bounds`` (arm part): box[:, j] = clip(brake (limits[:, j] -
+    q[j]), -vmax, vmax) for rows (lower, upper), then lower = min(lower, upper)."""
+    for j in range(limits.shape[1]):
+        for r in range(2):
+            box[r, j] = max(min((limits[r, j] - q[j]) * brake, vmax), -vmax)
+        box[0, j] = min(box[0, j], box[1, j])
+
+
+arm_bounds_c = _compile(arm_bounds)

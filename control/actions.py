@@ -24,6 +24,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from control.activation import increasing
 from control.levels import N_DOF, FloatArray, TaskLevel
@@ -102,6 +103,8 @@ class LevelStack:
             self._task_levels.append(_level(lv.name, self.J[sl], self.xdot[sl], self.A[sl]))
         self._row_level = np.repeat(np.arange(len(self.levels)), [lv.dim for lv in self.levels])
         self._starts = np.array([sl.start for sl in self.slices], dtype=np.intp)
+        self._row_starts = np.array([sl.start for sl in self.slices], dtype=np.int64)
+        self._row_ends = np.array([sl.stop for sl in self.slices], dtype=np.int64)
 
     def _adopt(self, task: Task, r: int) -> int:
         if getattr(task, "_stack", None) is not None:
@@ -146,6 +149,11 @@ class LevelStack:
         return [
             i for i, (ap, s) in enumerate(zip(aps, sums, strict=True)) if ap > 0.0 and not s <= 0.0
         ]
+
+    def row_ranges(self, indices: Sequence[int]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """(starts, ends) of the stack rows of the levels ``indices`` (for
+        :meth:`control.icat.IcatSolver.solve_rows`)."""
+        return self._row_starts[indices], self._row_ends[indices]
 
     def _check_finite(self) -> None:
         """Raise SolverError naming the levels with a non-finite J or x_dot (the fast sum

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 from control import _kernels
 from control.levels import N_DOF, FloatArray, SolveResult, TaskLevel, VelocityBounds
@@ -108,6 +109,7 @@ class IcatSolver:
             cfg.lambda_, cfg.s_th, cfg.eta, cfg.sat_tol, cfg.delta_eps
         )
         self._no_box = (np.zeros(n), np.zeros(n))
+        self._q_stack = np.empty((0, n, n))
         self.jit = _kernels.JIT_ENABLED
         """Use the compiled level kernel (``control._kernels``); False: the numpy reference."""
 
@@ -143,6 +145,45 @@ class IcatSolver:
         if cfg.copy_result:
             return SolveResult(rho.copy(), [P.copy() for P in projectors])
         return SolveResult(rho, projectors)
+
+    def solve_rows(
+        self,
+        J: FloatArray,
+        xdot: FloatArray,
+        A: FloatArray,
+        starts: NDArray[np.int64],
+        ends: NDArray[np.int64],
+        bounds: VelocityBounds | None = None,
+    ) -> SolveResult:
+        """:meth:`solve` of the levels stored as row ranges of one stack: level k is rows
+        ``starts[k]:ends[k]`` of ``J`` (rows, n), ``xdot`` and ``A`` (rows,). Same result as
+        ``solve([TaskLevel(name, J[s:e], xdot[s:e], A[s:e]) ...], bounds)``; with the
+        compiled kernel it is one call for the whole hierarchy (the control tick's path).
+        No validation of the rows (as ``TaskLevel.trusted``); the result is checked.
+        """
+        n, cfg = self.n, self.config
+        if not (self.jit and J.dtype is _F64 and xdot.dtype is _F64 and A.dtype is _F64):
+            return self.solve(_row_levels(J, xdot, A, starts, ends), bounds)
+        if J.shape[1] != n:
+            raise SolverError(f"stacked levels: J has {J.shape[1]} != {n} cols")
+        box = self._box(bounds) if cfg.saturation == "scale" else None
+        lo, hi = box if box is not None else self._no_box
+        count = len(starts)
+        if self._q_stack.shape[0] < count:
+            self._q_stack = np.empty((count, n, n))
+        Qs = self._q_stack
+        rho = self._rho
+        try:
+            _kernels.icat_solve_rows_c(
+                J, xdot, A, starts, ends, self._eye, Qs, rho, lo, hi, box is not None, self._params
+            )
+        except (ValueError, np.linalg.LinAlgError) as exc:  # non-finite input to eigh
+            raise SolverError(f"iCAT: {exc}") from exc
+        if not math.isfinite(float(rho.dot(rho))):
+            raise SolverError(f"iCAT produced a non-finite y_dot: {rho}")
+        if cfg.copy_result:
+            return SolveResult(rho.copy(), [Qs[k].copy() for k in range(count)])
+        return SolveResult(rho, [Qs[k] for k in range(count)])
 
     def _box(self, bounds: VelocityBounds | None) -> tuple[FloatArray, FloatArray] | None:
         if bounds is None:
@@ -296,3 +337,16 @@ class IcatSolver:
         np.divide(room, mag, out=ratio, where=mag > self.config.delta_eps)
         alpha = float(ratio.min())
         return min(max(alpha, 0.0), 1.0)
+
+
+def _row_levels(
+    J: FloatArray,
+    xdot: FloatArray,
+    A: FloatArray,
+    starts: NDArray[np.int64],
+    ends: NDArray[np.int64],
+) -> list[TaskLevel]:
+    return [
+        TaskLevel.trusted(f"rows {s}:{e}", J[s:e], xdot[s:e], A[s:e])
+        for s, e in zip(starts.tolist(), ends.tolist(), strict=True)
+    ]

@@ -35,14 +35,16 @@ Bounds passed to the solver: arm |q_dot| <= arm_velocity with position-limit bra
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
 
+from control import _kernels
 from control.actions import ActionManager, Level, LevelStack
-from control.icat import IcatConfig
+from control.icat import IcatConfig, IcatSolver
 from control.levels import (
     ARM_DOF,
     ARM_SLICE,
@@ -182,6 +184,7 @@ class VehicleArmController:
         self._arm_bounds.upper = self._upper[ARM_SLICE]
         st = self._stack
         self._j_base = st.J[:, BASE_SLICE]
+        self._j_arm = st.J[:, ARM_SLICE]
         self._xred = np.zeros_like(st.xdot)
         self._reduced = [
             _view(lv.name, st.J[sl, ARM_SLICE], self._xred[sl], st.A[sl])
@@ -194,11 +197,15 @@ class VehicleArmController:
         lim = self.limits
         vmax = lim.arm_velocity
         arm = self._box_arm  # [lower; upper] - q, braked, clipped to the velocity limit
-        np.subtract(self._arm_limits, self.model.q_view[:ARM_DOF], out=arm)
-        np.multiply(arm, lim.brake_gain, out=arm)
-        np.minimum(arm, vmax, out=arm)
-        np.maximum(arm, -vmax, out=arm)
-        np.minimum(arm[0], arm[1], out=arm[0])
+        q = self.model.q_view
+        if _kernels.JIT_ENABLED:
+            _kernels.arm_bounds_c(q, self._arm_limits, lim.brake_gain, vmax, self._box)
+        else:
+            np.subtract(self._arm_limits, q[:ARM_DOF], out=arm)
+            np.multiply(arm, lim.brake_gain, out=arm)
+            np.minimum(arm, vmax, out=arm)
+            np.maximum(arm, -vmax, out=arm)
+            np.minimum(arm[0], arm[1], out=arm[0])
         vb = self._upper[BASE_SLICE]
         vb[:] = self._base_limit
         if base_extra is not None:
@@ -231,8 +238,7 @@ class VehicleArmController:
         self.model.update(q)
         self._ap1[2:] = self.actions.activations(t)
         self._set_cooperative(x_tilde, self._ap1, 1)
-        levels = self._stack.fill(self.model, self._ap1)
-        result = self.solver.solve(levels, self._bounds(None))
+        result, levels = self._solve(self.solver, self._ap1, None, False)
         ydot = _checked(result.ydot, N_DOF, "TPIK1")
         base = ydot[BASE_SLICE].copy()
         self.last_base_twist[:] = base
@@ -269,18 +275,35 @@ class VehicleArmController:
         self._ap2[2:] = self.actions.activations(t)
         self._set_cooperative(x_tilde, self._ap2, 1)
         if self.arm_solver is None:
-            levels = self._stack.fill(self.model, self._ap2)
-            ydot = _checked(self.solver.solve(levels, self._bounds(v)).ydot, N_DOF, "TPIK2")
-            return ydot[ARM_SLICE].copy()
+            result, _ = self._solve(self.solver, self._ap2, v, False)
+            return _checked(result.ydot, N_DOF, "TPIK2")[ARM_SLICE].copy()
         self._ap2[0] = 0.0  # the vehicle level is eliminated, not solved
-        idx = self._stack.fill_indices(self.model, self._ap2)
-        st = self._stack
-        # x_dot_k - J_k,base v_measured, for the whole stack at once (rows of levels that
-        # are not solved are never read)
-        np.subtract(st.xdot, self._j_base.dot(v), out=self._xred)
-        self._bounds(None)
-        result = self.arm_solver.solve([self._reduced[i] for i in idx], self._arm_bounds)
+        result, _ = self._solve(self.arm_solver, self._ap2, v, True)
         return _checked(result.ydot, ARM_DOF, "TPIK2").copy()
+
+    def _solve(
+        self, solver: Solver, ap: FloatArray, v: FloatArray | None, reduced: bool
+    ) -> tuple[SolveResult, list[TaskLevel]]:
+        """Fill the stack at activations ``ap`` and solve it (the full 8 columns, or with
+        ``reduced`` the arm columns with x_dot_k - J_k,base v); returns the result and the
+        levels solved. An IcatSolver solves the stack rows in one compiled call."""
+        st = self._stack
+        idx = st.fill_indices(self.model, ap)
+        if reduced and v is not None:
+            # x_dot_k - J_k,base v_measured, for the whole stack at once (rows of levels
+            # that are not solved are never read)
+            np.subtract(st.xdot, self._j_base.dot(v), out=self._xred)
+            self._bounds(None)
+            bounds, views = self._arm_bounds, self._reduced
+            J, xdot = self._j_arm, self._xred
+        else:
+            bounds, views = self._bounds(v), st.task_levels
+            J, xdot = st.J, st.xdot
+        levels = [views[i] for i in idx]
+        if type(solver) is IcatSolver:
+            starts, ends = st.row_ranges(idx)
+            return solver.solve_rows(J, xdot, st.A, starts, ends, bounds), levels
+        return solver.solve(levels, bounds), levels
 
     # --- cooperation -----------------------------------------------------------------------
     def _admissible(
@@ -300,7 +323,10 @@ class VehicleArmController:
 
 
 def _checked(ydot: FloatArray, n: int, what: str) -> FloatArray:
-    if ydot.shape != (n,) or not np.all(np.isfinite(ydot)):
+    # one dot product tests finiteness; an overflow to inf falls back to the exact test
+    if ydot.shape != (n,) or (
+        not math.isfinite(float(ydot.dot(ydot))) and not np.all(np.isfinite(ydot))
+    ):
         raise SolverError(f"{what}: solver returned a non-finite or mis-shaped y_dot {ydot}")
     return ydot
 

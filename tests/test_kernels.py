@@ -10,6 +10,10 @@ from hypothesis import strategies as st
 from control import _kernels
 from control.icat import IcatConfig, IcatSolver
 from control.levels import TaskLevel, VelocityBounds
+from control.model import YoubotModel
+from control.tasks import Hemisphere
+from control.tasks.stack import default_stack
+from control.vehicle_arm import YOUBOT_ICAT, VehicleArmController
 
 needs_jit = pytest.mark.skipif(not _kernels.JIT_ENABLED, reason="numba not available or disabled")
 seeds = st.integers(0, 2**32 - 1)
@@ -150,3 +154,64 @@ def test_base_limit_kernel_equals_numpy_reference(v: list[float]) -> None:
         task.update(model)
     for name in ("x", "xdot", "a_int", "J"):
         np.testing.assert_allclose(getattr(jit, name), getattr(ref, name), rtol=0, atol=1e-12)
+
+
+@needs_jit
+@settings(max_examples=40, deadline=None)
+@given(seeds, st.sampled_from([5, 8]), st.lists(st.integers(1, 9), min_size=1, max_size=6))
+def test_solve_rows_equals_solve_of_the_levels(seed: int, n: int, ms: list[int]) -> None:
+    rng = np.random.default_rng(seed)
+    levels = _levels(rng, n, ms)
+    J = np.vstack([lv.J for lv in levels])
+    xdot = np.concatenate([lv.xdot for lv in levels])
+    A = np.concatenate([lv.A for lv in levels])
+    ends = np.cumsum(ms).astype(np.int64)
+    starts = (ends - np.asarray(ms)).astype(np.int64)
+    lim = rng.uniform(0.05, 2.0, size=n)
+    bounds = VelocityBounds(-lim, lim)
+    ref = IcatSolver(n=n)
+    ref.jit = False
+    r_ref = ref.solve(levels, bounds)
+    r_rows = IcatSolver(n=n).solve_rows(J, xdot, A, starts, ends, bounds)
+    np.testing.assert_allclose(
+        r_rows.ydot, r_ref.ydot, rtol=0, atol=1e-8 * (1 + np.abs(r_ref.ydot).max())
+    )
+    for p_rows, p_ref in zip(r_rows.projectors, r_ref.projectors, strict=True):
+        np.testing.assert_allclose(p_rows, p_ref, rtol=0, atol=1e-8)
+
+
+def _controller(jit: bool) -> VehicleArmController:
+    model = YoubotModel()
+    target = model.tool_placement()
+    target.translation += np.array([0.4, 0.2, -0.1])
+    stack = default_stack(model, target, [Hemisphere((0.9, 0.3, 0.0), 0.25)])
+    ctrl = VehicleArmController(
+        model, stack.manager, stack.tool, IcatSolver(YOUBOT_ICAT), IcatSolver(YOUBOT_ICAT, n=5)
+    )
+    if not jit:
+        for solver in (ctrl.solver, ctrl.arm_solver):
+            solver.jit = False  # type: ignore[union-attr]
+        for lv in ctrl.actions.hierarchy:
+            for task in lv.tasks:
+                if hasattr(task, "jit"):
+                    task.jit = False
+    return ctrl
+
+
+@needs_jit
+@settings(max_examples=25, deadline=None)
+@given(seeds)
+def test_controller_with_kernels_equals_numpy_reference(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    jit, ref = _controller(True), _controller(False)
+    q = jit.model.neutral()
+    q[:5] += rng.uniform(-1.0, 1.0, size=5)
+    q[5:] = rng.uniform(-0.3, 0.3, size=3)
+    v = rng.uniform(-0.4, 0.4, size=3)
+    t = float(rng.uniform(0.0, 3.0))
+    out_jit = (jit.tpik1(q, t).ydot, jit.tpik2(q, v, t))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(_kernels, "JIT_ENABLED", False)
+        out_ref = (ref.tpik1(q, t).ydot, ref.tpik2(q, v, t))
+    for a, b in zip(out_jit, out_ref, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-8)

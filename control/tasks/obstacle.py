@@ -158,9 +158,13 @@ class ObstacleTask(Task):
         """Broad phase: all obstacles farther (in the plane) from the base centre than the
         robot's reach plus their activation distance -> all rows inactive, True."""
         q = model.q_view
-        dx = self.centers[:, 0] - q[ARM_DOF]
-        dy = self.centers[:, 1] - q[ARM_DOF + 1]
-        if not np.all(dx * dx + dy * dy > self._far2):
+        if self.jit:
+            far = _kernels.all_far_c(self.centers, q, ARM_DOF, self._far2)
+        else:
+            dx = self.centers[:, 0] - q[ARM_DOF]
+            dy = self.centers[:, 1] - q[ARM_DOF + 1]
+            far = bool(np.all(dx * dx + dy * dy > self._far2))
+        if not far:
             self._idle = False
             return False
         if not self._idle:

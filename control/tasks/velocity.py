@@ -3,6 +3,8 @@ velocity limits and the final damping level."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from control import _kernels
@@ -15,7 +17,10 @@ from youbot_common.errors import CommandError, ConfigError
 
 def _finite(name: str, v: FloatArray, size: int) -> FloatArray:
     arr = np.asarray(v, dtype=float)
-    if arr.shape != (size,) or not np.all(np.isfinite(arr)):
+    # one dot product tests finiteness; an overflow to inf falls back to the exact test
+    if arr.shape != (size,) or (
+        not math.isfinite(float(arr.dot(arr))) and not np.all(np.isfinite(arr))
+    ):
         raise CommandError(f"task {name!r}: need {size} finite values, got {v!r}")
     return arr
 
