@@ -146,10 +146,62 @@ def _sym_eigh(M: FloatArray) -> tuple[FloatArray, FloatArray]:
 _sym_eigh_c = _compile(_sym_eigh)
 
 
-def _damped_apply(M: FloatArray, R: FloatArray, p: FloatArray) -> FloatArray:
-    """V diag(g(w)) V^T R for the symmetric (n, n) M = V diag(w) V^T, R (n, m)."""
-    w, V = _sym_eigh_c(M)
+def _cholesky(M: FloatArray, shift: float, L: FloatArray) -> bool:
+    """Lower Cholesky factor of M - shift I (lower triangle of M read) into L; False if
+    M - shift I is not positive definite (then L is garbage)."""
+    n = M.shape[0]
+    for j in range(n):
+        d = M[j, j] - shift
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:
+            return False
+        ljj = math.sqrt(d)
+        L[j, j] = ljj
+        for i in range(j + 1, n):
+            t = M[i, j]
+            for k in range(j):
+                t -= L[i, k] * L[j, k]
+            L[i, j] = t / ljj
+    return True
+
+
+_cholesky_c = _compile(_cholesky)
+
+
+def _cholesky_solve(L: FloatArray, R: FloatArray) -> FloatArray:
+    """(L L^T)^-1 R for the lower factor L (n, n) and R (n, m)."""
     n, m = R.shape
+    out = np.empty((n, m))
+    for c in range(m):
+        for i in range(n):  # L y = r
+            t = R[i, c]
+            for k in range(i):
+                t -= L[i, k] * out[k, c]
+            out[i, c] = t / L[i, i]
+        for i in range(n - 1, -1, -1):  # L^T x = y
+            t = out[i, c]
+            for k in range(i + 1, n):
+                t -= L[k, i] * out[k, c]
+            out[i, c] = t / L[i, i]
+    return out
+
+
+_cholesky_solve_c = _compile(_cholesky_solve)
+
+
+def _damped_apply(M: FloatArray, R: FloatArray, p: FloatArray) -> FloatArray:
+    """V diag(g(w)) V^T R for the symmetric (n, n) M = V diag(w) V^T, R (n, m).
+
+    When every eigenvalue is >= s_th (Cholesky of M - s_th I succeeds) there is no damping
+    (g(w) = 1/w), so this is M^-1 R, solved by Cholesky; otherwise by the eigenvectors.
+    """
+    n, m = R.shape
+    L = np.zeros((n, n))
+    if _cholesky_c(M, p[P_STH], L):
+        _cholesky_c(M, 0.0, L)  # M itself is then positive definite too
+        return _cholesky_solve_c(L, R)
+    w, V = _sym_eigh_c(M)
     Y = np.zeros((n, m))
     for k in range(n):
         g = _gain_c(w[k], p)
