@@ -422,8 +422,9 @@ def warmup() -> dict[str, float]:
 
 def _warm_tasks() -> None:
     from control.model import YoubotModel
-    from control.tasks.limits import JointLimitsTask
+    from control.tasks.limits import ArmShapeTask, JointLimitsTask
     from control.tasks.obstacle import Hemisphere, ObstacleTask
+    from control.tasks.tool import ToolPoseTask
     from control.tasks.velocity import BaseVelocityLimitTask
 
     model = YoubotModel()
@@ -438,6 +439,13 @@ def _warm_tasks() -> None:
     base = BaseVelocityLimitTask()
     base.observe(np.array([0.45, -0.1, 0.0]))
     base.update(model)
+    shape = ArmShapeTask(model.q_view[:5].copy())
+    shape.update(model)
+    tool = ToolPoseTask(model.tool_placement())
+    tool.update(model)
+    rows = np.zeros(3, dtype=np.int64)
+    J, v = np.zeros((3, 8)), np.zeros(3)
+    stack_activations_c(v, np.ones(1), rows, v.copy(), np.zeros(1), J, v)
     all_far_c(task.centers, model.q_view, 5, task._far2)
     arm_bounds_c(model.q_view, np.zeros((2, 5)), 10.0, 1.5, np.zeros((2, 8)))
 
@@ -709,3 +717,65 @@ def arm_bounds(
 
 
 arm_bounds_c = _compile(arm_bounds)
+
+
+def stack_activations(
+    a_int: FloatArray,
+    ap: FloatArray,
+    row_level: NDArray[np.int64],
+    A: FloatArray,
+    sums: FloatArray,
+    J: FloatArray,
+    xdot: FloatArray,
+) -> bool:
+    """``LevelStack.fill_indices`` after the task updates: A = a_int * ap[level of the row],
+    ``sums[level]`` = sum of its A; returns whether every J and xdot entry is finite."""
+    for k in range(sums.shape[0]):
+        sums[k] = 0.0
+    finite = True
+    for i in range(A.shape[0]):
+        A[i] = a_int[i] * ap[row_level[i]]
+        sums[row_level[i]] += A[i]
+        if not math.isfinite(xdot[i]):
+            finite = False
+        for j in range(J.shape[1]):
+            if not math.isfinite(J[i, j]):
+                finite = False
+    return finite
+
+
+stack_activations_c = _compile(stack_activations)
+
+
+def rate_rows(
+    q: FloatArray, target: FloatArray, gain: float, limit: float, x: FloatArray, xdot: FloatArray
+) -> None:
+    """``ArmShapeTask.update``: x = q, xdot = clip(gain (target - x), +-limit)."""
+    for j in range(q.shape[0]):
+        x[j] = q[j]
+        xdot[j] = max(min((target[j] - x[j]) * gain, limit), -limit)
+
+
+rate_rows_c = _compile(rate_rows)
+
+
+def tool_rates(
+    x: FloatArray, gain: float, max_lin: float, max_ang: float, ff: FloatArray, xdot: FloatArray
+) -> None:
+    """``ToolPoseTask`` reference: xdot = gain x, each 3-block scaled to its norm limit, + ff."""
+    for b in range(2):
+        lim = max_lin if b == 0 else max_ang
+        s = 0.0
+        for j in range(3 * b, 3 * b + 3):
+            xdot[j] = gain * x[j]
+            s += xdot[j] * xdot[j]
+        nrm = math.sqrt(s)
+        if nrm > lim:
+            f = lim / nrm
+            for j in range(3 * b, 3 * b + 3):
+                xdot[j] *= f
+    for j in range(6):
+        xdot[j] += ff[j]
+
+
+tool_rates_c = _compile(tool_rates)

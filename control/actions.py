@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from control import _kernels
 from control.activation import increasing
 from control.levels import N_DOF, FloatArray, TaskLevel
 from control.model import YoubotModel
@@ -101,7 +102,12 @@ class LevelStack:
                 r = self._adopt(task, r)
             self.slices.append(sl)
             self._task_levels.append(_level(lv.name, self.J[sl], self.xdot[sl], self.A[sl]))
-        self._row_level = np.repeat(np.arange(len(self.levels)), [lv.dim for lv in self.levels])
+        self._row_level = np.repeat(
+            np.arange(len(self.levels), dtype=np.int64), [lv.dim for lv in self.levels]
+        )
+        self._sums = np.zeros(len(self.levels))
+        self.jit = _kernels.JIT_ENABLED
+        """Use the compiled kernel (``control._kernels``); False: the numpy reference."""
         self._starts = np.array([sl.start for sl in self.slices], dtype=np.intp)
         self._row_starts = np.array([sl.start for sl in self.slices], dtype=np.int64)
         self._row_ends = np.array([sl.stop for sl in self.slices], dtype=np.int64)
@@ -141,9 +147,16 @@ class LevelStack:
             if ap > 0.0:
                 for task in lv.tasks:
                     task.update(model)
-        np.multiply(self.a_int, a_p[self._row_level], out=self.A)
-        sums = np.add.reduceat(self.A, self._starts).tolist()
-        if not math.isfinite(float(self.J.sum()) + float(self.xdot.sum())):
+        if self.jit and type(a_p) is np.ndarray and a_p.dtype == np.float64:
+            finite = _kernels.stack_activations_c(
+                self.a_int, a_p, self._row_level, self.A, self._sums, self.J, self.xdot
+            )
+            sums = self._sums.tolist()
+        else:
+            np.multiply(self.a_int, a_p[self._row_level], out=self.A)
+            sums = np.add.reduceat(self.A, self._starts).tolist()
+            finite = math.isfinite(float(self.J.sum()) + float(self.xdot.sum()))
+        if not finite:
             self._check_finite()
         # "not <= 0" keeps a level whose activation is NaN (the solver then rejects it)
         return [

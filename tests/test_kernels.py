@@ -189,6 +189,7 @@ def _controller(jit: bool) -> VehicleArmController:
         model, stack.manager, stack.tool, IcatSolver(YOUBOT_ICAT), IcatSolver(YOUBOT_ICAT, n=5)
     )
     if not jit:
+        ctrl._stack.jit = False
         for solver in (ctrl.solver, ctrl.arm_solver):
             solver.jit = False  # type: ignore[union-attr]
         for lv in ctrl.actions.hierarchy:
@@ -215,3 +216,38 @@ def test_controller_with_kernels_equals_numpy_reference(seed: int) -> None:
         out_ref = (ref.tpik1(q, t).ydot, ref.tpik2(q, v, t))
     for a, b in zip(out_jit, out_ref, strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-8)
+
+
+@needs_jit
+@settings(max_examples=60, deadline=None)
+@given(seeds, st.floats(0.0, 2.0), st.floats(0.0, 2.0))
+def test_shape_and_tool_kernels_equal_numpy_reference(seed: int, lin: float, ang: float) -> None:
+    import pinocchio as pin
+
+    from control.tasks.limits import ArmShapeTask
+    from control.tasks.tool import ToolPoseTask
+
+    rng = np.random.default_rng(seed)
+    model = YoubotModel()
+    q = model.neutral()
+    q[:5] += rng.uniform(-1.0, 1.0, size=5)
+    model.update(q)
+    target = model.tool_placement() * pin.exp6(
+        pin.Motion(rng.normal(size=6) * np.array([lin, lin, lin, ang, ang, ang]))
+    )
+    twist = rng.normal(size=6) * 0.1
+    weights = rng.uniform(size=5)
+    tasks = []
+    for jit in (True, False):
+        shape = ArmShapeTask(model.neutral()[:5], weights=weights)
+        tool = ToolPoseTask(target, max_linear=0.2, max_angular=0.5)
+        tool.set_target(target, twist)
+        shape.jit = tool.jit = jit
+        shape.update(model)
+        tool.update(model)
+        tasks.append((shape, tool))
+    for t_jit, t_ref in zip(tasks[0], tasks[1], strict=True):
+        for name in ("x", "xdot", "a_int", "J"):
+            np.testing.assert_allclose(
+                getattr(t_jit, name), getattr(t_ref, name), rtol=0, atol=1e-12
+            )

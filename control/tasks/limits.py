@@ -95,8 +95,14 @@ class ArmShapeTask(Task):
         if weights is not None:
             self.a_int[:] = np.clip(weights, 0.0, 1.0)
         self.J[:, :ARM_DOF] = np.eye(ARM_DOF)
+        self.jit = _kernels.JIT_ENABLED
+        """Use the compiled kernel (``control._kernels``); False: the numpy reference."""
 
     def update(self, model: YoubotModel) -> None:
+        if self.jit:
+            q = model.q_view[:ARM_DOF]
+            _kernels.rate_rows_c(q, self.preferred, self.gain, self.max_rate, self.x, self.xdot)
+            return
         self.x[:] = model.q_view[:ARM_DOF]
         np.subtract(self.preferred, self.x, out=self.xdot)
         _scale_clip(self.xdot, self.gain, self.max_rate)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
+from control import _kernels
 from control.model import YoubotModel
 from control.tasks.base import Task, check_positive, saturate
 
@@ -35,6 +36,8 @@ class ToolPoseTask(Task):
         self.max_angular = float(max_angular)
         self.target = target.copy()
         self.feedforward = np.zeros(6)
+        self.jit = _kernels.JIT_ENABLED
+        """Use the compiled kernel (``control._kernels``); False: the numpy reference."""
 
     def set_target(self, target: pin.SE3, twist: np.ndarray | None = None) -> None:
         """New target placement, and optionally its twist [m/s; rad/s] (world axes)."""
@@ -46,6 +49,11 @@ class ToolPoseTask(Task):
         self.x[:3] = self.target.translation - tool.translation
         self.x[3:] = pin.log3(self.target.rotation @ tool.rotation.T)
         model.tool_jacobian_into(self.J)
+        if self.jit:
+            _kernels.tool_rates_c(
+                self.x, self.gain, self.max_rate, self.max_angular, self.feedforward, self.xdot
+            )
+            return
         np.multiply(self.x, self.gain, out=self.xdot)
         saturate(self.xdot[:3], self.max_rate)
         saturate(self.xdot[3:], self.max_angular)
