@@ -597,10 +597,14 @@ class Agent:
         should_stop: Callable[[], bool] | None = None,
         linger_s: float = 0.5,
         gc_control: GcControl | None = None,
+        before_tick: Callable[[float, bool], None] | None = None,
     ) -> None:
         """Tick on absolute deadlines of the clock until ``duration_s`` passes, or
         ``should_stop()`` (-> operator stop), or ``linger_s`` after the robot stopped
         (the devices keep ramping down and the stop keeps being reported meanwhile).
+
+        ``before_tick(now, slow)`` runs before each fast tick (``slow``: a slow tick
+        follows), outside the timed step: a host that steps a simulated robot uses it.
 
         A release that is already past when the loop gets to it is skipped (counted as a
         miss); more than ``max_consecutive_misses`` in a row is a DEADLINE fault.
@@ -618,6 +622,8 @@ class Agent:
                 self.fast_timer.skip(behind)
                 k += behind
                 deadline = t0 + k * period
+            if before_tick is not None:
+                before_tick(now, k % ratio == 0)
             self.fast_tick(now, deadline)
             if k % ratio == 0:
                 self.slow_tick(now, deadline)

@@ -242,9 +242,14 @@ class Coordinator:
         self._fault(self.clock.now(), None, code, reason)
 
     def run(
-        self, max_ticks: int | None = None, should_stop: Callable[[], bool] | None = None
+        self,
+        max_ticks: int | None = None,
+        should_stop: Callable[[], bool] | None = None,
+        after_tick: Callable[[TickRecord], None] | None = None,
     ) -> int:
         """Tick on absolute deadlines until the mission ends; returns the ticks run.
+
+        ``after_tick(record)`` sees every tick's record (telemetry, summaries).
 
         After a stop latches (fault, goal, ``should_stop()``), sends ``stop_repeats`` more
         stop commands, then returns. Overrun deadlines are skipped, not caught up.
@@ -256,6 +261,8 @@ class Coordinator:
             if should_stop is not None and not self.stopped and should_stop():
                 self.stop("operator stop")
             self.step()
+            if after_tick is not None and self.last is not None:
+                after_tick(self.last)
             ticks += 1
             repeats += int(self.stopped)
             deadline += period

@@ -60,6 +60,7 @@ class RunLog:
     weights_while_avoiding: list[float] = field(default_factory=list)
     peak_activation: dict[str, float] = field(default_factory=dict)
     ticks: int = 0
+    pacing: dict[str, Any] = field(default_factory=dict)
     sim_time_s: float = 0.0
     wall_s: float = 0.0
     end_reason: str = ""
@@ -148,8 +149,31 @@ class LockstepDemo:
         self._pace_t0 = 0.0
 
     def pace(self, clock: Clock) -> None:
-        """Pace the run on ``clock`` (``--realtime``): each tick waits for its wall time."""
+        """Pace the run on ``clock`` (``--realtime``): each tick waits for its wall time.
+
+        The run stays single-threaded and deterministic (the virtual clock still drives
+        every part); the pacing only waits. ``log.pacing`` counts the ticks released late by
+        more than a tick period and the largest lag [ms] (the CPU could not keep up).
+        """
         self._pace = clock
+
+    @property
+    def paced(self) -> bool:
+        """True when paced on a wall clock (``--realtime``)."""
+        return self._pace is not None
+
+    def _wait_for_wall(self, k: int, now: float, dt: float) -> None:
+        pace = self._pace
+        if pace is None:
+            return
+        if k == 0:
+            self._pace_t0 = pace.now()
+            self.log.pacing = {"late_ticks": 0, "max_lag_ms": 0.0}
+        pace.sleep_until(self._pace_t0 + now)
+        lag = pace.now() - (self._pace_t0 + now)
+        p = self.log.pacing
+        p["max_lag_ms"] = max(float(p["max_lag_ms"]), 1e3 * lag)
+        p["late_ticks"] = int(p["late_ticks"]) + int(lag > dt)
 
     def _member(self, robot: RobotSpec, seed: int) -> Member:
         rig = world.robot_rig(self.scenario, robot, seed)
@@ -196,10 +220,7 @@ class LockstepDemo:
         k = 0
         while True:
             now = k * dt
-            if self._pace is not None:
-                if k == 0:
-                    self._pace_t0 = self._pace.now()
-                self._pace.sleep_until(self._pace_t0 + now)
+            self._wait_for_wall(k, now, dt)
             self.clock.sleep_until(now)
             self._tick(now, k % ratio == 0)
             if stopped_at is None and self._group_stopped():
@@ -347,22 +368,21 @@ def _stderr() -> TextIO:
 
 def lockstep_results(demo: LockstepDemo, telemetry: dict[str, Any] | None = None) -> dict[str, Any]:
     """The results dict of a finished lockstep run (tools.demo_results)."""
-    from tools.demo_results import build_results, coordinator_faults
+    from tools.demo_results import agent_summary, build_results, coordinator_faults
 
     names = {m.rig.spec.agent_id: m.name for m in demo.members}
     return build_results(
         goal_reached=demo.coordinator.finished,
         goal=demo.layout.goal.goal_position,
         metrics=demo.metrics,
-        agents={m.name: m.agent for m in demo.members},
-        coordinator=demo.coordinator,
+        agents={m.name: agent_summary(m.agent, m.rig.sim.stats.as_dict()) for m in demo.members},
+        coordinator={**demo.coordinator.stats.as_dict(), "ticks": demo.coordinator.tick},
         coordinator_faults_list=coordinator_faults(demo.coordinator, names),
         peak_activation=demo.log.peak_activation,
         weights_while_avoiding=demo.log.weights_while_avoiding,
         injected=demo.log.injected,
-        sim_stats={m.name: m.rig.sim.stats.as_dict() for m in demo.members},
         run={
-            "mode": "lockstep",
+            "mode": "realtime" if demo.paced else "lockstep",
             "scenario": demo.scenario.name,
             "seed": demo.seed,
             "agents": len(demo.members),
@@ -371,6 +391,7 @@ def lockstep_results(demo: LockstepDemo, telemetry: dict[str, Any] | None = None
             "ticks": demo.log.ticks,
             "end": demo.log.end_reason,
             "coordinator_action": demo.coordinator.action.name,
+            **demo.log.pacing,
         },
         telemetry=telemetry,
     )

@@ -24,12 +24,32 @@ from control.coordinator import Coordinator
 from tools.demo_metrics import TruthMetrics
 
 
-def agent_faults(name: str, agent: Agent) -> list[dict[str, Any]]:
+def agent_summary(agent: Agent, sim_stats: Mapping[str, int] | None = None) -> dict[str, Any]:
+    """What the results need of one agent, JSON-ready (a process-mode agent writes this)."""
+    return {
+        "name": agent.params.name,
+        "agent_id": agent.params.agent_id,
+        "state": agent.state.value,
+        "stop_time_s": agent.stop_time_s,
+        "records": [r.as_dict() for r in agent.records],
+        "timing": {t.name: t.stats().as_dict() for t in (agent.fast_timer, agent.slow_timer)},
+        "can": can_counters(agent, sim_stats),
+        "wire": {**agent.link.stats.as_dict(), "sent": agent.link.counters.sent},
+        "mocap": {
+            "fixes": agent.mocap_fixes,
+            "frames": agent.mocap.stats.frames,
+            "decode_errors": agent.mocap.stats.decode_errors,
+            "missed_frames": agent.mocap.stats.missed_frames,
+        },
+    }
+
+
+def agent_faults(name: str, summary: Mapping[str, Any]) -> list[dict[str, Any]]:
     """The agent's own fault records (a coordinator stop is not a fault)."""
     return [
-        {"source": name, **r.as_dict()}
-        for r in agent.records
-        if r.code is not AgentFault.COORDINATOR_STOP
+        {"source": name, **r}
+        for r in summary["records"]
+        if r["code"] != AgentFault.COORDINATOR_STOP.name
     ]
 
 
@@ -47,16 +67,15 @@ def coordinator_faults(coordinator: Coordinator, names: Mapping[int, str]) -> li
     ]
 
 
-def timing(agents: Mapping[str, Agent]) -> tuple[dict[str, Any], float]:
+def timing(agents: Mapping[str, Mapping[str, Any]]) -> tuple[dict[str, Any], float]:
     """Per-loop timing and the overall deadline miss ratio."""
     out: dict[str, Any] = {}
     ticks = misses = 0
-    for agent in agents.values():
-        for timer in (agent.fast_timer, agent.slow_timer):
-            st = timer.stats()
-            out[st.name] = st.as_dict()
-            ticks += st.ticks + st.skipped
-            misses += st.misses
+    for summary in agents.values():
+        for name, st in summary["timing"].items():
+            out[name] = dict(st)
+            ticks += int(st["ticks"]) + int(st["skipped"])
+            misses += int(st["misses"])
     return out, (misses / ticks if ticks else 0.0)
 
 
@@ -73,33 +92,36 @@ def build_results(
     goal_reached: bool,
     goal: tuple[float, float, float],
     metrics: TruthMetrics,
-    agents: Mapping[str, Agent],
-    coordinator: Coordinator | None,
+    agents: Mapping[str, Mapping[str, Any]],
+    coordinator: Mapping[str, Any] | None,
     coordinator_faults_list: list[dict[str, Any]],
     peak_activation: Mapping[str, float],
     weights_while_avoiding: list[float],
     injected: list[dict[str, Any]],
-    sim_stats: Mapping[str, Mapping[str, int]],
     run: Mapping[str, Any],
     telemetry: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Assemble the results dict (see the module docstring)."""
+    """Assemble the results dict (see the module docstring) from the agents' summaries
+    (:func:`agent_summary`) and the coordinator's counters (``{**stats, "ticks": n}``)."""
     loop_timing, miss_ratio = timing(agents)
     faults = list(coordinator_faults_list)
-    for name, agent in agents.items():
-        faults += agent_faults(name, agent)
+    for name, summary in agents.items():
+        faults += agent_faults(name, summary)
     faults.sort(key=lambda f: float(f["time_s"]))
     error = float(np.linalg.norm(np.asarray(goal) - metrics.object_position))
     mean_w = float(np.mean(weights_while_avoiding)) if weights_while_avoiding else None
     stops = {
         name: {
-            "state": agent.state.value,
-            "stop_time_s": agent.stop_time_s,
+            "state": summary["state"],
+            "stop_time_s": summary["stop_time_s"],
             "standstill_s": metrics.standstill_s.get(name),
-            "records": [r.as_dict() for r in agent.records],
+            "records": list(summary["records"]),
         }
-        for name, agent in agents.items()
+        for name, summary in agents.items()
     }
+    wire: dict[str, Any] = {name: dict(summary["wire"]) for name, summary in agents.items()}
+    if coordinator is not None:
+        wire["coordinator"] = dict(coordinator)
     return {
         "goal_reached": bool(goal_reached),
         "final_object_error_m": error,
@@ -118,30 +140,12 @@ def build_results(
             "min_position_limit_margin_rad": _finite(metrics.min_limit_margin),
         },
         "timing": loop_timing,
-        "can": {name: can_counters(agent, sim_stats.get(name)) for name, agent in agents.items()},
-        "wire": _wire(agents, coordinator),
-        "mocap": {
-            name: {
-                "fixes": agent.mocap_fixes,
-                "frames": agent.mocap.stats.frames,
-                "decode_errors": agent.mocap.stats.decode_errors,
-                "missed_frames": agent.mocap.stats.missed_frames,
-            }
-            for name, agent in agents.items()
-        },
+        "can": {name: dict(summary["can"]) for name, summary in agents.items()},
+        "wire": wire,
+        "mocap": {name: dict(summary["mocap"]) for name, summary in agents.items()},
         "telemetry": dict(telemetry or {}),
         "run": dict(run),
     }
-
-
-def _wire(agents: Mapping[str, Agent], coordinator: Coordinator | None) -> dict[str, Any]:
-    out: dict[str, Any] = {
-        name: {**agent.link.stats.as_dict(), "sent": agent.link.counters.sent}
-        for name, agent in agents.items()
-    }
-    if coordinator is not None:
-        out["coordinator"] = {**coordinator.stats.as_dict(), "ticks": coordinator.tick}
-    return out
 
 
 def _finite(value: float) -> float | None:
