@@ -27,6 +27,12 @@ def test_bench_control_writes_json(tmp_path: Path) -> None:
         assert math.isfinite(ratios[key]) and ratios[key] > 0.0
     assert ratios["tpik2_vs_pink"] == ratios["tpik2_icat_vs_pink"]
     assert len(res["atom_d510"]["share_of_250hz_period"]) == 2
+    split = res["tpik2_icat_breakdown"]
+    assert split["model_and_tasks_us"] > 0.0 and split["step_us"] > split["model_and_tasks_us"]
+    assert math.isclose(
+        split["model_and_tasks_us"] + split["solve_and_rest_us"], split["step_us"], rel_tol=1e-9
+    )
+    assert isinstance(res["jit"]["enabled"], bool) and res["jit"]["warmup_s"] >= 0.0
 
 
 def test_register_adds_the_control_target() -> None:

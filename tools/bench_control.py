@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from control import jit
 from control.hqp import HqpSolver
 from control.icat import IcatSolver
 from control.levels import FloatArray
@@ -116,8 +117,38 @@ def _pink_step(samples: list[tuple[FloatArray, FloatArray]]) -> Callable[[int], 
     return step
 
 
+def _breakdown(
+    ctrl: VehicleArmController, samples: list[tuple[FloatArray, FloatArray]], n: int
+) -> dict[str, float]:
+    """Median split of a reduced TPIK2 step [us]: model kinematics + task evaluation (the
+    stack fill) vs the rest (iCAT solve, bounds, bookkeeping) = step - fill."""
+    stack, ap = ctrl._stack, ctrl._ap2  # internals: the same fill the step runs
+
+    def fill(i: int) -> object:
+        q, _ = samples[i % len(samples)]
+        ctrl.model.update(q)
+        return stack.fill_indices(ctrl.model, ap)
+
+    step = _tpik2_step(ctrl, samples)
+    step(0)  # sets ap for the hierarchy (vehicle level eliminated)
+    t_fill = float(np.median(_time(fill, n, 10))) * 1e6
+    t_step = float(np.median(_time(step, n, 10))) * 1e6
+    return {
+        "model_and_tasks_us": t_fill,
+        "solve_and_rest_us": t_step - t_fill,
+        "step_us": t_step,
+    }
+
+
 def run(iterations: int = 2000, warmup: int = 100) -> dict[str, Any]:
     """Run the benchmark; returns the JSON-ready result dict (times in microseconds)."""
+    t0 = time.perf_counter()
+    warm = jit.warmup()  # compile or load the kernels before anything is timed
+    jit_info = {
+        "enabled": jit.enabled(),
+        "warmup_s": time.perf_counter() - t0,
+        "warmup_parts_s": warm,
+    }
     samples = _record(max(50, min(iterations, 400)))
     steps: dict[str, Callable[[int], object]] = {}
     icat = dataclasses.replace(YOUBOT_ICAT, copy_result=False)
@@ -126,8 +157,11 @@ def run(iterations: int = 2000, warmup: int = 100) -> dict[str, Any]:
         "qp": (HqpSolver(), HqpSolver(n=5)),
         "icat_stacked": (IcatSolver(icat), None),
     }
+    breakdown: dict[str, float] = {}
     for name, (solver, arm_solver) in pairs.items():
         c1, c2 = _controller(solver, None), _controller(solver, arm_solver)
+        if name == "icat":
+            breakdown = _breakdown(_controller(solver, arm_solver), samples, iterations)
         if name != "icat_stacked":
             steps[f"tpik1_{name}"] = _tpik1_step(c1, samples)
         steps[f"tpik2_{name}"] = _tpik2_step(c2, samples)
@@ -146,6 +180,8 @@ def run(iterations: int = 2000, warmup: int = 100) -> dict[str, Any]:
         "steps": results,
         "ratios": ratios,
         "atom_d510": _atom(results),
+        "tpik2_icat_breakdown": breakdown,
+        "jit": jit_info,
     }
 
 
@@ -168,6 +204,16 @@ def _print(res: dict[str, Any]) -> None:
     for name, r in res["steps"].items():
         ratio = res["ratios"].get(f"{name}_vs_pink", 1.0)
         print(f"{name:<12} {r['median_us']:>12.1f} {r['p99_us']:>10.1f} {ratio:>8.2f}")
+    b = res["tpik2_icat_breakdown"]
+    print(
+        f"tpik2_icat split: model + tasks {b['model_and_tasks_us']:.1f} us, solve + rest "
+        f"{b['solve_and_rest_us']:.1f} us (of {b['step_us']:.1f} us)"
+    )
+    j = res["jit"]
+    print(
+        f"compiled kernels: {'on' if j['enabled'] else 'off (numpy reference)'}; warm-up "
+        f"{j['warmup_s']:.2f} s (compile on first use, else numba's disk cache)"
+    )
     a = res["atom_d510"]
     lo, hi = a["assumed_slowdown"]
     print(
