@@ -2,9 +2,11 @@
 
 Lockstep by default (one VirtualClock, deterministic for a given ``--seed``): coordinator,
 agents, simulated youBots on their own virtual CAN buses, simulated MoCap through the same
-NatNet bytes in-process. ``--realtime`` paces the same scheduler on the wall clock.
-``--processes`` runs the coordinator, the agents and the MoCap server as separate processes
-over UDP loopback (see tools/demo_processes.py; not available in every build).
+NatNet bytes in-process. ``--realtime`` paces the same scheduler on the wall clock (still
+deterministic; ``run.late_ticks`` / ``run.max_lag_ms`` say whether the CPU kept up).
+``--processes`` runs the coordinator, the agents (each with its simulated youBot) and the
+MoCap server as separate processes over UDP on 127.0.0.1, on the wall clock (see
+tools/demo_processes.py); the same results keys.
 
 Prints a results table; ``--json PATH`` writes them (tools/demo_results.py lists the keys);
 a Rerun recording is saved next to the JSON unless ``--rerun-save`` says otherwise.

@@ -1,0 +1,95 @@
+"""The demo as processes: coordinator, MoCap server and agents over UDP loopback (127.0.0.1)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any
+
+import pytest
+
+from tools.demo_processes import ProcessDemo
+from tools.demo_truth import TruthSample, decode_truth, encode_truth
+from tools.scenario import FaultSpec, Scenario, load_scenario
+from youbot_common.errors import MocapError
+
+RESULT_KEYS = {
+    "goal_reached", "final_object_error_m", "min_clearance_m", "max_grasp_error_m",
+    "max_grasp_error_rad", "peak_avoidance_activation", "mean_weight_toward_avoiding_agent",
+    "deadline_miss_ratio", "faults", "timing", "can", "wire", "mocap", "stops", "run",
+}  # fmt: skip
+
+
+def run_processes(scenario: Scenario) -> tuple[dict[str, Any], ProcessDemo]:
+    demo = ProcessDemo(scenario, seed=1)
+    try:
+        demo.start()
+        demo.run()
+        results = demo.results()
+    finally:
+        demo.close()
+    return results, demo
+
+
+@pytest.fixture(scope="module")
+def short_run() -> tuple[dict[str, Any], ProcessDemo]:
+    return run_processes(dataclasses.replace(load_scenario(), duration_s=6.0))
+
+
+def test_process_run_moves_the_object_without_faults(
+    short_run: tuple[dict[str, Any], ProcessDemo],
+) -> None:
+    results, _ = short_run
+    assert set(results) >= RESULT_KEYS
+    assert results["run"]["mode"] == "processes"
+    assert results["run"]["end"] == "duration"
+    assert results["faults"] == []
+    assert results["final_object_error_m"] < 2.5 - 0.3  # started 2.5 m from the goal
+    assert set(results["min_clearance_m"]) == {"a", "b"}
+    assert all(c is not None and c > 0.0 for c in results["min_clearance_m"].values())
+    assert results["max_grasp_error_m"] < 0.05
+    for name in ("a", "b"):
+        assert results["mocap"][name]["fixes"] > 0  # poses came over NatNet/UDP
+        assert results["can"][name]["driver"]["frames_sent"] > 0
+        assert results["can"][name]["driver"]["decode_errors"] == 0
+        assert results["timing"][f"{name}_arm"]["ticks"] > 0
+        assert results["run"]["warmup_s"][name] is not None
+        assert results["stops"][name]["state"] == "stopped"  # the coordinator's stop at the end
+    assert results["wire"]["coordinator"]["accepted"] > 0
+    json.dumps(results)
+
+
+def test_children_are_gone_after_the_run(short_run: tuple[dict[str, Any], ProcessDemo]) -> None:
+    _, demo = short_run
+    assert set(demo.children) == {"coordinator", "mocap", "a", "b"}
+    assert all(c.proc.poll() is not None for c in demo.children.values())
+    assert not demo.dir.exists()  # a successful run leaves no temporary files
+
+
+def test_killing_an_agent_stops_the_others_with_a_reason() -> None:
+    scenario = dataclasses.replace(
+        load_scenario(), duration_s=8.0, faults=(FaultSpec("kill_agent", 2.0, "b"),)
+    )
+    results, demo = run_processes(scenario)
+    assert [i["kind"] for i in results["injected"]] == ["kill_agent"]
+    lost = [f for f in results["faults"] if f["source"] == "coordinator"]
+    assert lost and lost[0]["code"] == "LOST_AGENT" and lost[0]["agent"] == "b"
+    assert 2.0 <= lost[0]["time_s"] < 3.0
+    a = results["stops"]["a"]
+    assert a["state"] == "stopped"
+    assert "coordinator stop" in a["records"][-1]["reason"]
+    assert results["run"]["end"] == "stopped"  # ended by the coordinated stop, not the clock
+    assert all(c.proc.poll() is not None for c in demo.children.values())
+
+
+def test_truth_datagram_round_trip_and_refusals() -> None:
+    s = TruthSample(2, 12.5, 1.0, -0.45, 0.1)
+    data = encode_truth(s)
+    assert len(data) == 38 and data[:4] == b"YBGT"
+    assert decode_truth(data) == s
+    with pytest.raises(MocapError, match="bytes"):
+        decode_truth(data[:-1])
+    with pytest.raises(MocapError, match="magic"):
+        decode_truth(b"XXXX" + data[4:])
+    with pytest.raises(MocapError, match="non-finite"):
+        decode_truth(encode_truth(TruthSample(2, 0.0, float("nan"), 0.0, 0.0)))

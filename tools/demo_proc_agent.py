@@ -1,0 +1,196 @@
+"""One robot of ``youbot-hil demo --processes``: the agent with its simulated youBot, as a process.
+
+``python -m tools.demo_proc_agent --config robot.toml --spec sim.json``
+
+The agent is composed from its robot TOML exactly as ``youbot-hil agent`` does it (driver on
+the configured CAN bus, real NatNet client over UDP, signed UDP link to the coordinator). The
+robot is a SimulatedYoubot on the same in-process virtual CAN bus, stepped to ``now`` before
+every arm tick (the frames of one tick are answered by the next, as in lockstep). After each
+step the simulator's true base pose goes to the MoCap server process (tools.demo_truth: the
+cameras seeing the robot); the agent itself sees its pose only through NatNet.
+
+The control kernels are compiled/loaded (``control._kernels.warmup``) before the devices are
+enabled and before the loop's first deadline.
+
+Written for the parent: time-stamped ground truth at every base tick (JSON lines, ``samples``:
+t [s, monotonic], q (arm 5 [rad], x, y [m], yaw [rad]), arm joint velocities [rad/s], wheel
+velocities [rad/s], avoidance activation, agent state), a status datagram 10 times a second
+(progress line), and a summary JSON at exit (tools.demo_results.agent_summary, plus the
+warm-up time). Spec (JSON): name, agent_id, base_pose, arm, can_faults, seed, truth, status,
+samples, summary, nan_report_at_s (after the agent became ACTIVE, or null), linger_s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import signal
+import socket
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+from control.agent import Agent, AgentState
+from control.agent_config import load_agent_config
+from sim_backend.faults import FaultConfig
+from sim_backend.youbot_sim import SimulatedYoubot
+from tools.cmd_agent import compose, warm_up
+from tools.demo_results import agent_summary
+from tools.demo_truth import TruthSample, encode_truth
+from youbot_common.clock import WallClock
+from youbot_driver.bus import open_bus
+from youbot_driver.mecanum import Pose2D
+
+STATUS_EVERY = 25  # arm ticks between status datagrams (10 Hz at 250 Hz)
+FLUSH_EVERY = 25  # samples between flushes of the samples file
+
+
+class SimHost:
+    """Steps the simulator, sends its truth, writes samples and status (``before_tick``)."""
+
+    def __init__(self, sim: SimulatedYoubot, agent: Agent, spec: dict[str, Any]) -> None:
+        self.sim, self.agent, self.spec = sim, agent, spec
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.truth = (str(spec["truth"][0]), int(spec["truth"][1]))
+        self.status = (str(spec["status"][0]), int(spec["status"][1]))
+        # open for the whole run, closed in close()
+        self.samples: TextIO = Path(spec["samples"]).open("w", encoding="utf-8")  # noqa: SIM115
+        self.nan_at: float | None = spec.get("nan_report_at_s")
+        self.active_since: float | None = None
+        self.first_tick_s: float | None = None
+        self._ticks = 0
+        self._rows = 0
+
+    def before_tick(self, now: float, slow: bool) -> None:
+        """Step the robot to ``now`` [s], let the cameras see it, record."""
+        if self.first_tick_s is None:
+            self.first_tick_s = now
+        self.sim.step(now)
+        pose = self.sim.base_pose()
+        sample = TruthSample(self.agent.params.agent_id, now, pose.x, pose.y, pose.yaw)
+        self._send(encode_truth(sample), self.truth)
+        self._faults(now)
+        if slow:
+            self._sample(now)
+        if self._ticks % STATUS_EVERY == 0:
+            self._status(now)
+        self._ticks += 1
+
+    def _faults(self, now: float) -> None:
+        if self.active_since is None and self.agent.state is AgentState.ACTIVE:
+            self.active_since = now
+        due = self.nan_at is not None and self.active_since is not None
+        if due and now - float(self.active_since or 0.0) >= float(self.nan_at or 0.0):
+            self.agent.inject_nan_report()
+            self.nan_at = None
+
+    def _q(self) -> list[float]:
+        pose = self.sim.base_pose()
+        return [*self.sim.joint_angles(), pose.x, pose.y, pose.yaw]
+
+    def _sample(self, now: float) -> None:
+        row = {
+            "t": now,
+            "q": self._q(),
+            "qd": list(self.sim.joint_velocities()),
+            "wd": list(self.sim.wheel_velocities()),
+            "act": self.agent.sample.avoidance_activation,
+            "state": self.agent.state.value,
+        }
+        self.samples.write(json.dumps(row) + "\n")
+        self._rows += 1
+        if self._rows % FLUSH_EVERY == 0:
+            self.samples.flush()
+
+    def _status(self, now: float) -> None:
+        doc = {
+            "name": self.agent.params.name,
+            "t": now,
+            "q": self._q(),
+            "state": self.agent.state.value,
+            "records": len(self.agent.records),
+        }
+        self._send(json.dumps(doc).encode(), self.status)
+
+    def _send(self, data: bytes, addr: tuple[str, int]) -> None:
+        # the receiver may be gone; the agent's own watchdogs decide what that means
+        with contextlib.suppress(OSError):
+            self.sock.sendto(data, addr)
+
+    def close(self) -> None:
+        """Flush and close (never raises)."""
+        self.samples.close()
+        self.sock.close()
+
+
+def _sim(bus_url: str, spec: dict[str, Any], now: float) -> SimulatedYoubot:
+    x, y, yaw = spec["base_pose"]
+    return SimulatedYoubot(
+        open_bus(bus_url),
+        arm_angles=spec["arm"],
+        base_pose=Pose2D(x, y, yaw),
+        faults=FaultConfig(**spec.get("can_faults", {})),
+        seed=int(spec.get("seed", 0)),
+        now=now,
+        owns_bus=True,
+    )
+
+
+def run(config: Path, spec: dict[str, Any]) -> int:
+    """Compose, warm up, run; write the summary. Exit 1 when the agent faulted."""
+    cfg = load_agent_config(config)
+    warm_s = warm_up()
+    clock = WallClock()
+    sim = _sim(cfg.driver.bus, spec, clock.now())
+    parts = compose(cfg, clock)
+    agent = parts.agent
+    host = SimHost(sim, agent, spec)
+    stop: list[int] = []
+    signal.signal(signal.SIGTERM, lambda signum, _f: stop.append(signum))
+    t_prepare = time.perf_counter()
+    try:
+        sim.start(clock, frozen=True)
+        try:
+            agent.prepare()
+        finally:
+            sim.stop()
+        prepare_s = time.perf_counter() - t_prepare
+        agent.run(
+            should_stop=lambda: bool(stop),
+            linger_s=float(spec.get("linger_s", 0.5)),
+            before_tick=host.before_tick,
+        )
+    except KeyboardInterrupt:
+        agent.stop("interrupted")
+        prepare_s = time.perf_counter() - t_prepare
+    finally:
+        parts.close()
+        sim.close()
+        host.close()
+    summary = {
+        **agent_summary(agent, sim.stats.as_dict()),
+        "warmup_s": warm_s,
+        "prepare_s": prepare_s,
+        "first_tick_s": host.first_tick_s,
+        "active_since_s": host.active_since,
+    }
+    out = Path(spec["summary"])
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(json.dumps(summary), encoding="utf-8")
+    tmp.replace(out)
+    print(f"agent {agent.params.name}: {agent.state.value}; warm-up {warm_s:.2f} s", flush=True)
+    return 1 if agent.state is AgentState.FAULT else 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    ap = argparse.ArgumentParser(description="one robot of youbot-hil demo --processes")
+    ap.add_argument("--config", type=Path, required=True, help="robot TOML")
+    ap.add_argument("--spec", type=Path, required=True, help="simulated robot spec (JSON)")
+    args = ap.parse_args(argv)
+    return run(args.config, json.loads(args.spec.read_text(encoding="utf-8")))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
