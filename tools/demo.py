@@ -25,6 +25,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from control import jit
 from control.agent import Agent, AgentState
 from control.agent_link import CoordinatorLink
 from control.coordinator import Coordinator
@@ -211,6 +212,9 @@ class LockstepDemo:
         (default: the scenario's) of simulated time has passed."""
         import time
 
+        # Compile (first use) or load the control kernels before the first tick, as the
+        # onboard agent does before it enables the motors: no tick pays for it.
+        jit.warmup()
         wall0 = time.perf_counter()
         sc = self.scenario
         dt = 1.0 / sc.arm_rate_hz
