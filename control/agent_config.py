@@ -24,7 +24,6 @@ Format (paths relative to the file)::
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,12 +34,8 @@ from control.tasks import Hemisphere
 from control.udp import Address, parse_address
 from mocap.client_config import ClientConfig
 from youbot_common.errors import ConfigError
+from youbot_common.toml import read_toml
 from youbot_driver.config import DriverConfig
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 _FLOATS = (
     "arm_rate_hz",
@@ -150,10 +145,4 @@ def parse_agent_config(
 def load_agent_config(path: str | Path) -> AgentConfig:
     """Read and check a robot config file; ConfigError when missing or invalid."""
     p = Path(path)
-    try:
-        doc = tomllib.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read robot config {p}: {exc}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
-    return parse_agent_config(doc, p.parent, str(p))
+    return parse_agent_config(read_toml(p, "robot config"), p.parent, str(p))

@@ -29,7 +29,6 @@ Format (paths relative to the config file)::
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,11 +37,7 @@ from control.coordinator import AgentEndpoint, CoordinatorConfig
 from control.mission import MissionConfig
 from control.udp import Address, parse_address
 from youbot_common.errors import ConfigError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from youbot_common.toml import read_toml
 
 _COORDINATOR_KEYS = {
     "listen": str,
@@ -170,14 +165,7 @@ def parse_coordinator_config(doc: dict[str, Any], base_dir: Path) -> Coordinator
 def load_coordinator_config(path: str | Path) -> CoordinatorSetup:
     """Read and check a coordinator config file; ConfigError when missing or invalid."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read coordinator config {p}: {exc}") from exc
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
+    doc = read_toml(p, "coordinator config")
     try:
         return parse_coordinator_config(doc, p.parent)
     except ConfigError as exc:

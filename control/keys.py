@@ -21,17 +21,12 @@ import logging
 import os
 import secrets
 import stat
-import sys
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from youbot_common.errors import ConfigError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from youbot_common.toml import parse_toml
 
 log = logging.getLogger(__name__)
 
@@ -119,10 +114,7 @@ def format_keys(keys: Iterable[Key]) -> str:
 
 def parse_keys(text: str, source: str = "<string>") -> KeyRing:
     """Parse key file text; ConfigError naming ``source`` when malformed."""
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{source}: not valid TOML: {exc}") from exc
+    doc = parse_toml(text, source)
     if doc.get("format") != FORMAT_TAG:
         raise ConfigError(f"{source}: format must be {FORMAT_TAG!r}, got {doc.get('format')!r}")
     unknown = set(doc) - {"format", "key"}

@@ -8,7 +8,6 @@ not silently fall back to a default); every error names the file and the entry.
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from importlib import resources
@@ -17,11 +16,7 @@ from typing import Any
 
 from control.model import READY_POSE
 from youbot_common.errors import ConfigError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
+from youbot_common.toml import read_toml
 
 READY_ARM: tuple[float, ...] = tuple(READY_POSE)
 FAULT_KINDS = ("kill_coordinator", "kill_agent", "stop_mocap", "nan_report")
@@ -288,15 +283,7 @@ def default_scenario_path() -> Path:
 def load_scenario(path: str | Path | None = None) -> Scenario:
     """Read a scenario file (default: the packaged one); ConfigError naming the problem."""
     p = Path(path) if path is not None else default_scenario_path()
-    try:
-        text = p.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read scenario {p}: {exc}") from exc
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"scenario {p}: not valid TOML: {exc}") from exc
-    return parse_scenario(doc, str(p))
+    return parse_scenario(read_toml(p, "scenario"), str(p))
 
 
 def with_agents(scenario: Scenario, n: int) -> Scenario:

@@ -26,23 +26,18 @@ A file may hold one robot (``[driver]``) or several (``[robots.NAME.driver]``): 
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 from youbot_common.errors import ConfigError
+from youbot_common.toml import read_toml
 from youbot_driver.devices.types import DeviceConfig
 from youbot_driver.ethercat.chain import DEFAULT_ARM_NODES, DEFAULT_BASE_NODES, ChainLayout
 from youbot_driver.ethercat.soem import MasterLike
 from youbot_driver.specs import ARM_JOINTS, BASE_WHEELS, JointSpec
 from youbot_driver.transport import Transport
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 TRANSPORTS = ("can", "ethercat")
 _KINDS = {"transport": "str", "bus": "str", "interface": "str", "arm": "bool", "base": "bool",
@@ -163,13 +158,7 @@ def load_driver_config(path: str | Path, robot: str | None = None) -> DriverConf
     Raises:
         ConfigError: unreadable file, bad TOML, missing table, or a bad value.
     """
-    try:
-        with open(path, "rb") as f:
-            doc = tomllib.load(f)
-    except OSError as exc:
-        raise ConfigError(f"cannot read robot config {path}: {exc}") from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"robot config {path}: bad TOML: {exc}") from exc
+    doc = read_toml(path, "robot config")
     if robot is None:
         where, table = f"{path} [driver]", doc.get("driver")
     else:
