@@ -200,10 +200,11 @@ def _atom(results: dict[str, Any]) -> dict[str, Any]:
 
 def _print(res: dict[str, Any]) -> None:
     print(f"control bench: {res['iterations']} steps each; {res['scenario']}")
-    print(f"{'step':<12} {'median [us]':>12} {'p99 [us]':>10} {'vs Pink':>8}")
+    w = max(len(name) for name in res["steps"])
+    print(f"{'step':<{w}} {'median [us]':>12} {'p99 [us]':>10} {'vs Pink':>8}")
     for name, r in res["steps"].items():
         ratio = res["ratios"].get(f"{name}_vs_pink", 1.0)
-        print(f"{name:<12} {r['median_us']:>12.1f} {r['p99_us']:>10.1f} {ratio:>8.2f}")
+        print(f"{name:<{w}} {r['median_us']:>12.1f} {r['p99_us']:>10.1f} {ratio:>8.2f}")
     b = res["tpik2_icat_breakdown"]
     print(
         f"tpik2_icat split: model + tasks {b['model_and_tasks_us']:.1f} us, solve + rest "
