@@ -272,7 +272,7 @@ class Agent:
         self.slow_ticks = 0
         self.mocap_fixes = 0
         self._x_tilde: FloatArray | None = None
-        self._desired = np.zeros(6)
+        self._desired: FloatArray = np.zeros(6)
         self._started_at: float | None = None
         self._odom_last: Pose2D | None = None
         self._inject_nan = False
@@ -476,7 +476,7 @@ class Agent:
             why = f"coordinator stop ({command.stop_code}): {command.reason}"
             self._halt(now, AgentState.STOPPED, AgentFault.COORDINATOR_STOP, why)
             return
-        self._desired = np.array(command.desired_velocity)
+        self._desired = np.asarray(command.desired_velocity, dtype=np.float64)
         if command.action is Action.TRANSPORT:
             self.state = AgentState.ACTIVE
             self._x_command = command.velocity_array()

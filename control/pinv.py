@@ -38,7 +38,7 @@ def sv_damping(
 ) -> FloatArray:
     """Damping p_i of singular values s_i >= 0: lambda (0.5 cos(pi s/s_th) + 0.5) below s_th."""
     c = np.cos(np.minimum(np.abs(s), s_th) * (math.pi / s_th))
-    return (0.5 * lambda_) * (1.0 + c)
+    return np.asarray((0.5 * lambda_) * (1.0 + c), dtype=np.float64)
 
 
 def damped_gain(

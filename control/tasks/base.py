@@ -54,9 +54,9 @@ class Task(ABC):
         self.gain = float(gain)
         self.max_rate = float(max_rate)
         self.x = np.zeros(dim)
-        self.J = np.zeros((dim, N_DOF))
-        self.xdot = np.zeros(dim)
-        self.a_int = np.ones(dim)
+        self.J: FloatArray = np.zeros((dim, N_DOF))
+        self.xdot: FloatArray = np.zeros(dim)
+        self.a_int: FloatArray = np.ones(dim)
 
     @abstractmethod
     def update(self, model: YoubotModel) -> None:

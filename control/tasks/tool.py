@@ -6,6 +6,7 @@ import numpy as np
 import pinocchio as pin
 
 from control import _kernels
+from control.levels import FloatArray
 from control.model import YoubotModel
 from control.tasks.base import Task, check_positive, saturate
 
@@ -39,7 +40,7 @@ class ToolPoseTask(Task):
         self.jit = _kernels.JIT_ENABLED
         """Use the compiled kernel (``control._kernels``); False: the numpy reference."""
 
-    def set_target(self, target: pin.SE3, twist: np.ndarray | None = None) -> None:
+    def set_target(self, target: pin.SE3, twist: FloatArray | None = None) -> None:
         """New target placement, and optionally its twist [m/s; rad/s] (world axes)."""
         self.target = target.copy()
         self.feedforward[:] = 0.0 if twist is None else twist
