@@ -22,7 +22,7 @@ from youbot_common.errors import ConfigError
 from youbot_driver.bus import open_bus
 from youbot_driver.can_layout import budget
 from youbot_driver.can_transport import CanTransport
-from youbot_driver.devices import Arm, Base
+from youbot_driver.devices import Arm, Base, DeviceState
 
 RATES = (250.0, 500.0, 1000.0)
 BASE_RATE = 50.0
@@ -74,9 +74,10 @@ def cycle_timing(rate: float, seconds: float, channel: str) -> dict[str, Any]:
             clock.sleep_until(deadline)
             start = clock.now()
             jitter.append(start - deadline)
-            arm.set_joint_velocities([0.05, -0.05, 0.05, -0.05, 0.05])
+            if arm.state is DeviceState.ENABLED:  # a fault (late statuses) is a figure too
+                arm.set_joint_velocities([0.05, -0.05, 0.05, -0.05, 0.05])
             devices = (arm, base) if k % every == 0 else (arm,)
-            if k % every == 0:
+            if k % every == 0 and base.state is DeviceState.ENABLED:
                 base.set_twist(0.05, 0.0, 0.05)
             for dev in devices:
                 dev.write(start)
@@ -112,6 +113,7 @@ def cycle_timing(rate: float, seconds: float, channel: str) -> dict[str, Any]:
         "decode_errors": stats.decode_errors,
         "measured_bus_load": measured_load,
         "arm_fault": str(arm.fault) if arm.fault else None,
+        "base_fault": str(base.fault) if base.fault else None,
     }
 
 
@@ -166,6 +168,10 @@ def _print(r: dict[str, Any]) -> None:
     heads = ["arm rate", "cycles", "step med [us]", "step p99 [us]", "jitter p99 [us]",
              "miss ratio", "bus load [%]"]  # fmt: skip
     print(table(heads, rows))
+    for x in r["cycles"]:
+        for dev in ("arm", "base"):
+            if x[f"{dev}_fault"]:
+                print(f"  {x['rate_hz']:.0f} Hz: the {dev} faulted: {x[f'{dev}_fault']}")
     b = r["bus_load"]
     print()
     measured = b["measured_total_at_defaults"] * 100
