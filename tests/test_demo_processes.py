@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 from typing import Any
 
 import pytest
+from rerun.chunk import RrdReader
 
 from tools.demo_processes import ProcessDemo
 from tools.demo_truth import TruthSample, decode_truth, encode_truth
 from tools.scenario import FaultSpec, Scenario, load_scenario
+from tools.telemetry import TelemetryOutputs
 from youbot_common.errors import MocapError
 
 RESULT_KEYS = {
@@ -20,8 +23,13 @@ RESULT_KEYS = {
 }  # fmt: skip
 
 
-def run_processes(scenario: Scenario) -> tuple[dict[str, Any], ProcessDemo]:
-    demo = ProcessDemo(scenario, seed=1)
+PROCESSES = {"demo", "coordinator", "a", "b"}
+
+
+def run_processes(
+    scenario: Scenario, telemetry: TelemetryOutputs | None = None
+) -> tuple[dict[str, Any], ProcessDemo]:
+    demo = ProcessDemo(scenario, seed=1, telemetry=telemetry)
     try:
         demo.start()
         demo.run()
@@ -32,8 +40,60 @@ def run_processes(scenario: Scenario) -> tuple[dict[str, Any], ProcessDemo]:
 
 
 @pytest.fixture(scope="module")
-def short_run() -> tuple[dict[str, Any], ProcessDemo]:
-    return run_processes(dataclasses.replace(load_scenario(), duration_s=6.0))
+def short_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], ProcessDemo]:
+    out = tmp_path_factory.mktemp("telemetry")
+    telemetry = TelemetryOutputs(save=out / "demo.rrd", plot=out / "demo.png")
+    return run_processes(dataclasses.replace(load_scenario(), duration_s=6.0), telemetry)
+
+
+def entity_rows(path: Path) -> tuple[dict[str, int], set[str], list[float]]:
+    """(rows per temporal entity, static entities, sim_time [s] of the desired velocity)."""
+    rows: dict[str, int] = {}
+    static: set[str] = set()
+    times: list[float] = []
+    for chunk in RrdReader(path).stream():
+        if chunk.is_static:
+            static.add(chunk.entity_path)
+            continue
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+        if chunk.entity_path == "/ts/object/desired_velocity":
+            batch = chunk.to_record_batch()
+            ns = batch.column(batch.schema.get_field_index("sim_time")).cast("int64")
+            times += [t / 1e9 for t in ns.to_pylist()]
+    return rows, static, times
+
+
+def test_every_process_logs_its_part_of_one_recording(
+    short_run: tuple[dict[str, Any], ProcessDemo],
+) -> None:
+    results, _ = short_run
+    tel = results["telemetry"]
+    rrd = Path(tel["rrd"])
+    assert set(tel["merged"]) == PROCESSES
+    assert not list(rrd.parent.glob("demo-*.rrd"))  # the parts were merged, then removed
+    reader = RrdReader(rrd)
+    assert len(reader.recordings()) == 1  # one shared recording id
+    assert reader.recordings()[0].recording_id == tel["recording_id"]
+    rows, static, times = entity_rows(rrd)
+    logged_by = {
+        "coordinator": ["/ts/object/desired_velocity", "/ts/object/cooperative_velocity",
+                        "/ts/coordinator/weights"],
+        "a": ["/world/robots/a/base", "/ts/noncoop_velocity/a", "/ts/avoidance/activation/a",
+              "/ts/avoidance/reference_rate/a", "/ts/timing/step_time/a_arm", "/world/object"],
+        "b": ["/world/robots/b/links", "/ts/noncoop_velocity/b", "/ts/timing/step_time/b_base"],
+    }  # fmt: skip
+    for entities in logged_by.values():
+        assert all(rows.get(e, 0) > 10 for e in entities), (entities, rows)
+    assert rows["/events"] > 0  # state changes and the stop records
+    assert {"/world/obstacles", "/world/goal"} <= static  # the parent's scene
+    assert min(times) >= 0.0 and max(times) < 6.0 + 2.0  # sim_time counts from t0
+    assert set(tel["processes"]) == PROCESSES
+    for name, stats in tel["processes"].items():
+        assert stats["written"] == stats["logged"] and stats["errors"] == 0, name
+        assert isinstance(stats["dropped"], int)
+    assert tel["dropped"] == sum(s["dropped"] for s in tel["processes"].values())
+    png = Path(tel["plot"])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 50_000
 
 
 def test_process_run_moves_the_object_without_faults(
@@ -66,11 +126,11 @@ def test_children_are_gone_after_the_run(short_run: tuple[dict[str, Any], Proces
     assert not demo.dir.exists()  # a successful run leaves no temporary files
 
 
-def test_killing_an_agent_stops_the_others_with_a_reason() -> None:
+def test_killing_an_agent_stops_the_others_with_a_reason(tmp_path: Path) -> None:
     scenario = dataclasses.replace(
         load_scenario(), duration_s=8.0, faults=(FaultSpec("kill_agent", 2.0, "b"),)
     )
-    results, demo = run_processes(scenario)
+    results, demo = run_processes(scenario, TelemetryOutputs(save=tmp_path / "kill.rrd"))
     assert [i["kind"] for i in results["injected"]] == ["kill_agent"]
     lost = [f for f in results["faults"] if f["source"] == "coordinator"]
     assert lost and lost[0]["code"] == "LOST_AGENT" and lost[0]["agent"] == "b"
@@ -79,6 +139,11 @@ def test_killing_an_agent_stops_the_others_with_a_reason() -> None:
     assert a["state"] == "stopped"
     assert "coordinator stop" in a["records"][-1]["reason"]
     assert results["run"]["end"] == "stopped"  # ended by the coordinated stop, not the clock
+    tel = results["telemetry"]
+    assert tel["processes"]["b"] == {"missing": True}  # killed: no counters at exit
+    assert set(tel["merged"]) == PROCESSES  # its part up to the kill is in the recording
+    rows, _, _ = entity_rows(Path(tel["rrd"]))
+    assert rows["/ts/noncoop_velocity/b"] > 0
     assert all(c.proc.poll() is not None for c in demo.children.values())
 
 

@@ -7,6 +7,13 @@ passes, or it is interrupted (Ctrl-C: a stop is sent to every agent before exit)
 after a fault stop (the records are printed). ``--summary PATH`` writes a JSON summary at
 exit (outcome, stop records, counters, and per tick: time [s, monotonic], action, weights,
 goal distance [m]), which ``youbot-hil demo --processes`` merges into its results.
+
+Telemetry (tools.telemetry options ``--rerun-save/--rerun-spawn/--rerun-connect/--plot``):
+desired and cooperative object velocity and the weights at every tick, action changes and
+fault records as text events, on ``sim_time`` from the first tick. ``--agent-name ID=NAME``
+names the agents in it. The process demo adds ``--recording-id`` (one recording shared with
+the agents), ``--time-origin-file`` (sim_time counts from the t0 in that file; nothing is
+logged before it appears) and ``--telemetry-dump`` (counters and series as JSON at exit).
 """
 
 from __future__ import annotations
@@ -23,7 +30,10 @@ from control.coordinator import Coordinator, FaultRecord, TickRecord
 from control.coordinator_config import load_coordinator_config
 from control.keys import load_keys
 from control.udp import UdpTransport
+from tools.demo_proc_telemetry import PartSpec, PartTelemetry
+from tools.telemetry import add_rerun_arguments
 from youbot_common.clock import WallClock
+from youbot_common.errors import ConfigError
 
 
 def register(sub: Any) -> None:
@@ -31,7 +41,75 @@ def register(sub: Any) -> None:
     p = sub.add_parser("coordinator", help="run the group coordinator (signed UDP)")
     p.add_argument("--config", type=Path, required=True, help="coordinator TOML file")
     p.add_argument("--summary", type=Path, default=None, help="write a JSON summary here")
+    add_rerun_arguments(p)
+    p.add_argument(
+        "--agent-name", action="append", default=[], metavar="ID=NAME",
+        help="name of an agent in the telemetry (repeatable; default: its id)",
+    )  # fmt: skip
+    p.add_argument("--recording-id", default=None, help="Rerun recording id (shared)")
+    p.add_argument("--time-origin-file", type=Path, default=None, help="JSON with t0 [s]")
+    p.add_argument("--telemetry-dump", type=Path, default=None, help="counters/series at exit")
     p.set_defaults(func=run)
+
+
+class CoordinatorTelemetry:
+    """The coordinator's part of the recording, from each tick's record (``after_tick``).
+
+    Args:
+        part: the sink and time origin; names: agent id -> name; coordinator: its faults.
+    """
+
+    def __init__(self, part: PartTelemetry, names: dict[int, str], coordinator: Coordinator):
+        self.part, self.names, self.coordinator = part, names, coordinator
+        self._action: str | None = None
+        self._faults = 0
+
+    def tick(self, r: TickRecord) -> None:
+        """Log one tick (never blocks: the sink queues or drops)."""
+        t = self.part.time(r.time_s)
+        if t is None:
+            return
+        tel = self.part.tel
+        if r.tick > 0:
+            tel.desired_velocity(t, r.desired.tolist())
+            tel.cooperative_velocity(t, r.cooperative.tolist())
+            if r.weights:
+                tel.weights(t, {self.names.get(i, str(i)): w for i, w in r.weights.items()})
+        if r.action.name != self._action:
+            self._action = r.action.name
+            tel.text_event(t, "INFO", f"coordinator: action {r.action.name}")
+        for f in self.coordinator.faults[self._faults :]:
+            who = self.names.get(f.agent_id, str(f.agent_id)) if f.agent_id is not None else "group"
+            ft = self.part.time(f.time_s)
+            tel.text_event(t if ft is None else ft, "ERROR",
+                           f"coordinator: {f.code.name} ({who}): {f.reason}")  # fmt: skip
+        self._faults = len(self.coordinator.faults)
+
+
+def _names(args: argparse.Namespace, ids: list[int]) -> dict[int, str]:
+    names = {i: str(i) for i in ids}
+    for item in args.agent_name:
+        key, sep, name = str(item).partition("=")
+        if not sep or not key.strip().isdigit() or not name.strip():
+            raise ConfigError(f"--agent-name {item!r}: expected ID=NAME, e.g. 1=a")
+        names[int(key)] = name.strip()
+    return names
+
+
+def _part(args: argparse.Namespace, names: dict[int, str]) -> PartTelemetry | None:
+    wanted = (args.rerun_save, args.rerun_connect, args.plot, args.telemetry_dump)
+    if all(w is None for w in wanted) and not args.rerun_spawn:
+        return None
+    spec = PartSpec(
+        recording_id=args.recording_id,
+        agents=tuple(names[i] for i in sorted(names)),
+        save=args.rerun_save,
+        connect=args.rerun_connect,
+        origin_file=args.time_origin_file,
+        dump=args.telemetry_dump,
+        series=args.telemetry_dump is not None,
+    )
+    return PartTelemetry(spec, plot=args.plot, spawn=args.rerun_spawn)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -39,6 +117,8 @@ def run(args: argparse.Namespace) -> int:
     setup = load_coordinator_config(args.config)
     keys = load_keys(setup.key_file)
     key = keys.signing_key(setup.config.key_id)
+    names = _names(args, [a.agent_id for a in setup.config.agents])
+    part = _part(args, names)
     transport = UdpTransport(setup.listen)
     host, port = transport.address
     print(f"listening on {host}:{port}", flush=True)
@@ -50,10 +130,13 @@ def run(args: argparse.Namespace) -> int:
     previous = signal.signal(signal.SIGTERM, on_signal)
     coordinator = Coordinator(setup.config, key, transport, WallClock(), keys=keys)
     ticks: list[dict[str, Any]] = []
+    tel = CoordinatorTelemetry(part, names, coordinator) if part is not None else None
 
     def record(r: TickRecord) -> None:
         if args.summary is not None:
             ticks.append(_tick_row(r))
+        if tel is not None:
+            tel.tick(r)
 
     try:
         coordinator.run(setup.max_ticks, should_stop=lambda: bool(interrupted), after_tick=record)
@@ -65,6 +148,8 @@ def run(args: argparse.Namespace) -> int:
         transport.close()
         if args.summary is not None:
             _write_summary(args.summary, coordinator, ticks)
+        if part is not None:
+            part.close()
     return _report(coordinator)
 
 

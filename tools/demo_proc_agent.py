@@ -17,7 +17,14 @@ t [s, monotonic], q (arm 5 [rad], x, y [m], yaw [rad]), arm joint velocities [ra
 velocities [rad/s], avoidance activation, agent state), a status datagram 10 times a second
 (progress line), and a summary JSON at exit (tools.demo_results.agent_summary, plus the
 warm-up time). Spec (JSON): name, agent_id, base_pose, arm, can_faults, seed, truth, status,
-samples, summary, nan_report_at_s (after the agent became ACTIVE, or null), linger_s.
+samples, summary, nan_report_at_s (after the agent became ACTIVE, or null), linger_s, and
+optionally telemetry (tools.demo_proc_telemetry.PartSpec) and object_half_sizes [m].
+
+Telemetry (when the spec has it): this agent's part of the shared Rerun recording, logged at
+every base tick from ``before_tick`` (outside the timed step; the sink never blocks): its
+robot in 3D, its non-cooperative velocity, avoidance activation and reference rate, both
+loops' timing, state changes and stop/fault records as text events; the agent given
+``object_half_sizes`` also draws the object (its true tool frame: the object frame).
 """
 
 from __future__ import annotations
@@ -31,11 +38,16 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from control.agent import Agent, AgentState
+import numpy as np
+import pinocchio as pin
+
+from control.agent import Agent, AgentFault, AgentParams, AgentState
 from control.agent_config import load_agent_config
+from control.model import YoubotModel
 from sim_backend.faults import FaultConfig
 from sim_backend.youbot_sim import SimulatedYoubot
 from tools.cmd_agent import compose, warm_up
+from tools.demo_proc_telemetry import PartSpec, PartTelemetry
 from tools.demo_results import agent_summary
 from tools.demo_truth import TruthSample, encode_truth
 from youbot_common.clock import WallClock
@@ -46,11 +58,100 @@ STATUS_EVERY = 25  # arm ticks between status datagrams (10 Hz at 250 Hz)
 FLUSH_EVERY = 25  # samples between flushes of the samples file
 
 
+EVENT_LEVELS = {AgentFault.COORDINATOR_STOP: "INFO", AgentFault.OPERATOR: "WARN"}
+
+
+class AgentTelemetry:
+    """This agent's part of the recording, logged once per base tick (see the docstring).
+
+    Built before the simulator (opening the outputs and the model takes a while; the
+    simulated controllers time out 100 ms after their last command); :meth:`attach` then
+    gives it the agent and its simulated robot (the truth drawn in 3D).
+
+    Args:
+        part: the process's sink and time origin.
+        params: the agent's parameters (its tool offset: the object frame).
+        object_half_sizes: draw the object with these half extents [m] (one agent does).
+    """
+
+    def __init__(
+        self,
+        part: PartTelemetry,
+        params: AgentParams,
+        object_half_sizes: tuple[float, ...] | None = None,
+    ) -> None:
+        self.part = part
+        self.half_sizes = object_half_sizes
+        self.model = YoubotModel(tool_offset=params.tool_offset_se3())
+        self.agent: Agent | None = None
+        self.sim: SimulatedYoubot | None = None
+        self._sample_t: float | None = None
+        self._state: AgentState | None = None
+        self._records = 0
+
+    def attach(self, agent: Agent, sim: SimulatedYoubot) -> None:
+        """The agent and the robot to log."""
+        self.agent, self.sim = agent, sim
+
+    def base_tick(self, now: float) -> None:
+        """Log what the last slow tick computed and the robot at ``now`` [s, clock]."""
+        a, sim = self.agent, self.sim
+        t = self.part.time(now)
+        if t is None or a is None or sim is None:
+            return  # t0 not known yet: nothing of the start-up is plotted
+        tel = self.part.tel
+        name = a.params.name
+        self._events(t, name, a)
+        s = a.sample
+        st = self.part.time(s.time_s)
+        if s.time_s != self._sample_t and st is not None and s.time_s > 0.0:
+            self._sample_t = s.time_s
+            tel.noncooperative_velocity(st, name, s.tool_velocity.tolist())
+            tel.avoidance(st, name, s.avoidance_activation, s.avoidance_rate)
+        pose = sim.base_pose()
+        q_arm = sim.joint_angles()
+        tel.robot(t, name, (pose.x, pose.y, pose.yaw), q_arm)
+        for timer in (a.fast_timer, a.slow_timer):
+            tel.loop_timing(t, timer.name, timer.last_step_s, timer.misses)
+        if self.half_sizes is not None:
+            self.model.update(np.array([*q_arm, pose.x, pose.y, pose.yaw], dtype=float))
+            xyzq = pin.SE3ToXYZQUAT(self.model.tool_placement())
+            tel.object_pose(t, xyzq[:3].tolist(), xyzq[3:].tolist(), self.half_sizes)
+
+    def _events(self, t: float, name: str, a: Agent) -> None:
+        tel = self.part.tel
+        if a.state is not self._state:
+            self._state = a.state
+            tel.text_event(t, "INFO", f"agent {name}: {a.state.value}")
+        for r in a.records[self._records :]:
+            level = EVENT_LEVELS.get(r.code, "ERROR")
+            rt = self.part.time(r.time_s)
+            tel.text_event(
+                t if rt is None else rt, level, f"agent {name}: {r.code.name}: {r.reason}"
+            )
+        self._records = len(a.records)
+
+    def close(self) -> None:
+        """Log the last events, close the part (never raises)."""
+        a = self.agent
+        t = None if a is None else self.part.time(a.clock.now())
+        if t is not None and a is not None:
+            self._events(t, a.params.name, a)
+        self.part.close()
+
+
 class SimHost:
     """Steps the simulator, sends its truth, writes samples and status (``before_tick``)."""
 
-    def __init__(self, sim: SimulatedYoubot, agent: Agent, spec: dict[str, Any]) -> None:
+    def __init__(
+        self,
+        sim: SimulatedYoubot,
+        agent: Agent,
+        spec: dict[str, Any],
+        telemetry: AgentTelemetry | None = None,
+    ) -> None:
         self.sim, self.agent, self.spec = sim, agent, spec
+        self.tel = telemetry
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.truth = (str(spec["truth"][0]), int(spec["truth"][1]))
         self.status = (str(spec["status"][0]), int(spec["status"][1]))
@@ -73,6 +174,8 @@ class SimHost:
         self._faults(now)
         if slow:
             self._sample(now)
+            if self.tel is not None:
+                self.tel.base_tick(now)
         if self._ticks % STATUS_EVERY == 0:
             self._status(now)
         self._ticks += 1
@@ -122,6 +225,8 @@ class SimHost:
         """Flush and close (never raises)."""
         self.samples.close()
         self.sock.close()
+        if self.tel is not None:
+            self.tel.close()
 
 
 def _sim(bus_url: str, spec: dict[str, Any], now: float) -> SimulatedYoubot:
@@ -137,15 +242,27 @@ def _sim(bus_url: str, spec: dict[str, Any], now: float) -> SimulatedYoubot:
     )
 
 
+def _telemetry(spec: dict[str, Any], params: AgentParams) -> AgentTelemetry | None:
+    doc = spec.get("telemetry")
+    if not doc:
+        return None
+    half = spec.get("object_half_sizes")
+    sizes = tuple(float(h) for h in half) if half is not None else None
+    return AgentTelemetry(PartTelemetry(PartSpec.from_json(doc)), params, sizes)
+
+
 def run(config: Path, spec: dict[str, Any]) -> int:
     """Compose, warm up, run; write the summary. Exit 1 when the agent faulted."""
     cfg = load_agent_config(config)
     warm_s = warm_up()
+    tel = _telemetry(spec, cfg.params)
     clock = WallClock()
     sim = _sim(cfg.driver.bus, spec, clock.now())
     parts = compose(cfg, clock)
     agent = parts.agent
-    host = SimHost(sim, agent, spec)
+    if tel is not None:
+        tel.attach(agent, sim)
+    host = SimHost(sim, agent, spec, tel)
     stop: list[int] = []
     signal.signal(signal.SIGTERM, lambda signum, _f: stop.append(signum))
     t_prepare = time.perf_counter()

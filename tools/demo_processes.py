@@ -19,6 +19,14 @@ own first ACTIVE tick). Faults are injected as a real failure: ``kill_agent`` an
 duration the coordinator gets SIGTERM (a coordinated stop; recorded as the run's end, not a
 fault). Children are always cleaned up (SIGTERM, then SIGKILL; on Linux they also get SIGTERM
 if the parent dies); a child that fails is reported with the tail of its stderr.
+
+Telemetry (``--rerun-save/--rerun-spawn/--rerun-connect/--plot``, the .rrd next to ``--json``
+by default, as in lockstep): every process logs its own part of one Rerun recording (one
+recording id chosen here; tools/demo_proc_telemetry.py): the parent the scene and the faults
+it injects, the coordinator the desired and cooperative velocity and the weights, each agent
+its robot, non-cooperative velocity, avoidance, loop timing and records (the first agent
+also the object). The parts are merged into the ``--rerun-save`` file after the run, the PNG
+is drawn from every child's series; results["telemetry"] has the counters per process.
 """
 
 from __future__ import annotations
@@ -52,8 +60,10 @@ from tools.demo_proc_results import (
     truth_metrics,
     weights_while_avoiding,
 )
+from tools.demo_proc_telemetry import RunTelemetry
 from tools.demo_results import build_results
 from tools.scenario import Scenario
+from tools.telemetry import Obstacle, Telemetry, TelemetryOutputs, outputs_from_args
 from youbot_common.errors import YoubotHilError
 
 STARTUP_TIMEOUT_S = 60.0  # every child up and every agent READY within this [s]
@@ -117,6 +127,7 @@ class ProcessDemo:
         progress: where the progress line goes (None: nowhere).
         workdir: where configs, logs and summaries go (default: a fresh temporary
             directory, removed after a successful run and kept after a failure).
+        telemetry: the Rerun/PNG outputs (None: no telemetry).
     """
 
     def __init__(
@@ -125,6 +136,7 @@ class ProcessDemo:
         seed: int = 0,
         progress: TextIO | None = None,
         workdir: Path | None = None,
+        telemetry: TelemetryOutputs | None = None,
     ) -> None:
         self.scenario = scenario
         self.seed = seed
@@ -144,6 +156,9 @@ class ProcessDemo:
         self._status.bind(("127.0.0.1", 0))
         self._status.setblocking(False)
         self.wall_s = 0.0
+        names = [r.name for r in scenario.robots]
+        use = telemetry is not None and telemetry.enabled
+        self.tel = RunTelemetry(telemetry, self.dir, names) if use and telemetry else None
 
     # --- children ----------------------------------------------------------------------
     def _spawn(self, name: str, argv: list[str]) -> Child:
@@ -242,6 +257,10 @@ class ProcessDemo:
             "nan_report_at_s": nan_at[0] if nan_at else None,
             "linger_s": self.scenario.settle_s,
         }  # fmt: skip
+        if self.tel is not None:
+            spec["telemetry"] = self.tel.spec(robot.name).as_json()
+            if i == 0:
+                spec["object_half_sizes"] = list(self.scenario.object_half_sizes)
         path = self.dir / f"sim-{robot.name}.json"
         path.write_text(json.dumps(spec), encoding="utf-8")
         return path
@@ -268,10 +287,11 @@ class ProcessDemo:
         write_key_file(self.dir / "group.key", [generate_key(1)])
         cfg = self._coordinator_toml()
         summary = str(self.dir / "coordinator.json")
-        coord = self._spawn(
-            "coordinator",
-            ["-m", "tools", "coordinator", "--config", str(cfg), "--summary", summary],
-        )
+        argv = ["-m", "tools", "coordinator", "--config", str(cfg), "--summary", summary]
+        if self.tel is not None:
+            self.tel.open(self._scene)  # a bad output fails here, before any child starts
+            argv += self.tel.coordinator_args({r.agent_id: r.name for r in self.scenario.robots})
+        coord = self._spawn("coordinator", argv)
         mocap = self._spawn("mocap", ["-m", "tools.demo_proc_mocap", "--spec",
                                       str(self._mocap_spec())])  # fmt: skip
         coord_port = int(self._wait_line(coord, "listening on").rsplit(":", 1)[1])
@@ -283,6 +303,11 @@ class ProcessDemo:
             spec = self._robot_spec(i, robot, truth)
             self._spawn(robot.name, ["-m", "tools.demo_proc_agent", "--config", str(toml),
                                      "--spec", str(spec)])  # fmt: skip
+
+    def _scene(self, tel: Telemetry) -> None:
+        obstacles = self.layout.obstacles
+        tel.obstacles([Obstacle(o.center, o.radius, hemisphere=True) for o in obstacles])
+        tel.goal(self.layout.goal.goal_position)
 
     # --- the run -----------------------------------------------------------------------
     def run(self, duration_s: float | None = None) -> None:
@@ -300,6 +325,8 @@ class ProcessDemo:
             if w.t0 is None:
                 if self._all_ready(agents):
                     w.t0 = now
+                    if self.tel is not None:
+                        self.tel.start(now)
                 elif now - wall0 > STARTUP_TIMEOUT_S:
                     raise ProcessDemoError(f"agents not ready within {STARTUP_TIMEOUT_S} s; "
                                            f"logs in {self.dir}")  # fmt: skip
@@ -358,6 +385,8 @@ class ProcessDemo:
 
     def _inject(self, fault: Any, t: float) -> None:
         self.watch.injected.append({"kind": fault.kind, "at_s": t, "agent": fault.agent})
+        if self.tel is not None:
+            self.tel.event(t, "WARN", f"injected {fault.kind} {fault.agent or ''}".strip())
         target = {"kill_coordinator": "coordinator", "stop_mocap": "mocap"}.get(
             fault.kind, fault.agent
         )
@@ -399,6 +428,8 @@ class ProcessDemo:
                 child.proc.kill()
                 child.proc.wait()
         self._status.close()
+        if self.tel is not None:
+            self.tel.close()
         if ok and self._own_dir:
             shutil.rmtree(self.dir, ignore_errors=True)
 
@@ -429,6 +460,7 @@ class ProcessDemo:
         avoid_id = self.scenario.robot(avoiding).agent_id
         ticks = coord["ticks"] if coord else []
         cf = _coordinator_faults(coord, ids, t0, w.ended_by_parent)
+        telemetry = self._finish_telemetry()
         return build_results(
             goal_reached=bool(coord and coord["finished"]),
             goal=self.layout.goal.goal_position,
@@ -453,7 +485,26 @@ class ProcessDemo:
                 "process_failures": [f["source"] for f in faults],
                 "exit_codes": {n: c.proc.returncode for n, c in self.children.items()},
             },
+            telemetry=telemetry,
         )  # fmt: skip
+
+    def _finish_telemetry(self) -> dict[str, Any]:
+        """Once the coordinator and the agents have exited (they write their parts and dumps
+        at exit): merge the parts, draw the PNG, collect the counters."""
+        if self.tel is None:
+            return {}
+        loggers = [self.children[n] for n in ("coordinator", *self.tel.agents)
+                   if n in self.children]  # fmt: skip
+        for child in loggers:
+            if child.proc.poll() is None:
+                child.proc.send_signal(signal.SIGTERM)
+        for child in loggers:
+            try:
+                child.proc.wait(EXIT_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                child.proc.kill()
+                child.proc.wait()
+        return self.tel.finish()
 
 
 def _abs(v: float | None, t0: float) -> float | None:
@@ -502,9 +553,12 @@ def _coordinator_faults(
 
 def run_processes(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any]:
     """``demo --processes``: run, always clean up, return the results."""
+    json_path = getattr(args, "json", None)
+    default_rrd = json_path.with_suffix(".rrd") if json_path is not None else None
+    outputs = outputs_from_args(args, default_rrd)
     demo = ProcessDemo(
         scenario, seed=args.seed, progress=None if args.quiet else sys.stderr,
-        workdir=getattr(args, "workdir", None),
+        workdir=getattr(args, "workdir", None), telemetry=outputs,
     )  # fmt: skip
 
     def on_term(_signum: int, _frame: FrameType | None) -> None:
@@ -517,9 +571,21 @@ def run_processes(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any
         demo.run(args.duration)
         results = demo.results()
         ok = not results["run"]["process_failures"]
+        _print_telemetry(results["telemetry"])
         return results
     finally:
         signal.signal(signal.SIGTERM, previous)
         demo.close(ok)
         if not ok:
             print(f"process demo: logs kept in {demo.dir}", file=sys.stderr)
+
+
+def _print_telemetry(info: dict[str, Any]) -> None:
+    """Say where the recording went (the results table does not show it)."""
+    if info.get("rrd"):
+        print(f"rerun: wrote {info['rrd']} (merged {', '.join(info['merged'])})")
+    elif info.get("parts"):
+        print(f"rerun: could not merge ({info['merge_error']}); open the parts together with "
+              f"`{info['open_with']}`")  # fmt: skip
+    if info.get("plot"):
+        print(f"plot: wrote {info['plot']}")
