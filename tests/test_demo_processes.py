@@ -10,6 +10,7 @@ from typing import Any
 import pytest
 from rerun.chunk import RrdReader
 
+from tools.demo_proc_telemetry import PartSpec, TimeOrigin, part_path, write_origin
 from tools.demo_processes import ProcessDemo
 from tools.demo_truth import TruthSample, decode_truth, encode_truth
 from tools.scenario import FaultSpec, Scenario, load_scenario
@@ -158,3 +159,15 @@ def test_truth_datagram_round_trip_and_refusals() -> None:
         decode_truth(b"XXXX" + data[4:])
     with pytest.raises(MocapError, match="non-finite"):
         decode_truth(encode_truth(TruthSample(2, 0.0, float("nan"), 0.0, 0.0)))
+
+
+def test_children_log_nothing_until_t0_then_time_from_it(tmp_path: Path) -> None:
+    origin = TimeOrigin(tmp_path / "t0.json", check_every=2)
+    assert origin.relative(100.0) is None  # the parent has not written t0 yet
+    write_origin(tmp_path / "t0.json", 99.5)
+    assert origin.relative(100.1) is None  # looked only every 2nd call
+    assert origin.relative(100.25) == pytest.approx(0.75)
+    assert TimeOrigin(None).relative(7.0) == 0.0  # standalone: from the first sample
+    spec = PartSpec("rid", ("a", "b"), tmp_path / "x.rrd", "127.0.0.1:9876", None, None, True)
+    assert PartSpec.from_json(json.loads(json.dumps(spec.as_json()))) == spec
+    assert part_path(Path("out/demo.rrd"), "coordinator") == Path("out/demo-coordinator.rrd")

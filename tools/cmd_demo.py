@@ -6,7 +6,9 @@ NatNet bytes in-process. ``--realtime`` paces the same scheduler on the wall clo
 deterministic; ``run.late_ticks`` / ``run.max_lag_ms`` say whether the CPU kept up).
 ``--processes`` runs the coordinator, the agents (each with its simulated youBot) and the
 MoCap server as separate processes over UDP on 127.0.0.1, on the wall clock (see
-tools/demo_processes.py); the same results keys.
+tools/demo_processes.py); the same results keys, and the same telemetry: every process logs
+its part of one Rerun recording (merged into the .rrd afterwards; a viewer at --rerun-connect
+merges the streams), results["telemetry"]["processes"] has each one's logged/dropped counts.
 
 Prints a results table; ``--json PATH`` writes them (tools/demo_results.py lists the keys);
 a Rerun recording is saved next to the JSON unless ``--rerun-save`` says otherwise.

@@ -34,6 +34,7 @@ from tools.telemetry.series import Series, SeriesStore
 APPLICATION_ID = "youbot-hil-demo"  # the lockstep demo's, so both open the same way
 ORIGIN_CHECK_EVERY = 10  # calls between two looks for the t0 file
 MERGE_TIMEOUT_S = 120.0
+ROBOT_PERIOD_S = 0.015  # [s] draw every base tick (50 Hz) despite wall-clock jitter
 
 
 @dataclass(frozen=True)
@@ -141,7 +142,11 @@ class PartTelemetry:
         self.spec = spec
         outputs = TelemetryOutputs(save=spec.save, spawn=spawn, connect=spec.connect, plot=plot)
         self.tel = Telemetry(
-            APPLICATION_ID, outputs, agents=spec.agents, recording_id=spec.recording_id
+            APPLICATION_ID,
+            outputs,
+            agents=spec.agents,
+            recording_id=spec.recording_id,
+            robot_period=ROBOT_PERIOD_S,
         )
         self.origin = TimeOrigin(spec.origin_file)
 
