@@ -47,8 +47,9 @@ class LoopStats:
 
     @property
     def miss_ratio(self) -> float:
-        """Misses per tick (0 before the first tick)."""
-        return self.misses / self.ticks if self.ticks else 0.0
+        """Misses per release (ticks run + releases skipped), in [0, 1]; 0 before any."""
+        releases = self.ticks + self.skipped
+        return self.misses / releases if releases else 0.0
 
     def as_dict(self) -> dict[str, float | int | str]:
         """JSON-ready fields, times in microseconds."""

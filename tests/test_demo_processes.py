@@ -30,7 +30,10 @@ PROCESSES = {"demo", "coordinator", "a", "b"}
 def run_processes(
     scenario: Scenario, telemetry: TelemetryOutputs | None = None
 ) -> tuple[dict[str, Any], ProcessDemo]:
-    demo = ProcessDemo(scenario, seed=1, telemetry=telemetry)
+    # Four processes share the CI machine's two cores with pytest: an OS scheduling stall
+    # of ~50 ms would trip the default deadline budget (a correct DEADLINE fault, but not
+    # what these tests are about). The budget logic itself is tested in test_timing.py.
+    demo = ProcessDemo(scenario, seed=1, telemetry=telemetry, max_consecutive_misses=100)
     try:
         demo.start()
         demo.run()

@@ -128,6 +128,8 @@ class ProcessDemo:
         workdir: where configs, logs and summaries go (default: a fresh temporary
             directory, removed after a successful run and kept after a failure).
         telemetry: the Rerun/PNG outputs (None: no telemetry).
+        max_consecutive_misses: each agent's deadline budget (arm ticks late in a row
+            before a DEADLINE fault); the default allows for processes sharing the CPUs.
     """
 
     def __init__(
@@ -137,8 +139,10 @@ class ProcessDemo:
         progress: TextIO | None = None,
         workdir: Path | None = None,
         telemetry: TelemetryOutputs | None = None,
+        max_consecutive_misses: int = MAX_CONSECUTIVE_MISSES,
     ) -> None:
         self.scenario = scenario
+        self.max_consecutive_misses = max_consecutive_misses
         self.seed = seed
         self.layout = world.layout(scenario)
         self.progress = Progress(progress)
@@ -222,7 +226,7 @@ class ProcessDemo:
             f"coordinator_timeout_s = {COORDINATOR_TIMEOUT_S!r}",
             f"mocap_timeout_s = {MOCAP_TIMEOUT_S!r}",
             "startup_timeout_s = 10.0",
-            f"max_consecutive_misses = {MAX_CONSECUTIVE_MISSES}",
+            f"max_consecutive_misses = {self.max_consecutive_misses}",
             f"tool_offset = {list(p.tool_offset)!r}",
         ]
         for ob in p.obstacles:
