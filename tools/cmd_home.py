@@ -51,7 +51,7 @@ def _cycles(arm: Arm, clock: WallClock, n: int) -> None:
 def home(hw: Hardware, drive_to_stop: bool) -> Arm:
     """Home the arm on ``hw``; returns the arm (closed) for inspection."""
     clock = WallClock()
-    arm = Arm(hw.transport, hw.config.arm_specs(), hw.config.device_config())
+    arm = Arm(hw.transport, hw.config.arm_specs(), hw.device_config())
     t0 = clock.now()
     arm.configure()
     arm.cycle(clock.now(), timeout=FIRST_STATUS_TIMEOUT)

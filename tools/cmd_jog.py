@@ -82,7 +82,7 @@ def _extra(dev: MotorDevice) -> str:
 def jog(hw: Hardware, args: argparse.Namespace) -> MotorDevice:
     """Run one jog on ``hw``; returns the device (stopped) for inspection."""
     clock = WallClock()
-    device_config = hw.config.device_config(BASE_CONFIG if args.target == "base" else None)
+    device_config = hw.device_config(BASE_CONFIG if args.target == "base" else None)
     dev: MotorDevice = (
         Base(hw.transport, hw.config.base_specs(), device_config)
         if args.target == "base"

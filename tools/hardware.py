@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -19,9 +19,11 @@ from youbot_common.errors import ConfigError
 from youbot_driver.bus import open_bus
 from youbot_driver.can_transport import CanTransport
 from youbot_driver.config import DriverConfig, load_driver_config, open_transport
+from youbot_driver.devices import DeviceConfig
 from youbot_driver.transport import Transport
 
 DEFAULT_BUS = "virtual:youbot"
+SIM_NODE_TIMEOUT_CYCLES = 25
 
 
 def add_hardware_arguments(p: Any) -> None:
@@ -44,6 +46,16 @@ class Hardware:
     sim: SimulatedYoubot | None
     description: str
     config: DriverConfig
+
+    def device_config(self, base: DeviceConfig | None = None) -> DeviceConfig:
+        """The devices' settings from the driver config. With the simulated youBot in this
+        process (``--with-sim``) its threads share the interpreter with the driver, so the
+        node watchdog allows ``SIM_NODE_TIMEOUT_CYCLES`` silent cycles instead of 5."""
+        cfg = self.config.device_config(base)
+        if self.sim is None:
+            return cfg
+        cycles = max(cfg.node_timeout_cycles, SIM_NODE_TIMEOUT_CYCLES)
+        return replace(cfg, node_timeout_cycles=cycles)
 
 
 def driver_config(args: argparse.Namespace) -> DriverConfig:
