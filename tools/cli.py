@@ -2,7 +2,8 @@
 
 Each subcommand lives in ``tools/cmd_<name>.py`` (``bench`` targets in
 ``tools/bench_<name>.py``) and exposes ``register(subparsers)``; the parser it adds sets
-``func`` to a callable ``(argparse.Namespace) -> int``.
+``func`` to a callable ``(argparse.Namespace) -> int``. Modules are imported when the
+parser is built, so ``youbot-hil --help`` lists every subcommand.
 """
 
 from __future__ import annotations
@@ -30,15 +31,6 @@ BENCH_MODULES: tuple[str, ...] = ("tools.bench_driver", "tools.bench_control")
 log = logging.getLogger("youbot_hil")
 
 
-def _load(name: str) -> object | None:
-    try:
-        return importlib.import_module(name)
-    except ModuleNotFoundError as exc:
-        if exc.name == name:
-            return None
-        raise
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The full ``youbot-hil`` argument parser."""
     parser = argparse.ArgumentParser(
@@ -48,15 +40,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
-        module = _load(name)
-        if module is not None:
-            module.register(sub)  # type: ignore[attr-defined]
+        importlib.import_module(name).register(sub)
     bench = sub.add_parser("bench", help="benchmarks that print figures (and write JSON)")
     bench_sub = bench.add_subparsers(dest="bench_target", metavar="TARGET", required=True)
     for name in BENCH_MODULES:
-        module = _load(name)
-        if module is not None:
-            module.register(bench_sub)  # type: ignore[attr-defined]
+        importlib.import_module(name).register(bench_sub)
     return parser
 
 
