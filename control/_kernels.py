@@ -190,6 +190,38 @@ def _cholesky_solve(L: FloatArray, R: FloatArray) -> FloatArray:
 _cholesky_solve_c = _compile(_cholesky_solve)
 
 
+def _matmul(A: FloatArray, B: FloatArray) -> FloatArray:
+    """A B for small dense matrices (explicit loops: no BLAS call overhead)."""
+    n, k_dim = A.shape
+    m = B.shape[1]
+    out = np.zeros((n, m))
+    for i in range(n):
+        for j in range(m):
+            s = 0.0
+            for k in range(k_dim):
+                s += A[i, k] * B[k, j]
+            out[i, j] = s
+    return out
+
+
+_matmul_c = _compile(_matmul)
+
+
+def _matvec(A: FloatArray, x: FloatArray) -> FloatArray:
+    """A x for a small dense matrix."""
+    n, m = A.shape
+    out = np.zeros(n)
+    for i in range(n):
+        s = 0.0
+        for j in range(m):
+            s += A[i, j] * x[j]
+        out[i] = s
+    return out
+
+
+_matvec_c = _compile(_matvec)
+
+
 def _damped_apply(M: FloatArray, R: FloatArray, p: FloatArray) -> FloatArray:
     """V diag(g(w)) V^T R for the symmetric (n, n) M = V diag(w) V^T, R (n, m).
 
@@ -210,14 +242,7 @@ def _damped_apply(M: FloatArray, R: FloatArray, p: FloatArray) -> FloatArray:
             for i in range(n):
                 s += V[i, k] * R[i, j]
             Y[k, j] = s * g
-    out = np.zeros((n, m))
-    for i in range(n):
-        for j in range(m):
-            s = 0.0
-            for k in range(n):
-                s += V[i, k] * Y[k, j]
-            out[i, j] = s
-    return out
+    return _matmul_c(V, Y)
 
 
 _damped_apply_c = _compile(_damped_apply)
@@ -327,14 +352,9 @@ def icat_level(
             for k in range(n):
                 M[j, k] += xa * X[ii, k]
     pinv_i = _pinv_identity_c(X, av, M, XtA2, p)
-    v = np.zeros(n)
     if q_is_eye:  # X^{#,A,Q} = X^{#,A,I} = T
         T = pinv_i
-        for j in range(n):
-            s = 0.0
-            for ii in range(m):
-                s += T[j, ii] * r[ii]
-            v[j] = s
+        v = _matvec_c(T, r)
     else:
         B = M.copy()
         eta = p[P_ETA]
@@ -344,39 +364,14 @@ def icat_level(
                 for i in range(n):
                     s += ((1.0 if i == j else 0.0) - Q[i, j]) * ((1.0 if i == k else 0.0) - Q[i, k])
                 B[j, k] += eta * s
-        u = np.zeros((n, 1))
-        for j in range(n):
-            s = 0.0
-            for ii in range(m):
-                s += XtA2[j, ii] * r[ii]
-            u[j, 0] = s
-        vq = _damped_apply_c(B, u, p)
-        for j in range(n):
-            v[j] = vq[j, 0]
-        T = np.zeros((n, m))
-        for i in range(n):
-            for ii in range(m):
-                s = 0.0
-                for k in range(n):
-                    s += Q[i, k] * pinv_i[k, ii]
-                T[i, ii] = s
-    xv = np.zeros(m)
-    for ii in range(m):
-        s = 0.0
-        for j in range(n):
-            s += X[ii, j] * v[j]
-        xv[ii] = s
-    delta = np.zeros(n)
+        u = _matvec_c(XtA2, r).reshape((n, 1))
+        v = _damped_apply_c(B, u, p)[:, 0].copy()
+        T = _matmul_c(Q, pinv_i)
+    delta = _matvec_c(T, _matvec_c(X, v))
+    TX = _matmul_c(T, X)
     for j in range(n):
-        s = 0.0
-        for ii in range(m):
-            s += T[j, ii] * xv[ii]
-        delta[j] = s
         for k in range(n):
-            t = 0.0
-            for ii in range(m):
-                t += T[j, ii] * X[ii, k]
-            Qk[j, k] = Q[j, k] - t
+            Qk[j, k] = Q[j, k] - TX[j, k]
     if use_box:
         _scale_into_c(rho, delta, lower, upper, p)
     else:
