@@ -123,17 +123,18 @@ class LoopTimer:
         """``releases`` deadlines passed without a tick (the loop fell behind)."""
         if releases > 0:
             self.skipped += releases
-            self.misses += releases
-            self.consecutive_misses += releases
-            self.max_consecutive_misses = max(self.max_consecutive_misses, self.consecutive_misses)
+            self._miss(releases)
 
     def _count(self, missed: bool) -> None:
         if missed:
-            self.misses += 1
-            self.consecutive_misses += 1
-            self.max_consecutive_misses = max(self.max_consecutive_misses, self.consecutive_misses)
+            self._miss(1)
         else:
             self.consecutive_misses = 0
+
+    def _miss(self, n: int) -> None:
+        self.misses += n
+        self.consecutive_misses += n
+        self.max_consecutive_misses = max(self.max_consecutive_misses, self.consecutive_misses)
 
     def stats(self) -> LoopStats:
         """The summary so far."""
