@@ -21,8 +21,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from mocap.client_config import BodyMapping, ClientConfig
-from mocap.natnet import (
+from youbot_hil.common.clock import Clock
+from youbot_hil.common.errors import MocapError, MocapTimeout, NatNetDecodeError
+from youbot_hil.mocap.client_config import BodyMapping, ClientConfig
+from youbot_hil.mocap.natnet import (
     ConnectRequest,
     FrameOfData,
     MessageId,
@@ -33,9 +35,7 @@ from mocap.natnet import (
     encode_connect,
     encode_empty,
 )
-from mocap.transform import Quat, Vec3, quat_norm, yaw_of
-from youbot_common.clock import Clock
-from youbot_common.errors import MocapError, MocapTimeout, NatNetDecodeError
+from youbot_hil.mocap.transform import Quat, Vec3, quat_norm, yaw_of
 
 log = logging.getLogger(__name__)
 

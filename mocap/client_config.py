@@ -7,9 +7,9 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
-from mocap.natnet import Version
-from mocap.transform import MocapTransform
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.mocap.natnet import Version
+from youbot_hil.mocap.transform import MocapTransform
 
 DEFAULT_MULTICAST_GROUP = "239.255.42.99"
 DEFAULT_COMMAND_PORT = 1510
@@ -86,7 +86,7 @@ class ClientConfig:
     def from_mapping(cls, table: Mapping[str, object]) -> ClientConfig:
         """From a TOML ``[mocap]`` table (keys as the attributes; ``unicast = true`` or
         ``multicast_group``; ``[[mocap.bodies]]`` with ``robot`` and ``id`` or ``name``;
-        ``[mocap.transform]`` as :meth:`MocapTransform.from_mapping`)."""
+        ``[youbot_hil.mocap.transform]`` as :meth:`MocapTransform.from_mapping`)."""
         known = {*cls.__dataclass_fields__, "unicast"}
         unknown = set(table) - known
         if unknown:

@@ -11,7 +11,7 @@ for ``timeout`` the estimator faults (MocapTimeout) and stays faulted until
 :meth:`PoseEstimator.reset` is called with fresh MoCap again.
 
 Inputs are plain typed values (no driver import): :class:`OdometryIncrement` and
-:class:`~mocap.client.PlanarFix`.
+:class:`~youbot_hil.mocap.client.PlanarFix`.
 """
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-from mocap.client import PlanarFix
-from mocap.transform import wrap_angle
-from youbot_common.clock import Clock
-from youbot_common.errors import ConfigError, MocapTimeout
+from youbot_hil.common.clock import Clock
+from youbot_hil.common.errors import ConfigError, MocapTimeout
+from youbot_hil.mocap.client import PlanarFix
+from youbot_hil.mocap.transform import wrap_angle
 
 Pose2 = tuple[float, float, float]
 

@@ -19,7 +19,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]

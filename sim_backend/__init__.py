@@ -1,1 +1,1 @@
-"""sim_backend package."""
+"""youbot_hil.sim_backend package."""

@@ -20,7 +20,7 @@ import random
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple
 
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
 
 FOREIGN_ID = 0x7F0  # outside every range of can_layout
 

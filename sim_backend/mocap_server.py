@@ -25,7 +25,9 @@ from collections import deque
 from collections.abc import Callable, Hashable, Iterable, Mapping
 from dataclasses import dataclass
 
-from mocap.natnet import (
+from youbot_hil.common.clock import Clock, WallClock
+from youbot_hil.common.errors import ConfigError, MocapError, NatNetDecodeError
+from youbot_hil.mocap.natnet import (
     DEFAULT_VERSION,
     ConnectRequest,
     Empty,
@@ -46,9 +48,7 @@ from mocap.natnet import (
     encode_server_info,
     encode_text,
 )
-from mocap.transform import IDENTITY, Quat, Vec3, quat_from_axis_angle, quat_multiply
-from youbot_common.clock import Clock, WallClock
-from youbot_common.errors import ConfigError, MocapError, NatNetDecodeError
+from youbot_hil.mocap.transform import IDENTITY, Quat, Vec3, quat_from_axis_angle, quat_multiply
 
 log = logging.getLogger(__name__)
 

@@ -35,18 +35,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from youbot_common.errors import ConfigError
-from youbot_driver.can_codec import (
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.driver.can_codec import (
     encode_flags,
     encode_mailbox_reply,
     encode_ramp,
     encode_status,
     encode_targets,
 )
-from youbot_driver.can_layout import EXTENDED_EVERY, FLAGS_EVERY
-from youbot_driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
-from youbot_driver.specs import TWO_PI, GripperSpec, JointSpec, iround
-from youbot_driver.tmcl import MailboxReply, MailboxRequest, TmclCommand, TmclParam, TmclStatus
+from youbot_hil.driver.can_layout import EXTENDED_EVERY, FLAGS_EVERY
+from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
+from youbot_hil.driver.specs import TWO_PI, GripperSpec, JointSpec, iround
+from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest, TmclCommand, TmclParam, TmclStatus
 
 RawFrame = tuple[int, bytes]
 """One CAN frame as (arbitration id, data)."""

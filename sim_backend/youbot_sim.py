@@ -2,7 +2,7 @@
 
 The nodes are :class:`MotorController` firmware models; they talk only through CAN frames of
 the ``can_layout`` mapping, exactly as the real controllers do. The base pose is integrated
-from the true wheel angles with the youBot's mecanum kinematics (``youbot_driver.mecanum``,
+from the true wheel angles with the youBot's mecanum kinematics (``youbot_hil.driver.mecanum``,
 midpoint rule, at every step/tick; ``tests/test_youbot_sim.py`` checks the result against
 its own copy of the YOUBOT_FACTS.md formulas).
 
@@ -31,13 +31,11 @@ from types import TracebackType
 
 import can
 
-from sim_backend.faults import FaultConfig, FaultCounters, FaultInjector, WireFrame
-from sim_backend.motor_controller import DEFAULT_CONFIG, ControllerConfig, MotorController
-from youbot_common.clock import Clock, WallClock
-from youbot_common.errors import ConfigError, FrameError
-from youbot_driver.can_codec import CommandFrame, MailboxRequestFrame, decode_frame
-from youbot_driver.can_layout import MAX_NODE, MessageKind, split_id
-from youbot_driver.mecanum import (
+from youbot_hil.common.clock import Clock, WallClock
+from youbot_hil.common.errors import ConfigError, FrameError
+from youbot_hil.driver.can_codec import CommandFrame, MailboxRequestFrame, decode_frame
+from youbot_hil.driver.can_layout import MAX_NODE, MessageKind, split_id
+from youbot_hil.driver.mecanum import (
     YOUBOT_BASE,
     MecanumGeometry,
     Pose2D,
@@ -46,7 +44,13 @@ from youbot_driver.mecanum import (
     integrate_pose,
     wheels_to_twist,
 )
-from youbot_driver.specs import ARM_JOINTS, BASE_WHEELS, GRIPPER, GripperSpec, JointSpec
+from youbot_hil.driver.specs import ARM_JOINTS, BASE_WHEELS, GRIPPER, GripperSpec, JointSpec
+from youbot_hil.sim_backend.faults import FaultConfig, FaultCounters, FaultInjector, WireFrame
+from youbot_hil.sim_backend.motor_controller import (
+    DEFAULT_CONFIG,
+    ControllerConfig,
+    MotorController,
+)
 
 INWARD = 0.05  # [rad] default arm pose: this far inside the limit nearest home
 

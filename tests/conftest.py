@@ -14,7 +14,7 @@ from pathlib import Path
 import can
 import pytest
 
-from youbot_driver.bus import open_bus
+from youbot_hil.driver.bus import open_bus
 
 _counter = itertools.count()
 

@@ -25,7 +25,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass, field
 
-from youbot_driver.ethercat.soem import (
+from youbot_hil.driver.ethercat.soem import (
     INIT_STATE,
     NO_FRAME,
     NONE_STATE,
@@ -37,7 +37,7 @@ from youbot_driver.ethercat.soem import (
     STATE_ACK,
     STATE_ERROR,
 )
-from youbot_driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
+from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
 
 TMCL = struct.Struct(">BBBBi")
 SM_WATCHDOG_AL_CODE = 0x001B

@@ -5,7 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control.actions import (
+from youbot_hil.common.errors import ConfigError, SolverError
+from youbot_hil.control.model.youbot import YoubotModel
+from youbot_hil.control.solvers.icat import IcatSolver
+from youbot_hil.control.tasks import DampingTask, JointLimitsTask, Task, VehicleVelocityTask
+from youbot_hil.control.tasks.actions import (
     Action,
     ActionManager,
     Level,
@@ -14,11 +18,7 @@ from control.actions import (
     MissionStep,
     merge_priorities,
 )
-from control.icat import IcatSolver
-from control.model import YoubotModel
-from control.tasks import DampingTask, JointLimitsTask, Task, VehicleVelocityTask
-from control.tasks.stack import default_stack
-from youbot_common.errors import ConfigError, SolverError
+from youbot_hil.control.tasks.stack import default_stack
 
 
 def levels(*names: str) -> list[Level]:

@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control.activation import bell, bell_into, decreasing, increasing
-from youbot_common.errors import ControlError
+from youbot_hil.common.errors import ControlError
+from youbot_hil.control.model.activation import bell, bell_into, decreasing, increasing
 
 finite = st.floats(-10, 10)
 

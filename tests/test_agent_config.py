@@ -7,11 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from control.agent import AgentParams, sharpen_admissible
-from control.agent_config import load_agent_config
-from control.realtime import RealtimeSettings, apply_realtime
-from control.timing import LoopTimer
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.control.agent.config import load_agent_config
+from youbot_hil.control.agent.realtime import RealtimeSettings, apply_realtime
+from youbot_hil.control.agent.runtime import AgentParams, sharpen_admissible
+from youbot_hil.control.agent.timing import LoopTimer
 
 GOOD = """
 [agent]

@@ -12,8 +12,8 @@ from typing import Any
 
 import pytest
 
-from tools.demo import LockstepDemo, lockstep_results
-from tools.scenario import FaultSpec, load_scenario
+from youbot_hil.tools.demo.lockstep import LockstepDemo, lockstep_results
+from youbot_hil.tools.demo.scenario import FaultSpec, load_scenario
 
 FAULT_AT = 3.0  # [s], during transport, before the obstacle
 BASE_TICK = 1.0 / 50.0

@@ -12,11 +12,17 @@ import dataclasses
 
 import numpy as np
 
-from control.keys import generate_key
-from control.wire import Action, AgentReport, AgentStatus, CoordinatorCommand, Signer
-from tools.demo import COORDINATOR_ADDR, LockstepDemo
-from tools.scenario import load_scenario
-from youbot_common.clock import VirtualClock
+from youbot_hil.common.clock import VirtualClock
+from youbot_hil.control.link.keys import generate_key
+from youbot_hil.control.link.wire import (
+    Action,
+    AgentReport,
+    AgentStatus,
+    CoordinatorCommand,
+    Signer,
+)
+from youbot_hil.tools.demo.lockstep import COORDINATOR_ADDR, LockstepDemo
+from youbot_hil.tools.demo.scenario import load_scenario
 
 DURATION = 2.5
 ROGUE = ("127.0.0.1", 47999)

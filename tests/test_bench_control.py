@@ -6,8 +6,8 @@ import json
 import math
 from pathlib import Path
 
-from tools.bench_control import register
-from tools.cli import main
+from youbot_hil.tools.bench.control import register
+from youbot_hil.tools.cli.main import main
 
 
 def test_bench_control_writes_json(tmp_path: Path) -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.cli import main
+from youbot_hil.tools.cli.main import main
 
 
 def test_bench_driver_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -7,12 +7,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from youbot_common.errors import FrameError
-from youbot_driver import can_codec as cc
-from youbot_driver.can_layout import DLC, NODE_NAMES, MessageKind, budget, can_id, frame_bits
-from youbot_driver.dbc import dbc_path, generate_dbc
-from youbot_driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
-from youbot_driver.tmcl import MailboxReply, MailboxRequest, clear_timeout_flag
+from youbot_hil.common.errors import FrameError
+from youbot_hil.driver import can_codec as cc
+from youbot_hil.driver.can_layout import DLC, NODE_NAMES, MessageKind, budget, can_id, frame_bits
+from youbot_hil.driver.dbc import dbc_path, generate_dbc
+from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
+from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest, clear_timeout_flag
 
 DB = cantools.database.load_file(str(dbc_path()))
 NODES = st.sampled_from(sorted(NODE_NAMES))

@@ -7,12 +7,12 @@ import threading
 import can
 import pytest
 
-from youbot_common.errors import BusError, ConfigError, MailboxError
-from youbot_driver import can_codec as cc
-from youbot_driver.bus import open_bus, parse_bus_url
-from youbot_driver.can_transport import CanTransport
-from youbot_driver.process_image import ControllerMode, JointCommand, JointStatus
-from youbot_driver.tmcl import MailboxReply, TmclParam, get_param
+from youbot_hil.common.errors import BusError, ConfigError, MailboxError
+from youbot_hil.driver import can_codec as cc
+from youbot_hil.driver.bus import open_bus, parse_bus_url
+from youbot_hil.driver.can_transport import CanTransport
+from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus
+from youbot_hil.driver.tmcl import MailboxReply, TmclParam, get_param
 
 
 def _send(bus: can.BusABC, frame: tuple[int, bytes]) -> None:

@@ -8,11 +8,11 @@ from pathlib import Path
 import can
 import pytest
 
-from tools.cli import main
-from tools.cmd_decode import decode_log
-from youbot_common.errors import ConfigError
-from youbot_driver import can_codec as cc
-from youbot_driver.process_image import ControllerMode, JointCommand, JointStatus
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.driver import can_codec as cc
+from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus
+from youbot_hil.tools.cli.decode import decode_log
+from youbot_hil.tools.cli.main import main
 
 
 def _frames() -> list[can.Message]:

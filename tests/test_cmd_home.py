@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from tools.cli import build_parser
-from tools.cmd_home import home
-from tools.hardware import open_hardware
-from youbot_common.errors import CommandError
+from youbot_hil.common.errors import CommandError
+from youbot_hil.tools.cli.hardware import open_hardware
+from youbot_hil.tools.cli.home import home
+from youbot_hil.tools.cli.main import build_parser
 
 
 def test_manual_homing_makes_the_current_position_zero() -> None:

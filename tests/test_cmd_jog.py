@@ -6,11 +6,11 @@ import argparse
 
 import pytest
 
-from tools.cli import build_parser, main
-from tools.cmd_jog import jog
-from tools.hardware import open_hardware
-from youbot_common.errors import CommandError
-from youbot_driver.devices import DeviceState
+from youbot_hil.common.errors import CommandError
+from youbot_hil.driver.devices import DeviceState
+from youbot_hil.tools.cli.hardware import open_hardware
+from youbot_hil.tools.cli.jog import jog
+from youbot_hil.tools.cli.main import build_parser, main
 
 
 def _args(*argv: str) -> argparse.Namespace:

@@ -9,14 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control.coordination import (
+from youbot_hil.common.errors import CommandError, ConfigError
+from youbot_hil.control.cooperation.coordination import (
     constraint_matrix,
     cooperative_velocity,
     feasible_projector,
     weighted_velocity,
     weights,
 )
-from youbot_common.errors import CommandError, ConfigError
 
 FloatArray = np.ndarray
 EYE = np.eye(6)

@@ -14,17 +14,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from control.coordination import cooperative_velocity
-from control.coordinator import (
+from youbot_hil.common.clock import VirtualClock, WallClock
+from youbot_hil.control.cooperation.coordination import cooperative_velocity
+from youbot_hil.control.cooperation.coordinator import (
     AgentEndpoint,
     Coordinator,
     CoordinatorConfig,
     FaultCode,
 )
-from control.keys import Key, KeyRing, generate_key, load_keys, write_key_file
-from control.mission import MissionConfig
-from control.udp import Address, LoopbackNetwork, Transport, UdpTransport
-from control.wire import (
+from youbot_hil.control.cooperation.mission import MissionConfig
+from youbot_hil.control.link.keys import Key, KeyRing, generate_key, load_keys, write_key_file
+from youbot_hil.control.link.udp import Address, LoopbackNetwork, Transport, UdpTransport
+from youbot_hil.control.link.wire import (
     Action,
     AgentReport,
     AgentStatus,
@@ -35,7 +36,6 @@ from control.wire import (
     Verifier,
     encode_payload,
 )
-from youbot_common.clock import VirtualClock, WallClock
 
 KEY = Key(1, bytes(range(32)))
 KEYS = KeyRing([KEY])
@@ -337,7 +337,7 @@ def test_coordinator_process_over_udp(tmp_path: Path) -> None:
         [
             sys.executable,
             "-m",
-            "tools.cli",
+            "youbot_hil.tools",
             "coordinator",
             "--config",
             str(tmp_path / "coordinator.toml"),

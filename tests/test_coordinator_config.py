@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pytest
 
-from control.coordinator_config import load_coordinator_config
-from control.keys import load_keys
-from control.udp import LoopbackNetwork, parse_address
-from tools.cli import main
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.control.cooperation.coordinator_config import load_coordinator_config
+from youbot_hil.control.link.keys import load_keys
+from youbot_hil.control.link.udp import LoopbackNetwork, parse_address
+from youbot_hil.tools.cli.main import main
 
 GOOD = """
 [coordinator]

@@ -9,10 +9,10 @@ from typing import Any
 
 import pytest
 
-from tools.cli import main
-from tools.demo import LockstepDemo, lockstep_results
-from tools.scenario import load_scenario, parse_scenario, with_agents
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.tools.cli.main import main
+from youbot_hil.tools.demo.lockstep import LockstepDemo, lockstep_results
+from youbot_hil.tools.demo.scenario import load_scenario, parse_scenario, with_agents
 
 
 def run_demo(agents: int = 2, duration: float | None = None, seed: int = 0) -> dict[str, Any]:

@@ -10,12 +10,12 @@ from typing import Any
 import pytest
 from rerun.chunk import RrdReader
 
-from tools.demo_proc_telemetry import PartSpec, TimeOrigin, part_path, write_origin
-from tools.demo_processes import ProcessDemo
-from tools.demo_truth import TruthSample, decode_truth, encode_truth
-from tools.scenario import FaultSpec, Scenario, load_scenario
-from tools.telemetry import TelemetryOutputs
-from youbot_common.errors import MocapError
+from youbot_hil.common.errors import MocapError
+from youbot_hil.tools.demo.processes.run import ProcessDemo
+from youbot_hil.tools.demo.processes.telemetry import PartSpec, TimeOrigin, part_path, write_origin
+from youbot_hil.tools.demo.scenario import FaultSpec, Scenario, load_scenario
+from youbot_hil.tools.demo.truth import TruthSample, decode_truth, encode_truth
+from youbot_hil.tools.telemetry import TelemetryOutputs
 
 RESULT_KEYS = {
     "goal_reached", "final_object_error_m", "min_clearance_m", "max_grasp_error_m",

@@ -16,10 +16,10 @@ from collections.abc import Iterator
 import can
 import pytest
 
-from youbot_common.errors import CommandError, DeviceFault, DeviceStateError
-from youbot_driver import can_codec as cc
-from youbot_driver.can_transport import CanTransport
-from youbot_driver.devices import (
+from youbot_hil.common.errors import CommandError, DeviceFault, DeviceStateError
+from youbot_hil.driver import can_codec as cc
+from youbot_hil.driver.can_transport import CanTransport
+from youbot_hil.driver.devices import (
     Arm,
     Base,
     DeviceConfig,
@@ -27,9 +27,9 @@ from youbot_driver.devices import (
     HomingMethod,
     StopKind,
 )
-from youbot_driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
-from youbot_driver.specs import ARM_JOINTS, BASE_WHEELS
-from youbot_driver.tmcl import MailboxReply, MailboxRequest, TmclCommand, TmclParam
+from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
+from youbot_hil.driver.specs import ARM_JOINTS, BASE_WHEELS
+from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest, TmclCommand, TmclParam
 
 DT = 0.004
 ARM_NODES = (5, 6, 7, 8, 9)
@@ -468,7 +468,7 @@ def test_base_saturation_scales_all_wheels(base_rig: Rig) -> None:
 
 
 def test_homing_ignores_a_current_spike_while_the_joint_moves() -> None:
-    from youbot_driver.devices.homing import CONFIRM_CYCLES, DriveToStop
+    from youbot_hil.driver.devices.homing import CONFIRM_CYCLES, DriveToStop
 
     homing = DriveToStop.for_joints(ARM_JOINTS)
     moving = [homing.speed] * 5

@@ -7,11 +7,11 @@ from pathlib import Path
 import pytest
 from ethercat_standin import StandinMaster, foreign_chain, youbot_chain
 
-from youbot_common.errors import ConfigError, EtherCATError
-from youbot_driver.can_transport import CanTransport
-from youbot_driver.config import DriverConfig, load_driver_config, open_transport
-from youbot_driver.devices import Base, DeviceState
-from youbot_driver.ethercat import EthercatTransport
+from youbot_hil.common.errors import ConfigError, EtherCATError
+from youbot_hil.driver.can_transport import CanTransport
+from youbot_hil.driver.config import DriverConfig, load_driver_config, open_transport
+from youbot_hil.driver.devices import Base, DeviceState
+from youbot_hil.driver.ethercat import EthercatTransport
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 

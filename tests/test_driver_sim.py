@@ -21,13 +21,11 @@ from collections.abc import Iterator
 
 import pytest
 
-from sim_backend.faults import FaultConfig
-from sim_backend.youbot_sim import SimulatedYoubot
-from youbot_common.clock import WallClock
-from youbot_common.errors import CommandError
-from youbot_driver.bus import open_bus
-from youbot_driver.can_transport import CanTransport
-from youbot_driver.devices import (
+from youbot_hil.common.clock import WallClock
+from youbot_hil.common.errors import CommandError
+from youbot_hil.driver.bus import open_bus
+from youbot_hil.driver.can_transport import CanTransport
+from youbot_hil.driver.devices import (
     BASE_CONFIG,
     Arm,
     Base,
@@ -36,9 +34,11 @@ from youbot_driver.devices import (
     HomingMethod,
     StopKind,
 )
-from youbot_driver.process_image import ControllerMode
-from youbot_driver.specs import ARM_JOINTS, BASE_WHEELS
-from youbot_driver.tmcl import TmclParam, set_param
+from youbot_hil.driver.process_image import ControllerMode
+from youbot_hil.driver.specs import ARM_JOINTS, BASE_WHEELS
+from youbot_hil.driver.tmcl import TmclParam, set_param
+from youbot_hil.sim_backend.faults import FaultConfig
+from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
 
 ARM_DT = 0.004  # 250 Hz
 BASE_EVERY = 5  # base at 50 Hz

@@ -9,9 +9,11 @@ from typing import NamedTuple
 
 import pytest
 
-from mocap.client import NatNetClient, PlanarFix
-from mocap.client_config import BodyMapping, ClientConfig
-from mocap.estimator import (
+from youbot_hil.common.clock import VirtualClock
+from youbot_hil.common.errors import ConfigError, MocapTimeout
+from youbot_hil.mocap.client import NatNetClient, PlanarFix
+from youbot_hil.mocap.client_config import BodyMapping, ClientConfig
+from youbot_hil.mocap.estimator import (
     BaseEstimate,
     EstimatorConfig,
     OdometryIncrement,
@@ -19,11 +21,9 @@ from mocap.estimator import (
     between,
     compose,
 )
-from mocap.natnet import ConnectRequest, encode_connect
-from mocap.transform import MocapTransform, Quat, Vec3, quat_from_yaw, wrap_angle
-from sim_backend.mocap_server import SimBody, SimMocapConfig, SimMocapServer
-from youbot_common.clock import VirtualClock
-from youbot_common.errors import ConfigError, MocapTimeout
+from youbot_hil.mocap.natnet import ConnectRequest, encode_connect
+from youbot_hil.mocap.transform import MocapTransform, Quat, Vec3, quat_from_yaw, wrap_angle
+from youbot_hil.sim_backend.mocap_server import SimBody, SimMocapConfig, SimMocapServer
 
 DT = 0.004  # control loop: 250 Hz
 Pose2 = tuple[float, float, float]

@@ -9,8 +9,8 @@ from ethercat_standin import StandinMaster, StandinSlave, foreign_chain, youbot_
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from youbot_common.errors import BusError, EtherCATError, FrameError, MailboxError
-from youbot_driver.ethercat import (
+from youbot_hil.common.errors import BusError, EtherCATError, FrameError, MailboxError
+from youbot_hil.driver.ethercat import (
     ChainLayout,
     EthercatTransport,
     LinkState,
@@ -19,15 +19,15 @@ from youbot_driver.ethercat import (
     decode_reply,
     encode_request,
 )
-from youbot_driver.ethercat.soem import OP_STATE, SAFEOP_STATE
-from youbot_driver.process_image import (
+from youbot_hil.driver.ethercat.soem import OP_STATE, SAFEOP_STATE
+from youbot_hil.driver.process_image import (
     STOP_COMMAND,
     ControllerMode,
     JointCommand,
     JointStatus,
     StatusFlag,
 )
-from youbot_driver.tmcl import (
+from youbot_hil.driver.tmcl import (
     MailboxRequest,
     TmclCommand,
     TmclParam,

@@ -1,4 +1,4 @@
-"""Hierarchical QP solver (control/hqp.py, PIQP through qpsolvers): TPIK.md properties."""
+"""Hierarchical QP solver (control/solvers/hqp.py, PIQP through qpsolvers): TPIK.md properties."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from tpik_problems import N, classic_hierarchy, random_level, stacked_levels, well_conditioned
 
-from control.hqp import HqpConfig, HqpSolver
-from control.levels import TaskLevel, VelocityBounds
-from youbot_common.errors import ConfigError, SolverError
+from youbot_hil.common.errors import ConfigError, SolverError
+from youbot_hil.control.model.levels import TaskLevel, VelocityBounds
+from youbot_hil.control.solvers.hqp import HqpConfig, HqpSolver
 
 seeds = st.integers(0, 2**32 - 1)
 sizes = st.lists(st.integers(1, 4), min_size=1, max_size=4).filter(lambda s: sum(s) <= N)

@@ -1,4 +1,5 @@
-"""iCAT TPIK solver (control/icat.py): every solver property of TPIK.md, on random problems."""
+"""iCAT TPIK solver (control/solvers/icat.py): every solver property of TPIK.md, on random
+problems."""
 
 from __future__ import annotations
 
@@ -15,17 +16,18 @@ from tpik_problems import (
     with_activation,
 )
 
-from control.icat import IcatConfig, IcatSolver
-from control.levels import SolveResult, TaskLevel, VelocityBounds
-from control.pinv import icat_pinv
-from youbot_common.errors import ConfigError, SolverError
+from youbot_hil.common.errors import ConfigError, SolverError
+from youbot_hil.control.model.levels import SolveResult, TaskLevel, VelocityBounds
+from youbot_hil.control.solvers.icat import IcatConfig, IcatSolver
+from youbot_hil.control.solvers.pinv import icat_pinv
 
 seeds = st.integers(0, 2**32 - 1)
 sizes = st.lists(st.integers(1, 4), min_size=1, max_size=4).filter(lambda s: sum(s) <= N)
 
 
 def direct_icat(levels: list[TaskLevel], eta: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
-    """Straight transcription of the TPIK.md recursion with control.pinv.icat_pinv."""
+    """Straight transcription of the TPIK.md recursion with
+    youbot_hil.control.solvers.pinv.icat_pinv."""
     rho, Q = np.zeros(N), np.eye(N)
     for lv in levels:
         X = lv.J @ Q

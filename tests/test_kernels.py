@@ -1,4 +1,4 @@
-"""Compiled kernels (control/_kernels.py) equal their numpy reference on random problems."""
+"""Compiled kernels (control/solvers/kernels.py) equal their numpy reference on random problems."""
 
 from __future__ import annotations
 
@@ -7,15 +7,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control import _kernels
-from control.icat import IcatConfig, IcatSolver
-from control.levels import TaskLevel, VelocityBounds
-from control.model import YoubotModel
-from control.tasks import Hemisphere
-from control.tasks.stack import default_stack
-from control.vehicle_arm import YOUBOT_ICAT, VehicleArmController
+from youbot_hil.control import jit as control_jit
+from youbot_hil.control.agent.vehicle_arm import YOUBOT_ICAT, VehicleArmController
+from youbot_hil.control.model.levels import TaskLevel, VelocityBounds
+from youbot_hil.control.model.youbot import YoubotModel
+from youbot_hil.control.solvers import kernels
+from youbot_hil.control.solvers.icat import IcatConfig, IcatSolver
+from youbot_hil.control.tasks import Hemisphere
+from youbot_hil.control.tasks.stack import default_stack
 
-needs_jit = pytest.mark.skipif(not _kernels.JIT_ENABLED, reason="numba not available or disabled")
+needs_jit = pytest.mark.skipif(not kernels.JIT_ENABLED, reason="numba not available or disabled")
 seeds = st.integers(0, 2**32 - 1)
 
 
@@ -66,7 +67,7 @@ def test_jacobi_eigh_decomposes_symmetric_matrices(seed: int, n: int) -> None:
     rng = np.random.default_rng(seed)
     X = rng.normal(size=(rng.integers(1, 9), n)) * rng.choice([1e-4, 1.0, 10.0])
     M = X.T @ X
-    w, V = _kernels._jacobi_eigh_c(M)
+    w, V = kernels._jacobi_eigh_c(M)
     np.testing.assert_allclose(V.T @ V, np.eye(n), atol=1e-12)
     np.testing.assert_allclose((V * w) @ V.T, M, atol=1e-12 * (1.0 + np.abs(M).max()))
     np.testing.assert_allclose(
@@ -75,10 +76,10 @@ def test_jacobi_eigh_decomposes_symmetric_matrices(seed: int, n: int) -> None:
 
 
 def test_warmup_reports_times() -> None:
-    times = _kernels.warmup()
+    times = control_jit.warmup()
     assert set(times) >= {"icat"}
     assert all(t >= 0.0 for t in times.values())
-    if not _kernels.JIT_ENABLED:
+    if not kernels.JIT_ENABLED:
         assert all(t == 0.0 for t in times.values())
 
 
@@ -88,8 +89,8 @@ def test_warmup_reports_times() -> None:
 def test_obstacle_kernel_equals_numpy_reference(
     seed: int, count: int, joints: bool, links: bool, base: bool
 ) -> None:
-    from control.model import YoubotModel
-    from control.tasks.obstacle import Hemisphere, ObstacleTask
+    from youbot_hil.control.model.youbot import YoubotModel
+    from youbot_hil.control.tasks.obstacle import Hemisphere, ObstacleTask
 
     if not (joints or links or base):
         joints = True
@@ -118,8 +119,8 @@ def test_obstacle_kernel_equals_numpy_reference(
 @settings(max_examples=80, deadline=None)
 @given(seeds, st.floats(0.0, 1.0))
 def test_joint_limits_kernel_equals_numpy_reference(seed: int, near: float) -> None:
-    from control.model import YoubotModel
-    from control.tasks.limits import JointLimitsTask
+    from youbot_hil.control.model.youbot import YoubotModel
+    from youbot_hil.control.tasks.limits import JointLimitsTask
 
     rng = np.random.default_rng(seed)
     model = YoubotModel()
@@ -142,8 +143,8 @@ def test_joint_limits_kernel_equals_numpy_reference(seed: int, near: float) -> N
 @settings(max_examples=60, deadline=None)
 @given(st.lists(st.floats(-1.5, 1.5) | st.just(0.0), min_size=3, max_size=3))
 def test_base_limit_kernel_equals_numpy_reference(v: list[float]) -> None:
-    from control.model import YoubotModel
-    from control.tasks.velocity import BaseVelocityLimitTask
+    from youbot_hil.control.model.youbot import YoubotModel
+    from youbot_hil.control.tasks.velocity import BaseVelocityLimitTask
 
     model = YoubotModel()
     ref, jit = BaseVelocityLimitTask(), BaseVelocityLimitTask()
@@ -212,7 +213,7 @@ def test_controller_with_kernels_equals_numpy_reference(seed: int) -> None:
     t = float(rng.uniform(0.0, 3.0))
     out_jit = (jit.tpik1(q, t).ydot, jit.tpik2(q, v, t))
     with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(_kernels, "JIT_ENABLED", False)
+        mp.setattr(kernels, "JIT_ENABLED", False)
         out_ref = (ref.tpik1(q, t).ydot, ref.tpik2(q, v, t))
     for a, b in zip(out_jit, out_ref, strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-8)
@@ -224,8 +225,8 @@ def test_controller_with_kernels_equals_numpy_reference(seed: int) -> None:
 def test_shape_and_tool_kernels_equal_numpy_reference(seed: int, lin: float, ang: float) -> None:
     import pinocchio as pin
 
-    from control.tasks.limits import ArmShapeTask
-    from control.tasks.tool import ToolPoseTask
+    from youbot_hil.control.tasks.limits import ArmShapeTask
+    from youbot_hil.control.tasks.tool import ToolPoseTask
 
     rng = np.random.default_rng(seed)
     model = YoubotModel()

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from control.keys import (
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.control.link.keys import (
     Key,
     KeyRing,
     format_keys,
@@ -18,7 +19,6 @@ from control.keys import (
     parse_keys,
     write_key_file,
 )
-from youbot_common.errors import ConfigError
 
 SECRET = bytes(range(32))
 

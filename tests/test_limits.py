@@ -8,10 +8,10 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from youbot_common.errors import CommandError, ConfigError
-from youbot_driver import limits as lim
-from youbot_driver.limits import AxisLimits
-from youbot_driver.specs import ARM_JOINTS, BASE_WHEELS
+from youbot_hil.common.errors import CommandError, ConfigError
+from youbot_hil.driver import limits as lim
+from youbot_hil.driver.limits import AxisLimits
+from youbot_hil.driver.specs import ARM_JOINTS, BASE_WHEELS
 
 J = AxisLimits("j", -1.0, 2.0, max_velocity=1.5, max_acceleration=3.0, max_current=2.0)
 EPS = 1e-9

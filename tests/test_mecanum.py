@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from youbot_common.errors import CommandError, ConfigError
-from youbot_driver.mecanum import (
+from youbot_hil.common.errors import CommandError, ConfigError
+from youbot_hil.driver.mecanum import (
     YOUBOT_BASE,
     MecanumGeometry,
     Pose2D,

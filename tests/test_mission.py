@@ -9,14 +9,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control.mission import (
+from youbot_hil.common.errors import CommandError, ConfigError
+from youbot_hil.control.cooperation.mission import (
     MissionConfig,
     desired_velocity,
     goal_reached,
     mean_pose,
     pose_error,
 )
-from youbot_common.errors import CommandError, ConfigError
 
 UNIT = (0.0, 0.0, 0.0, 1.0)
 

@@ -9,9 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mocap.client import NatNetClient
-from mocap.client_config import BodyMapping, ClientConfig
-from mocap.natnet import (
+from youbot_hil.common.clock import VirtualClock, WallClock
+from youbot_hil.common.errors import ConfigError, MocapError, MocapTimeout
+from youbot_hil.mocap.client import NatNetClient
+from youbot_hil.mocap.client_config import BodyMapping, ClientConfig
+from youbot_hil.mocap.natnet import (
     ConnectRequest,
     FrameOfData,
     MessageId,
@@ -21,16 +23,19 @@ from mocap.natnet import (
     encode_empty,
     encode_frame_packet,
 )
-from mocap.transform import (
+from youbot_hil.mocap.transform import (
     MocapTransform,
     quat_from_axis_angle,
     quat_from_yaw,
     wrap_angle,
     yaw_of,
 )
-from sim_backend.mocap_server import SimBody, SimMocapConfig, SimMocapServer, SimMocapSocketServer
-from youbot_common.clock import VirtualClock, WallClock
-from youbot_common.errors import ConfigError, MocapError, MocapTimeout
+from youbot_hil.sim_backend.mocap_server import (
+    SimBody,
+    SimMocapConfig,
+    SimMocapServer,
+    SimMocapSocketServer,
+)
 
 Y_AXIS = (0.0, 1.0, 0.0)
 

@@ -13,7 +13,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mocap.natnet import (
+from youbot_hil.common.clock import VirtualClock
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.mocap.natnet import (
     ConnectRequest,
     Empty,
     FrameOfData,
@@ -28,9 +30,7 @@ from mocap.natnet import (
     encode_empty,
     encode_text,
 )
-from sim_backend.mocap_server import SimBody, SimMocapConfig, SimMocapServer
-from youbot_common.clock import VirtualClock
-from youbot_common.errors import ConfigError
+from youbot_hil.sim_backend.mocap_server import SimBody, SimMocapConfig, SimMocapServer
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -192,7 +192,7 @@ def test_cli_sim_and_echo_processes() -> None:
     port = free_udp_port()
     common = ["--unicast", "127.0.0.1", "--command-port", str(port), "--data-port", str(port + 1)]
     sim = subprocess.Popen(
-        [sys.executable, "-m", "tools", "mocap-sim", *common, "--rate", "200",
+        [sys.executable, "-m", "youbot_hil.tools", "mocap-sim", *common, "--rate", "200",
          "--body", "4:1.5,0.25,-2", "--body", "9:0,1,0,0,0.7071068,0,0.7071068",
          "--duration", "20"],
         cwd=ROOT, stdout=subprocess.PIPE, text=True,
@@ -200,7 +200,7 @@ def test_cli_sim_and_echo_processes() -> None:
     try:
         assert sim.stdout is not None and "mocap-sim" in sim.stdout.readline()
         echo = subprocess.run(
-            [sys.executable, "-m", "tools", "mocap-echo", *common, "--count", "50",
+            [sys.executable, "-m", "youbot_hil.tools", "mocap-echo", *common, "--count", "50",
              "--duration", "15"],
             cwd=ROOT, capture_output=True, text=True, timeout=30, check=False,
         )  # fmt: skip

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control.model import YoubotModel
-from youbot_common.errors import ModelError
+from youbot_hil.common.errors import ModelError
+from youbot_hil.control.model.youbot import YoubotModel
 
 MODEL = YoubotModel()
 LOWER = MODEL.arm_lower

@@ -9,17 +9,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sim_backend.motor_controller import (
-    FIRMWARE_VALUE,
-    ControllerConfig,
-    MotorController,
-)
-from youbot_common.errors import ConfigError
-from youbot_driver.can_codec import FlagsFrame, StatusFrame, decode_frame
-from youbot_driver.can_layout import FLAGS_EVERY, MessageKind, split_id
-from youbot_driver.process_image import ControllerMode, JointCommand, StatusFlag
-from youbot_driver.specs import ARM_JOINTS, BASE_WHEELS, GRIPPER, TWO_PI
-from youbot_driver.tmcl import (
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.driver.can_codec import FlagsFrame, StatusFrame, decode_frame
+from youbot_hil.driver.can_layout import FLAGS_EVERY, MessageKind, split_id
+from youbot_hil.driver.process_image import ControllerMode, JointCommand, StatusFlag
+from youbot_hil.driver.specs import ARM_JOINTS, BASE_WHEELS, GRIPPER, TWO_PI
+from youbot_hil.driver.tmcl import (
     MailboxRequest,
     TmclCommand,
     TmclParam,
@@ -27,6 +22,11 @@ from youbot_driver.tmcl import (
     clear_timeout_flag,
     get_param,
     set_param,
+)
+from youbot_hil.sim_backend.motor_controller import (
+    FIRMWARE_VALUE,
+    ControllerConfig,
+    MotorController,
 )
 
 J1 = ARM_JOINTS[0]  # inverse, gear 1/156, node 5

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mocap.natnet import (
+from youbot_hil.common.errors import NatNetDecodeError
+from youbot_hil.mocap.natnet import (
     AnalogDevice,
     Asset,
     AssetMarker,
@@ -41,7 +42,6 @@ from mocap.natnet import (
     encode_server_info,
     encode_text,
 )
-from youbot_common.errors import NatNetDecodeError
 
 VERSIONS = [Version(3, 0), Version(3, 1), Version(4, 0), Version(4, 1)]
 

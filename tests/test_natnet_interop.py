@@ -16,8 +16,13 @@ from pathlib import Path
 
 import pytest
 
-from sim_backend.mocap_server import SimBody, SimMocapConfig, SimMocapServer, SimMocapSocketServer
-from youbot_common.clock import WallClock
+from youbot_hil.common.clock import WallClock
+from youbot_hil.sim_backend.mocap_server import (
+    SimBody,
+    SimMocapConfig,
+    SimMocapServer,
+    SimMocapSocketServer,
+)
 
 natnet = pytest.importorskip("natnet")
 
@@ -76,11 +81,11 @@ NETNS_SCRIPT = textwrap.dedent(
     """
     import json, time
     import natnet
-    from mocap.client import NatNetClient
-    from mocap.client_config import BodyMapping, ClientConfig
-    from sim_backend.mocap_server import (
+    from youbot_hil.mocap.client import NatNetClient
+    from youbot_hil.mocap.client_config import BodyMapping, ClientConfig
+    from youbot_hil.sim_backend.mocap_server import (
         SimBody, SimMocapConfig, SimMocapServer, SimMocapSocketServer)
-    from youbot_common.clock import WallClock
+    from youbot_hil.common.clock import WallClock
 
     server = SimMocapServer([SimBody(3, "youbot_a", (1.25, 0.125, -2.5))], WallClock(),
                             SimMocapConfig(rate_hz=200.0))

@@ -1,4 +1,4 @@
-"""Regularized pseudo-inverses (control/pinv.py): damping law, limits, iCAT variants."""
+"""Regularized pseudo-inverses (control/solvers/pinv.py): damping law, limits, iCAT variants."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from tpik_problems import N, well_conditioned
 
-from control.pinv import (
+from youbot_hil.control.solvers.pinv import (
     damped_gain,
     icat_null_projector,
     icat_pinv,

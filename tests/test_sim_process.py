@@ -23,14 +23,14 @@ GROUP = "239.74.163.2"
 CLIENT = textwrap.dedent(
     """
     import json, signal, subprocess, sys, time
-    from youbot_driver.bus import open_bus
-    from youbot_driver.can_transport import CanTransport
-    from youbot_driver.process_image import ControllerMode, JointCommand
-    from youbot_driver.tmcl import TmclParam, get_param
+    from youbot_hil.driver.bus import open_bus
+    from youbot_hil.driver.can_transport import CanTransport
+    from youbot_hil.driver.process_image import ControllerMode, JointCommand
+    from youbot_hil.driver.tmcl import TmclParam, get_param
 
     URL = "udp_multicast:%(group)s"
     sim = subprocess.Popen(
-        [sys.executable, "-m", "tools", "sim", "--bus", URL, "--status-every", "0"],
+        [sys.executable, "-m", "youbot_hil.tools", "sim", "--bus", URL, "--status-every", "0"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     result = {"startup": sim.stdout.readline().strip()}
@@ -115,7 +115,7 @@ def test_sim_process_over_udp_multicast_in_a_private_netns(tmp_path: Path) -> No
 def test_sim_command_in_process_prints_startup_and_status(
     capsys: pytest.CaptureFixture[str],
 ) -> None:
-    from tools.cli import main
+    from youbot_hil.tools.cli.main import main
 
     code = main(["sim", "--bus", "virtual:cmd-sim-test", "--arm-only", "--duration", "0.3",
                  "--status-every", "0.1", "--fault", "drop=0.1,stuck=5"])  # fmt: skip
@@ -130,7 +130,7 @@ def test_sim_command_in_process_prints_startup_and_status(
 
 
 def test_sim_command_refuses_bad_options() -> None:
-    from tools.cli import main
+    from youbot_hil.tools.cli.main import main
 
     for argv in (["--fault", "drop=2"], ["--fault", "bogus=1"], ["--duration", "-1"]):
         with pytest.raises(SystemExit) as exc:

@@ -7,9 +7,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from tpik_problems import N, random_level, stacked_levels
 
-from control.hqp import HqpConfig, HqpSolver
-from control.icat import IcatConfig, IcatSolver
-from control.levels import TaskLevel, VelocityBounds
+from youbot_hil.control.model.levels import TaskLevel, VelocityBounds
+from youbot_hil.control.solvers.hqp import HqpConfig, HqpSolver
+from youbot_hil.control.solvers.icat import IcatConfig, IcatSolver
 
 seeds = st.integers(0, 2**32 - 1)
 sizes = st.lists(st.integers(1, 4), min_size=1, max_size=4).filter(lambda s: sum(s) <= N)

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from youbot_common.errors import CommandError, ConfigError
-from youbot_driver.specs import (
+from youbot_hil.common.errors import CommandError, ConfigError
+from youbot_hil.driver.specs import (
     ARM_JOINTS,
     BASE_WHEELS,
     GRIPPER,

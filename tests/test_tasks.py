@@ -8,8 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control.model import READY_POSE, YoubotModel
-from control.tasks import (
+from youbot_hil.common.errors import CommandError, ConfigError
+from youbot_hil.control.model.youbot import READY_POSE, YoubotModel
+from youbot_hil.control.tasks import (
     ArmShapeTask,
     BaseVelocityLimitTask,
     CooperativeVelocityTask,
@@ -22,7 +23,6 @@ from control.tasks import (
     VehicleVelocityTask,
     closest_on_segment,
 )
-from youbot_common.errors import CommandError, ConfigError
 
 MODEL = YoubotModel()
 H = 1e-6

@@ -15,8 +15,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from rerun.chunk import RrdReader
 
-from control.model import YoubotModel
-from tools.telemetry import (
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.control.model.youbot import YoubotModel
+from youbot_hil.tools.telemetry import (
     NullTelemetry,
     Obstacle,
     Telemetry,
@@ -25,10 +26,9 @@ from tools.telemetry import (
     paths,
     telemetry_from_args,
 )
-from tools.telemetry.geometry import RobotDrawer, z_to
-from tools.telemetry.outputs import grpc_url
-from tools.telemetry.series import SeriesStore
-from youbot_common.errors import ConfigError
+from youbot_hil.tools.telemetry.geometry import RobotDrawer, z_to
+from youbot_hil.tools.telemetry.outputs import grpc_url
+from youbot_hil.tools.telemetry.series import SeriesStore
 
 READY = (2.95, 1.0, -2.0, 2.4, 2.92)
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

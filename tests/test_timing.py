@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import pytest
 
-from control.agent import AgentFault, AgentState
-from control.timing import LoopTimer
-from tools.demo import LockstepDemo
-from tools.scenario import load_scenario
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.control.agent.runtime import AgentFault, AgentState
+from youbot_hil.control.agent.timing import LoopTimer
+from youbot_hil.tools.demo.lockstep import LockstepDemo
+from youbot_hil.tools.demo.scenario import load_scenario
 
 
 def test_loop_timer_counts_misses_in_a_row() -> None:

@@ -8,13 +8,19 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control.hqp import HqpSolver
-from control.icat import IcatSolver
-from control.model import BASE_BOTTOM_Z, BASE_LENGTH, BASE_WIDTH, READY_POSE, YoubotModel
-from control.tasks import Hemisphere
-from control.tasks.stack import DefaultStack, default_stack
-from control.vehicle_arm import YOUBOT_ICAT, VehicleArmController
-from youbot_common.errors import CommandError, ConfigError
+from youbot_hil.common.errors import CommandError, ConfigError
+from youbot_hil.control.agent.vehicle_arm import YOUBOT_ICAT, VehicleArmController
+from youbot_hil.control.model.youbot import (
+    BASE_BOTTOM_Z,
+    BASE_LENGTH,
+    BASE_WIDTH,
+    READY_POSE,
+    YoubotModel,
+)
+from youbot_hil.control.solvers.hqp import HqpSolver
+from youbot_hil.control.solvers.icat import IcatSolver
+from youbot_hil.control.tasks import Hemisphere
+from youbot_hil.control.tasks.stack import DefaultStack, default_stack
 
 DT = 0.02  # TPIK1 period [s]
 ARM_TICKS = 5  # TPIK2 runs 5x faster (250 Hz)

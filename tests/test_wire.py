@@ -12,8 +12,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control.keys import Key, KeyRing
-from control.wire import (
+from youbot_hil.common.clock import VirtualClock
+from youbot_hil.common.errors import AuthError, WireError
+from youbot_hil.control.link.keys import Key, KeyRing
+from youbot_hil.control.link.wire import (
     MAX_PACKET,
     Action,
     AgentReport,
@@ -33,8 +35,6 @@ from control.wire import (
     seal,
     unseal,
 )
-from youbot_common.clock import VirtualClock
-from youbot_common.errors import AuthError, WireError
 
 KEY = Key(1, bytes(range(32)))
 OTHER = Key(1, bytes(range(1, 33)))

@@ -11,13 +11,13 @@ from dataclasses import astuple
 import can
 import pytest
 
-from sim_backend.faults import FaultConfig, FaultInjector, WireFrame
-from sim_backend.youbot_sim import DEFAULT_ARM_ANGLES, BasePose, SimulatedYoubot
-from youbot_common.errors import ConfigError
-from youbot_driver.can_transport import CanTransport
-from youbot_driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
-from youbot_driver.specs import ARM_JOINTS, BASE_WHEELS
-from youbot_driver.tmcl import TmclParam, clear_timeout_flag, get_param
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.driver.can_transport import CanTransport
+from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
+from youbot_hil.driver.specs import ARM_JOINTS, BASE_WHEELS
+from youbot_hil.driver.tmcl import TmclParam, clear_timeout_flag, get_param
+from youbot_hil.sim_backend.faults import FaultConfig, FaultInjector, WireFrame
+from youbot_hil.sim_backend.youbot_sim import DEFAULT_ARM_ANGLES, BasePose, SimulatedYoubot
 
 R, L, W = 0.0475, 0.47, 0.3  # YOUBOT_FACTS.md
 ALL_NODES = tuple(range(1, 10))
@@ -323,7 +323,7 @@ def test_gripper_over_the_mailbox_in_real_time(rig_factory: Callable[..., Rig]) 
     rig = rig_factory()
     rig.sim.start()
     try:
-        from youbot_driver.tmcl import MailboxRequest, TmclCommand
+        from youbot_hil.driver.tmcl import MailboxRequest, TmclCommand
 
         for bar in (0, 1):
             rig.transport.mailbox(9, MailboxRequest(TmclCommand.MVP, 0, bar, 33000), 1.0)

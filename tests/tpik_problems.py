@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from control.levels import FloatArray, TaskLevel
+from youbot_hil.control.model.levels import FloatArray, TaskLevel
 
 N = 8
 

@@ -1,5 +1,5 @@
-"""``python -m tools`` runs the ``youbot-hil`` CLI."""
+"""``python -m youbot_hil.tools`` runs the ``youbot-hil`` CLI."""
 
-from tools.cli import main
+from youbot_hil.tools.cli.main import main
 
 raise SystemExit(main())

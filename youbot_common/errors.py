@@ -26,7 +26,7 @@ class CommandError(YoubotHilError, ValueError):
 
 # --- driver layer -------------------------------------------------------------
 class DriverError(YoubotHilError):
-    """Errors of the motor-interface layer (youbot_driver)."""
+    """Errors of the motor-interface layer (youbot_hil.driver)."""
 
 
 class FrameError(DriverError, ValueError):

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -1,1 +1,1 @@
-"""youbot_driver package."""
+"""youbot_hil.driver package."""

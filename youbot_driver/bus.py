@@ -13,7 +13,7 @@ from typing import Any
 
 import can
 
-from youbot_common.errors import BusError, ConfigError
+from youbot_hil.common.errors import BusError, ConfigError
 
 
 @dataclass(frozen=True)

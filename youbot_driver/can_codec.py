@@ -10,10 +10,10 @@ from __future__ import annotations
 import struct
 from typing import NamedTuple
 
-from youbot_common.errors import FrameError
-from youbot_driver.can_layout import DLC, MessageKind, can_id, split_id
-from youbot_driver.process_image import JointCommand, JointStatus, _mode
-from youbot_driver.tmcl import MailboxReply, MailboxRequest
+from youbot_hil.common.errors import FrameError
+from youbot_hil.driver.can_layout import DLC, MessageKind, can_id, split_id
+from youbot_hil.driver.process_image import JointCommand, JointStatus, _mode
+from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest
 
 _CMD = struct.Struct("<iB")
 _STATUS = struct.Struct("<ihh")

@@ -14,8 +14,8 @@ from dataclasses import replace
 
 import can
 
-from youbot_common.errors import BusError, FrameError, MailboxError
-from youbot_driver.can_codec import (
+from youbot_hil.common.errors import BusError, FrameError, MailboxError
+from youbot_hil.driver.can_codec import (
     FlagsFrame,
     MailboxReplyFrame,
     RampFrame,
@@ -25,10 +25,10 @@ from youbot_driver.can_codec import (
     encode_command,
     encode_mailbox_request,
 )
-from youbot_driver.can_layout import frame_bits
-from youbot_driver.process_image import JointCommand, JointStatus
-from youbot_driver.tmcl import MailboxReply, MailboxRequest, TmclStatus
-from youbot_driver.transport import Transport
+from youbot_hil.driver.can_layout import frame_bits
+from youbot_hil.driver.process_image import JointCommand, JointStatus
+from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest, TmclStatus
+from youbot_hil.driver.transport import Transport
 
 _EMPTY = JointStatus(0, 0, 0, 0)
 
@@ -37,7 +37,7 @@ class CanTransport(Transport):
     """A :class:`Transport` over one python-can bus.
 
     Args:
-        bus: an open python-can bus (see ``youbot_driver.bus.open_bus``).
+        bus: an open python-can bus (see ``youbot_hil.driver.bus.open_bus``).
         owns_bus: shut the bus down on :meth:`close`.
         send_timeout: how long ``bus.send`` may block [s].
     """

@@ -6,7 +6,7 @@ errors (a typo must not silently fall back to a default). Format, with the defau
     [driver]
     transport = "ethercat"        # "can" | "ethercat"
     interface = "eth1"            # EtherCAT: the network interface the robot hangs on
-    bus = "socketcan:can0"        # CAN: a python-can bus URL (youbot_driver.bus)
+    bus = "socketcan:can0"        # CAN: a python-can bus URL (youbot_hil.driver.bus)
     arm = true                    # the 5 arm joint controllers are present
     base = true                   # the 4 wheel controllers are present (first on the chain)
     arm_nodes = [5, 6, 7, 8, 9]   # node numbers of the joints, chain order
@@ -31,13 +31,13 @@ from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from youbot_common.errors import ConfigError
-from youbot_common.toml import read_toml
-from youbot_driver.devices.types import DeviceConfig
-from youbot_driver.ethercat.chain import DEFAULT_ARM_NODES, DEFAULT_BASE_NODES, ChainLayout
-from youbot_driver.ethercat.soem import MasterLike
-from youbot_driver.specs import ARM_JOINTS, BASE_WHEELS, JointSpec
-from youbot_driver.transport import Transport
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.common.toml import read_toml
+from youbot_hil.driver.devices.types import DeviceConfig
+from youbot_hil.driver.ethercat.chain import DEFAULT_ARM_NODES, DEFAULT_BASE_NODES, ChainLayout
+from youbot_hil.driver.ethercat.soem import MasterLike
+from youbot_hil.driver.specs import ARM_JOINTS, BASE_WHEELS, JointSpec
+from youbot_hil.driver.transport import Transport
 
 TRANSPORTS = ("can", "ethercat")
 _KINDS = {"transport": "str", "bus": "str", "interface": "str", "arm": "bool", "base": "bool",
@@ -189,11 +189,11 @@ def open_transport(
             says what was found when the chain is not the configured youBot).
     """
     if cfg.transport == "can":
-        from youbot_driver.bus import open_bus
-        from youbot_driver.can_transport import CanTransport
+        from youbot_hil.driver.bus import open_bus
+        from youbot_hil.driver.can_transport import CanTransport
 
         return CanTransport(open_bus(cfg.bus))
-    from youbot_driver.ethercat import EthercatTransport
+    from youbot_hil.driver.ethercat import EthercatTransport
 
     return EthercatTransport(
         cfg.interface,

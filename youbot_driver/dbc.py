@@ -2,7 +2,7 @@
 
 ``youbot.dbc`` (package data) is the output of :func:`generate_dbc`; a test keeps the
 shipped file equal to it. Regenerate with
-``python -m youbot_driver.dbc > youbot_driver/youbot.dbc``.
+``python -m youbot_hil.driver.dbc > youbot_driver/youbot.dbc``.
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-from youbot_driver.can_layout import DLC, NODE_NAMES, MessageKind, can_id
-from youbot_driver.process_image import ControllerMode, StatusFlag
+from youbot_hil.driver.can_layout import DLC, NODE_NAMES, MessageKind, can_id
+from youbot_hil.driver.process_image import ControllerMode, StatusFlag
 
 DBC_NAME = "youbot.dbc"
 _I32 = "[-2147483648|2147483647]"
@@ -30,7 +30,7 @@ _CMD_VALUES = (
 
 def dbc_path() -> Path:
     """Filesystem path of the shipped ``youbot.dbc``."""
-    return Path(str(resources.files("youbot_driver").joinpath(DBC_NAME)))
+    return Path(str(resources.files("youbot_hil.driver").joinpath(DBC_NAME)))
 
 
 def _sig(name: str, start: int, size: int, signed: bool, rng: str, unit: str, rx: str,

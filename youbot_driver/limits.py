@@ -22,8 +22,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from youbot_common.errors import CommandError, ConfigError
-from youbot_driver.specs import JointSpec
+from youbot_hil.common.errors import CommandError, ConfigError
+from youbot_hil.driver.specs import JointSpec
 
 
 @dataclass(frozen=True, slots=True)

@@ -18,7 +18,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from youbot_common.errors import CommandError, ConfigError
+from youbot_hil.common.errors import CommandError, ConfigError
 
 
 @dataclass(frozen=True, slots=True)

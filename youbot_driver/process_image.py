@@ -15,7 +15,7 @@ import struct
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 
-from youbot_common.errors import FrameError
+from youbot_hil.common.errors import FrameError
 
 COMMAND_SIZE = 5
 STATUS_SIZE = 32

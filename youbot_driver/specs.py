@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from youbot_common.errors import CommandError, ConfigError
+from youbot_hil.common.errors import CommandError, ConfigError
 
 TICKS_PER_REV = 4000
 TWO_PI = 2.0 * math.pi

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
-from youbot_common.errors import FrameError
+from youbot_hil.common.errors import FrameError
 
 UINT8_MAX = 0xFF
 INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1

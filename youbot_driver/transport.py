@@ -11,8 +11,8 @@ from abc import ABC, abstractmethod
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, fields
 
-from youbot_driver.process_image import JointCommand, JointStatus
-from youbot_driver.tmcl import MailboxReply, MailboxRequest
+from youbot_hil.driver.process_image import JointCommand, JointStatus
+from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest
 
 
 @dataclass

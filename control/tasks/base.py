@@ -2,8 +2,8 @@
 
 A task fills preallocated arrays at every :meth:`Task.update` (no allocation in steady state
 where numpy allows): ``x`` (its variable, reactive tasks only), ``J`` (dim, 8) in y_dot
-columns (``control.levels``), ``xdot`` the saturated reference rate and ``a_int`` the
-internal activation in [0, 1] (eq. 2; 1 for equality and non-reactive tasks). The action
+columns (``youbot_hil.control.model.levels``), ``xdot`` the saturated reference rate and ``a_int``
+the internal activation in [0, 1] (eq. 2; 1 for equality and non-reactive tasks). The action
 activation a_p (eq. 3) is applied by :meth:`Task.activation`.
 """
 
@@ -14,9 +14,9 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
-from control.levels import N_DOF, FloatArray
-from control.model import YoubotModel
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.control.model.levels import N_DOF, FloatArray
+from youbot_hil.control.model.youbot import YoubotModel
 
 
 def check_positive(name: str, **values: float) -> None:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from control import _kernels
-from control.activation import bell_into
-from control.levels import ARM_DOF, FloatArray
-from control.model import YoubotModel
-from control.tasks.base import Task, check_positive
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.control.model.activation import bell_into
+from youbot_hil.control.model.levels import ARM_DOF, FloatArray
+from youbot_hil.control.model.youbot import YoubotModel
+from youbot_hil.control.solvers import kernels
+from youbot_hil.control.tasks.base import Task, check_positive
 
 
 class JointLimitsTask(Task):
@@ -49,13 +49,14 @@ class JointLimitsTask(Task):
         self._hi_in = self.hi - band
         self._a_hi = np.zeros(ARM_DOF)
         self._par = np.array([self.gain, self.max_rate])
-        self.jit = _kernels.JIT_ENABLED
-        """Use the compiled kernel (``control._kernels``); False: the numpy reference."""
+        self.jit = kernels.JIT_ENABLED
+        """Use the compiled kernel (``youbot_hil.control.solvers.kernels``); False: the numpy
+        reference."""
 
     def update(self, model: YoubotModel) -> None:
         q = model.q_view[:ARM_DOF]
         if self.jit:
-            _kernels.joint_limit_rows_c(
+            kernels.joint_limit_rows_c(
                 q, self._lo_in, self._hi_in, self._inv, self._par, self.x, self.xdot, self.a_int
             )
             return
@@ -95,13 +96,14 @@ class ArmShapeTask(Task):
         if weights is not None:
             self.a_int[:] = np.clip(weights, 0.0, 1.0)
         self.J[:, :ARM_DOF] = np.eye(ARM_DOF)
-        self.jit = _kernels.JIT_ENABLED
-        """Use the compiled kernel (``control._kernels``); False: the numpy reference."""
+        self.jit = kernels.JIT_ENABLED
+        """Use the compiled kernel (``youbot_hil.control.solvers.kernels``); False: the numpy
+        reference."""
 
     def update(self, model: YoubotModel) -> None:
         if self.jit:
             q = model.q_view[:ARM_DOF]
-            _kernels.rate_rows_c(q, self.preferred, self.gain, self.max_rate, self.x, self.xdot)
+            kernels.rate_rows_c(q, self.preferred, self.gain, self.max_rate, self.x, self.xdot)
             return
         self.x[:] = model.q_view[:ARM_DOF]
         np.subtract(self.preferred, self.x, out=self.xdot)

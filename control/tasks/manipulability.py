@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from control.activation import bell
-from control.model import YoubotModel
-from control.tasks.base import Task, check_positive
+from youbot_hil.control.model.activation import bell
+from youbot_hil.control.model.youbot import YoubotModel
+from youbot_hil.control.tasks.base import Task, check_positive
 
 
 class ManipulabilityTask(Task):

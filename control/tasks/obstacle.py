@@ -28,12 +28,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from control import _kernels
-from control.activation import bell_into
-from control.levels import ARM_DOF, FloatArray
-from control.model import BASE_BOTTOM_Z, BASE_LENGTH, BASE_WIDTH, YoubotModel
-from control.tasks.base import Task, check_positive
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.control.model.activation import bell_into
+from youbot_hil.control.model.levels import ARM_DOF, FloatArray
+from youbot_hil.control.model.youbot import BASE_BOTTOM_Z, BASE_LENGTH, BASE_WIDTH, YoubotModel
+from youbot_hil.control.solvers import kernels
+from youbot_hil.control.tasks.base import Task, check_positive
 
 ROBOT_REACH = 1.0  # [m] every robot point lies within this planar distance of the base centre
 # (arm base 0.143 m ahead + stretched arm ~0.66 m; base half-diagonal 0.34 m)
@@ -96,8 +96,9 @@ class ObstacleTask(Task):
         self._d = np.zeros((self.dim, 3))
         self._base = np.zeros(7)
         self._base[4:] = (*_HALF, BASE_BOTTOM_Z)
-        self.jit = _kernels.JIT_ENABLED
-        """Use the compiled kernels (``control._kernels``); False: the numpy reference."""
+        self.jit = kernels.JIT_ENABLED
+        """Use the compiled kernels (``youbot_hil.control.solvers.kernels``); False: the numpy
+        reference."""
         self.set_obstacles(obstacles)
 
     def set_obstacles(self, obstacles: Sequence[Hemisphere]) -> None:
@@ -144,12 +145,12 @@ class ObstacleTask(Task):
         rot = model.base_rotation2()
         base = self._base
         base[0], base[1], base[2], base[3] = q[ARM_DOF], q[ARM_DOF + 1], rot[0, 0], rot[1, 0]
-        active = _kernels.obstacle_rows_c(
+        active = kernels.obstacle_rows_c(
             model.chain_points(), self.centers, self._families, base, self._hi, self._par,
             self.points, self._d, self.x, self.xdot, self.a_int, self.J,
         )  # fmt: skip
         if active:
-            _kernels.obstacle_jacobian_c(
+            kernels.obstacle_jacobian_c(
                 self.bodies, self.points, self._d, self.x, self.a_int,
                 model.spatial_jacobian(), model.body_columns, model.base_map(), self.J,
             )  # fmt: skip
@@ -159,7 +160,7 @@ class ObstacleTask(Task):
         robot's reach plus their activation distance -> all rows inactive, True."""
         q = model.q_view
         if self.jit:
-            far = _kernels.all_far_c(self.centers, q, ARM_DOF, self._far2)
+            far = kernels.all_far_c(self.centers, q, ARM_DOF, self._far2)
         else:
             dx = self.centers[:, 0] - q[ARM_DOF]
             dy = self.centers[:, 1] - q[ARM_DOF + 1]

@@ -14,13 +14,13 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from control.actions import Action, ActionManager, Level
-from control.model import READY_POSE, YoubotModel
-from control.tasks.limits import ArmShapeTask, JointLimitsTask
-from control.tasks.manipulability import ManipulabilityTask
-from control.tasks.obstacle import Hemisphere, ObstacleTask
-from control.tasks.tool import ToolPoseTask
-from control.tasks.velocity import BaseVelocityLimitTask, DampingTask
+from youbot_hil.control.model.youbot import READY_POSE, YoubotModel
+from youbot_hil.control.tasks.actions import Action, ActionManager, Level
+from youbot_hil.control.tasks.limits import ArmShapeTask, JointLimitsTask
+from youbot_hil.control.tasks.manipulability import ManipulabilityTask
+from youbot_hil.control.tasks.obstacle import Hemisphere, ObstacleTask
+from youbot_hil.control.tasks.tool import ToolPoseTask
+from youbot_hil.control.tasks.velocity import BaseVelocityLimitTask, DampingTask
 
 
 @dataclass

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from control import _kernels
-from control.levels import FloatArray
-from control.model import YoubotModel
-from control.tasks.base import Task, check_positive, saturate
+from youbot_hil.control.model.levels import FloatArray
+from youbot_hil.control.model.youbot import YoubotModel
+from youbot_hil.control.solvers import kernels
+from youbot_hil.control.tasks.base import Task, check_positive, saturate
 
 
 class ToolPoseTask(Task):
@@ -37,8 +37,9 @@ class ToolPoseTask(Task):
         self.max_angular = float(max_angular)
         self.target = target.copy()
         self.feedforward = np.zeros(6)
-        self.jit = _kernels.JIT_ENABLED
-        """Use the compiled kernel (``control._kernels``); False: the numpy reference."""
+        self.jit = kernels.JIT_ENABLED
+        """Use the compiled kernel (``youbot_hil.control.solvers.kernels``); False: the numpy
+        reference."""
 
     def set_target(self, target: pin.SE3, twist: FloatArray | None = None) -> None:
         """New target placement, and optionally its twist [m/s; rad/s] (world axes)."""
@@ -51,7 +52,7 @@ class ToolPoseTask(Task):
         self.x[3:] = pin.log3(self.target.rotation @ tool.rotation.T)
         model.tool_jacobian_into(self.J)
         if self.jit:
-            _kernels.tool_rates_c(
+            kernels.tool_rates_c(
                 self.x, self.gain, self.max_rate, self.max_angular, self.feedforward, self.xdot
             )
             return

@@ -7,12 +7,12 @@ import math
 
 import numpy as np
 
-from control import _kernels
-from control.activation import bell_into
-from control.levels import BASE_DOF, BASE_SLICE, N_DOF, FloatArray
-from control.model import YoubotModel
-from control.tasks.base import Task
-from youbot_common.errors import CommandError, ConfigError
+from youbot_hil.common.errors import CommandError, ConfigError
+from youbot_hil.control.model.activation import bell_into
+from youbot_hil.control.model.levels import BASE_DOF, BASE_SLICE, N_DOF, FloatArray
+from youbot_hil.control.model.youbot import YoubotModel
+from youbot_hil.control.solvers import kernels
+from youbot_hil.control.tasks.base import Task
 
 
 def _finite(name: str, v: FloatArray, size: int) -> FloatArray:
@@ -93,8 +93,9 @@ class BaseVelocityLimitTask(Task):
         self._start = self.v_max - self.band
         self._inv = 1.0 / self.band
         self._abs = np.zeros(BASE_DOF)
-        self.jit = _kernels.JIT_ENABLED
-        """Use the compiled kernel (``control._kernels``); False: the numpy reference."""
+        self.jit = kernels.JIT_ENABLED
+        """Use the compiled kernel (``youbot_hil.control.solvers.kernels``); False: the numpy
+        reference."""
 
     def observe(self, twist: FloatArray) -> None:
         """The last commanded (or measured) base twist [m/s, m/s, rad/s]."""
@@ -102,7 +103,7 @@ class BaseVelocityLimitTask(Task):
 
     def update(self, model: YoubotModel) -> None:
         if self.jit:
-            _kernels.base_limit_rows_c(
+            kernels.base_limit_rows_c(
                 self._v, self._start, self._inv, self.x, self.xdot, self.a_int
             )
             return

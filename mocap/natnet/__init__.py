@@ -1,14 +1,15 @@
 """The one NatNet codec (OptiTrack Motive streaming), both directions, NatNet 3.x and 4.x.
 
 Pure functions from typed messages to bytes and back; no sockets here. The client
-(:mod:`mocap.client`) and the simulated Motive (:mod:`sim_backend.mocap_server`)
-both use it. Every malformed input raises
-:class:`~youbot_common.errors.NatNetDecodeError` with context.
+(:mod:`youbot_hil.mocap.client`) and the simulated Motive
+(:mod:`youbot_hil.sim_backend.mocap_server`) both use it. Every malformed input raises
+:class:`~youbot_hil.common.errors.NatNetDecodeError` with context.
 """
 
 from __future__ import annotations
 
-from mocap.natnet.frame import (
+from youbot_hil.common.errors import NatNetDecodeError
+from youbot_hil.mocap.natnet.frame import (
     AnalogDevice,
     Asset,
     AssetMarker,
@@ -21,7 +22,7 @@ from mocap.natnet.frame import (
     decode_frame,
     encode_frame,
 )
-from mocap.natnet.messages import (
+from youbot_hil.mocap.natnet.messages import (
     MAX_DATAGRAM,
     ConnectRequest,
     Empty,
@@ -42,7 +43,7 @@ from mocap.natnet.messages import (
     join_packet,
     split_packet,
 )
-from mocap.natnet.modeldef import (
+from youbot_hil.mocap.natnet.modeldef import (
     MarkerSetDescription,
     ModelDefinitions,
     OtherDescription,
@@ -51,9 +52,8 @@ from mocap.natnet.modeldef import (
     decode_model_definitions,
     encode_model_definitions,
 )
-from mocap.natnet.version import DEFAULT_VERSION, Version, check_version
-from mocap.natnet.wire import NatNetEncodeError
-from youbot_common.errors import NatNetDecodeError
+from youbot_hil.mocap.natnet.version import DEFAULT_VERSION, Version, check_version
+from youbot_hil.mocap.natnet.wire import NatNetEncodeError
 
 Message = (
     FrameOfData

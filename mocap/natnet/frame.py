@@ -17,8 +17,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
 
-from mocap.natnet.version import Version, check_version, sized_sections
-from mocap.natnet.wire import Quat, Reader, Vec3, Writer
+from youbot_hil.mocap.natnet.version import Version, check_version, sized_sections
+from youbot_hil.mocap.natnet.wire import Quat, Reader, Vec3, Writer
 
 T = TypeVar("T")
 

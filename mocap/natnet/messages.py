@@ -11,8 +11,8 @@ import socket
 from dataclasses import dataclass
 from enum import IntEnum
 
-from mocap.natnet.version import Version
-from mocap.natnet.wire import BYTES4, U16, U64, Reader, Writer
+from youbot_hil.mocap.natnet.version import Version
+from youbot_hil.mocap.natnet.wire import BYTES4, U16, U64, Reader, Writer
 
 HEADER_SIZE = 4
 #: Largest payload the uint16 size field can describe [bytes].

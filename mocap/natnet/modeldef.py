@@ -11,8 +11,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from mocap.natnet.version import Version, check_version, sized_sections
-from mocap.natnet.wire import Quat, Reader, Vec3, Writer
+from youbot_hil.mocap.natnet.version import Version, check_version, sized_sections
+from youbot_hil.mocap.natnet.wire import Quat, Reader, Vec3, Writer
 
 MARKER_SET, RIGID_BODY, SKELETON, FORCE_PLATE, DEVICE, CAMERA, ASSET = range(7)
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from youbot_common.errors import NatNetDecodeError
+from youbot_hil.common.errors import NatNetDecodeError
 
 
 class Version(NamedTuple):

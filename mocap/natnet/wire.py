@@ -1,6 +1,6 @@
 """Little-endian readers and writers for NatNet packets, with errors that say where.
 
-Every failure raises :class:`~youbot_common.errors.NatNetDecodeError` (or its
+Every failure raises :class:`~youbot_hil.common.errors.NatNetDecodeError` (or its
 :class:`NatNetEncodeError` subclass when building a packet) naming what was
 being read, the byte offset and what was wrong. No ``struct.error``,
 ``IndexError`` or ``UnicodeDecodeError`` ever leaves this module.
@@ -11,7 +11,7 @@ from __future__ import annotations
 import struct
 from typing import Any
 
-from youbot_common.errors import NatNetDecodeError
+from youbot_hil.common.errors import NatNetDecodeError
 
 I16 = struct.Struct("<h")
 U16 = struct.Struct("<H")

@@ -2,7 +2,7 @@
 
 Use::
 
-    from tools.telemetry import Obstacle, add_rerun_arguments, telemetry_from_args
+    from youbot_hil.tools.telemetry import Obstacle, add_rerun_arguments, telemetry_from_args
 
     add_rerun_arguments(parser)                      # --rerun-save/-spawn/-connect, --plot
     tel = telemetry_from_args(args, "youbot-hil-demo", agents=("a", "b"))
@@ -64,11 +64,15 @@ panels from the series kept in memory (at most ``max_samples`` per series, decim
 
 from __future__ import annotations
 
-from tools.telemetry.api import LEVELS, NullTelemetry, TelemetrySink, TelemetryStats
-from tools.telemetry.args import add_rerun_arguments, outputs_from_args, telemetry_from_args
-from tools.telemetry.outputs import TelemetryOutputs
-from tools.telemetry.records import Obstacle
-from tools.telemetry.sink import Telemetry
+from youbot_hil.tools.telemetry.api import LEVELS, NullTelemetry, TelemetrySink, TelemetryStats
+from youbot_hil.tools.telemetry.args import (
+    add_rerun_arguments,
+    outputs_from_args,
+    telemetry_from_args,
+)
+from youbot_hil.tools.telemetry.outputs import TelemetryOutputs
+from youbot_hil.tools.telemetry.records import Obstacle
+from youbot_hil.tools.telemetry.sink import Telemetry
 
 __all__ = [
     "LEVELS",

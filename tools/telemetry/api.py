@@ -15,8 +15,9 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from tools.telemetry import paths
-from tools.telemetry.records import (
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.tools.telemetry import paths
+from youbot_hil.tools.telemetry.records import (
     Goal,
     ObjectPose,
     Obstacle,
@@ -27,7 +28,6 @@ from tools.telemetry.records import (
     TextEvent,
     VectorRow,
 )
-from youbot_common.errors import ConfigError
 
 Vec = Sequence[float] | NDArray[np.floating[Any]]
 """A vector argument: a sequence of floats or a 1-D numpy array."""
@@ -148,7 +148,8 @@ class _Api:
         gripper_spacing: float = 0.0,
     ) -> bool:
         """Draw robot ``agent`` at time ``t`` [s]: base pose (x [m], y [m], yaw [rad]) in the
-        world, the 5 arm angles [rad] (control.model convention), finger spacing [m].
+        world, the 5 arm angles [rad] (youbot_hil.control.model.youbot convention), finger spacing
+        [m].
 
         Samples closer than the sink's ``robot_period`` to the last drawn one are skipped
         (counted as ``decimated``). Returns False if skipped or dropped."""

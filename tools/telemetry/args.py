@@ -6,9 +6,9 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
-from tools.telemetry.api import NullTelemetry, TelemetrySink
-from tools.telemetry.outputs import TelemetryOutputs
-from tools.telemetry.sink import Telemetry
+from youbot_hil.tools.telemetry.api import NullTelemetry, TelemetrySink
+from youbot_hil.tools.telemetry.outputs import TelemetryOutputs
+from youbot_hil.tools.telemetry.sink import Telemetry
 
 
 def add_rerun_arguments(parser: argparse.ArgumentParser) -> None:

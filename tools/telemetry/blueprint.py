@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
-from tools.telemetry import paths
+from youbot_hil.tools.telemetry import paths
 
 
 def build_blueprint(agents: tuple[str, ...]) -> rrb.Blueprint:

@@ -1,8 +1,9 @@
-"""The youBot drawn from its URDF: forward kinematics through ``control.model``.
+"""The youBot drawn from its URDF: forward kinematics through ``youbot_hil.control.model.youbot``.
 
 The base is a box (URDF ``base_link`` collision box), the arm a chain of capsules between
-the joint frames (the segments ``control.model`` uses for obstacle clearance), the gripper
-a palm and two finger boxes on the ``tool_link`` frame. Everything in world coordinates [m].
+the joint frames (the segments ``youbot_hil.control.model.youbot`` uses for obstacle clearance),
+the gripper a palm and two finger boxes on the ``tool_link`` frame. Everything in world coordinates
+[m].
 """
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from control.levels import FloatArray
-from control.model import ARM_JOINTS, BASE_LENGTH, BASE_WIDTH, YoubotModel
-from youbot_common.errors import ModelError
+from youbot_hil.common.errors import ModelError
+from youbot_hil.control.model.levels import FloatArray
+from youbot_hil.control.model.youbot import ARM_JOINTS, BASE_LENGTH, BASE_WIDTH, YoubotModel
 
 BASE_HEIGHT = 0.14  # [m] URDF base_link box
 # Capsule radii [m]: arm_link_0 -> J1 (mount), then J1-J2 .. J5-tool (URDF cylinder radii).

@@ -17,7 +17,7 @@ from urllib.parse import urlsplit
 import rerun as rr
 import rerun.blueprint as rrb
 
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
 
 DEFAULT_VIEWER_PORT = 9876
 

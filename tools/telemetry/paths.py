@@ -1,7 +1,7 @@
 """Entity paths of the telemetry and the panels (Fig. 7 of the seed) that show them.
 
 One place for every path: the sink logs under them, the blueprint and the PNG plot group
-them into panels. The table of paths is in the package docstring (``tools.telemetry``).
+them into panels. The table of paths is in the package docstring (``youbot_hil.tools.telemetry``).
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import lru_cache
 
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
 
 TIMELINE = "sim_time"
 TWIST_LABELS: tuple[str, ...] = ("vx", "vy", "vz", "wx", "wy", "wz")

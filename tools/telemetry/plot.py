@@ -6,8 +6,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from tools.telemetry import paths
-from tools.telemetry.series import SeriesStore
+from youbot_hil.tools.telemetry import paths
+from youbot_hil.tools.telemetry.series import SeriesStore
 
 COLUMNS = 3
 
@@ -19,7 +19,7 @@ def agents_in(store: SeriesStore) -> tuple[str, ...]:
 
 
 def write_plot(store: SeriesStore, path: Path, title: str = "youbot-hil telemetry") -> Path:
-    """Write the panels of :func:`tools.telemetry.paths.panels` to ``path`` (PNG).
+    """Write the panels of :func:`youbot_hil.tools.telemetry.paths.panels` to ``path`` (PNG).
 
     Panels without data are drawn empty with "no data", so the layout is always the same
     for a given set of agents. Returns ``path``.

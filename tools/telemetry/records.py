@@ -44,7 +44,7 @@ class RobotState(NamedTuple):
         t: sample time [s].
         agent: agent name (entity path part).
         base_pose: base x [m], y [m], yaw [rad] in the world frame.
-        q_arm: the 5 arm joint angles [rad], driver convention (as control.model).
+        q_arm: the 5 arm joint angles [rad], driver convention (as youbot_hil.control.model.youbot).
         gripper_spacing: distance between the fingers [m], 0 .. 0.023.
     """
 

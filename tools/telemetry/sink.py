@@ -22,12 +22,13 @@ from pathlib import Path
 
 import rerun as rr
 
-from tools.telemetry import paths
-from tools.telemetry.api import LEVELS, TelemetryStats, _Api
-from tools.telemetry.blueprint import build_blueprint
-from tools.telemetry.outputs import TelemetryOutputs, open_stream
-from tools.telemetry.plot import write_plot
-from tools.telemetry.records import (
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.tools.telemetry import paths
+from youbot_hil.tools.telemetry.api import LEVELS, TelemetryStats, _Api
+from youbot_hil.tools.telemetry.blueprint import build_blueprint
+from youbot_hil.tools.telemetry.outputs import TelemetryOutputs, open_stream
+from youbot_hil.tools.telemetry.plot import write_plot
+from youbot_hil.tools.telemetry.records import (
     Goal,
     ObjectPose,
     ObstacleSet,
@@ -37,9 +38,8 @@ from tools.telemetry.records import (
     TextEvent,
     VectorRow,
 )
-from tools.telemetry.series import SeriesStore
-from tools.telemetry.writer import RerunWriter
-from youbot_common.errors import ConfigError
+from youbot_hil.tools.telemetry.series import SeriesStore
+from youbot_hil.tools.telemetry.writer import RerunWriter
 
 log = logging.getLogger(__name__)
 

@@ -13,10 +13,10 @@ from typing import Any
 import numpy as np
 import rerun as rr
 
-from control.levels import FloatArray
-from tools.telemetry import paths
-from tools.telemetry.geometry import RobotDrawer, RobotShape
-from tools.telemetry.records import Goal, ObjectPose, ObstacleSet, RobotState, TextEvent
+from youbot_hil.control.model.levels import FloatArray
+from youbot_hil.tools.telemetry import paths
+from youbot_hil.tools.telemetry.geometry import RobotDrawer, RobotShape
+from youbot_hil.tools.telemetry.records import Goal, ObjectPose, ObstacleSet, RobotState, TextEvent
 
 PALETTE: tuple[tuple[int, int, int], ...] = (
     (31, 119, 180),

@@ -14,12 +14,12 @@ Typical use, on the wall clock or in lockstep with a simulation::
     arm.stop()  # ramps to zero over the next cycles; arm.close() sends zeros and lets go
 """
 
-from youbot_driver.devices.arm import Arm
-from youbot_driver.devices.device import MotorDevice, TargetKind
-from youbot_driver.devices.gripper import Gripper
-from youbot_driver.devices.homing import HomingMethod
-from youbot_driver.devices.mobile_base import BASE_CONFIG, Base
-from youbot_driver.devices.types import (
+from youbot_hil.driver.devices.arm import Arm
+from youbot_hil.driver.devices.device import MotorDevice, TargetKind
+from youbot_hil.driver.devices.gripper import Gripper
+from youbot_hil.driver.devices.homing import HomingMethod
+from youbot_hil.driver.devices.mobile_base import BASE_CONFIG, Base
+from youbot_hil.driver.devices.types import (
     DeviceConfig,
     DeviceState,
     FaultRecord,

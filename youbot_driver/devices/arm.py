@@ -5,15 +5,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from youbot_common.errors import CommandError, DeviceStateError
-from youbot_driver import limits as lim
-from youbot_driver.devices.device import MotorDevice, TargetKind
-from youbot_driver.devices.gripper import Gripper
-from youbot_driver.devices.homing import HOMING_SPEED, DriveToStop, HomingMethod
-from youbot_driver.devices.types import DeviceConfig, DeviceState, StopKind
-from youbot_driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
-from youbot_driver.specs import ARM_JOINTS, GRIPPER, GripperSpec, JointSpec
-from youbot_driver.transport import Transport
+from youbot_hil.common.errors import CommandError, DeviceStateError
+from youbot_hil.driver import limits as lim
+from youbot_hil.driver.devices.device import MotorDevice, TargetKind
+from youbot_hil.driver.devices.gripper import Gripper
+from youbot_hil.driver.devices.homing import HOMING_SPEED, DriveToStop, HomingMethod
+from youbot_hil.driver.devices.types import DeviceConfig, DeviceState, StopKind
+from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
+from youbot_hil.driver.specs import ARM_JOINTS, GRIPPER, GripperSpec, JointSpec
+from youbot_hil.driver.transport import Transport
 
 SET_REFERENCE = JointCommand(ControllerMode.SET_POSITION_TO_REFERENCE, 0)
 #: After a joint reached its stop in drive-to-stop homing, its OVER_CURRENT flag is expected

@@ -22,34 +22,40 @@ from collections.abc import Sequence
 from dataclasses import replace
 from enum import Enum
 
-from youbot_common.errors import (
+from youbot_hil.common.errors import (
     BusError,
     CommandError,
     DeviceFault,
     DeviceStateError,
     MailboxError,
 )
-from youbot_driver import limits as lim
-from youbot_driver.devices.types import (
+from youbot_hil.driver import limits as lim
+from youbot_hil.driver.devices.types import (
     DeviceConfig,
     DeviceState,
     FaultRecord,
     JointStates,
     StopKind,
 )
-from youbot_driver.limits import AxisLimits
-from youbot_driver.process_image import (
+from youbot_hil.driver.limits import AxisLimits
+from youbot_hil.driver.process_image import (
     STOP_COMMAND,
     ControllerMode,
     JointCommand,
     JointStatus,
     describe_flags,
 )
-from youbot_driver.specs import JointSpec, iround
-from youbot_driver.tmcl import MailboxRequest, TmclCommand, TmclParam, clear_timeout_flag, set_param
-from youbot_driver.transport import Transport
+from youbot_hil.driver.specs import JointSpec, iround
+from youbot_hil.driver.tmcl import (
+    MailboxRequest,
+    TmclCommand,
+    TmclParam,
+    clear_timeout_flag,
+    set_param,
+)
+from youbot_hil.driver.transport import Transport
 
-log = logging.getLogger("youbot_driver.devices")
+log = logging.getLogger("youbot_hil.driver.devices")
 
 #: Zero-velocity cycles :meth:`MotorDevice.close` sends before it lets go.
 CLOSE_STOP_CYCLES = 3

@@ -7,10 +7,10 @@ is GAP 1 (actual position) of both bars. Mailbox calls block for up to ``timeout
 
 from __future__ import annotations
 
-from youbot_common.errors import BusError, DeviceFault, MailboxError
-from youbot_driver.limits import require_finite
-from youbot_driver.specs import GRIPPER, GripperSpec
-from youbot_driver.tmcl import (
+from youbot_hil.common.errors import BusError, DeviceFault, MailboxError
+from youbot_hil.driver.limits import require_finite
+from youbot_hil.driver.specs import GRIPPER, GripperSpec
+from youbot_hil.driver.tmcl import (
     GRIPPER_BAR_LEFT,
     GRIPPER_BAR_RIGHT,
     MailboxRequest,
@@ -18,7 +18,7 @@ from youbot_driver.tmcl import (
     TmclParam,
     get_param,
 )
-from youbot_driver.transport import Transport
+from youbot_hil.driver.transport import Transport
 
 MVP_ABSOLUTE = 0
 BARS = (GRIPPER_BAR_LEFT, GRIPPER_BAR_RIGHT)

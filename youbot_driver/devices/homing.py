@@ -20,8 +20,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 
-from youbot_common.errors import ConfigError
-from youbot_driver.specs import JointSpec
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.driver.specs import JointSpec
 
 #: One joint revolution per minute [rad/s]: the official driver's 1/gear motor rpm.
 HOMING_SPEED = 2.0 * math.pi / 60.0

@@ -5,11 +5,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from youbot_common.errors import CommandError
-from youbot_driver import limits as lim
-from youbot_driver.devices.device import MotorDevice, TargetKind
-from youbot_driver.devices.types import DeviceConfig, JointStates
-from youbot_driver.mecanum import (
+from youbot_hil.common.errors import CommandError
+from youbot_hil.driver import limits as lim
+from youbot_hil.driver.devices.device import MotorDevice, TargetKind
+from youbot_hil.driver.devices.types import DeviceConfig, JointStates
+from youbot_hil.driver.mecanum import (
     YOUBOT_BASE,
     MecanumGeometry,
     Pose2D,
@@ -19,9 +19,9 @@ from youbot_driver.mecanum import (
     twist_to_wheels,
     wheels_to_twist,
 )
-from youbot_driver.process_image import JointStatus
-from youbot_driver.specs import BASE_WHEELS, JointSpec
-from youbot_driver.transport import Transport
+from youbot_hil.driver.process_image import JointStatus
+from youbot_hil.driver.specs import BASE_WHEELS, JointSpec
+from youbot_hil.driver.transport import Transport
 
 #: Base timing: 50 Hz.
 BASE_CONFIG = DeviceConfig(period=0.02, max_step=0.04)

@@ -6,8 +6,8 @@ import math
 from dataclasses import dataclass, field
 from enum import Enum
 
-from youbot_common.errors import ConfigError
-from youbot_driver.process_image import ERROR_FLAGS, JointCommand
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.driver.process_image import ERROR_FLAGS, JointCommand
 
 
 class DeviceState(Enum):

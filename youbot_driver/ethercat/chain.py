@@ -15,9 +15,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from youbot_common.errors import ConfigError, EtherCATError
-from youbot_driver.ethercat.soem import SlaveLike, state_name
-from youbot_driver.process_image import COMMAND_SIZE, STATUS_SIZE
+from youbot_hil.common.errors import ConfigError, EtherCATError
+from youbot_hil.driver.ethercat.soem import SlaveLike, state_name
+from youbot_hil.driver.process_image import COMMAND_SIZE, STATUS_SIZE
 
 BASE_CONTROLLERS = frozenset({"TMCM-174", "TMCM-1632"})
 ARM_CONTROLLERS = frozenset({"TMCM-174", "TMCM-1610"})

@@ -28,15 +28,15 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
 
-from youbot_common.errors import FrameError, MailboxError
-from youbot_driver.ethercat.soem import (
+from youbot_hil.common.errors import FrameError, MailboxError
+from youbot_hil.driver.ethercat.soem import (
     REG_SM0,
     REG_SM1,
     SM_MAILBOX_FULL,
     SM_STATUS_OFFSET,
     SlaveLike,
 )
-from youbot_driver.tmcl import MailboxReply, MailboxRequest, TmclCommand, TmclParam, TmclStatus
+from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest, TmclCommand, TmclParam, TmclStatus
 
 TMCL_SIZE = 8
 _REQUEST = struct.Struct(">BBBBi")

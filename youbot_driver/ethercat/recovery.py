@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-from youbot_driver.ethercat.soem import (
+from youbot_hil.driver.ethercat.soem import (
     NONE_STATE,
     OP_STATE,
     SAFEOP_STATE,

@@ -14,7 +14,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any, Protocol
 
-from youbot_common.errors import ConfigError
+from youbot_hil.common.errors import ConfigError
 
 # --- EtherCAT application-layer states (pysoem.*_STATE) ---------------------------
 NONE_STATE = 0x00

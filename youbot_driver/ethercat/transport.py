@@ -28,8 +28,8 @@ import time
 from collections.abc import Collection, Iterable, Mapping
 from enum import Enum
 
-from youbot_common.errors import BusError, ConfigError, EtherCATError, FrameError, MailboxError
-from youbot_driver.ethercat.chain import (
+from youbot_hil.common.errors import BusError, ConfigError, EtherCATError, FrameError, MailboxError
+from youbot_hil.driver.ethercat.chain import (
     ChainLayout,
     ChainMap,
     check_names,
@@ -37,7 +37,7 @@ from youbot_driver.ethercat.chain import (
     map_chain,
     read_slaves,
 )
-from youbot_driver.ethercat.mailbox import (
+from youbot_hil.driver.ethercat.mailbox import (
     FirmwareVersion,
     MailboxLayout,
     ModuleAddress,
@@ -50,8 +50,8 @@ from youbot_driver.ethercat.mailbox import (
     read_layout,
     status_name,
 )
-from youbot_driver.ethercat.recovery import recover_pass
-from youbot_driver.ethercat.soem import (
+from youbot_hil.driver.ethercat.recovery import recover_pass
+from youbot_hil.driver.ethercat.soem import (
     NO_FRAME,
     OP_STATE,
     SAFEOP_STATE,
@@ -59,10 +59,10 @@ from youbot_driver.ethercat.soem import (
     SlaveLike,
     pysoem_master,
 )
-from youbot_driver.ethercat.stats import CycleStats
-from youbot_driver.process_image import STOP_COMMAND, ControllerMode, JointCommand, JointStatus
-from youbot_driver.specs import iround
-from youbot_driver.tmcl import (
+from youbot_hil.driver.ethercat.stats import CycleStats
+from youbot_hil.driver.process_image import STOP_COMMAND, ControllerMode, JointCommand, JointStatus
+from youbot_hil.driver.specs import iround
+from youbot_hil.driver.tmcl import (
     MailboxReply,
     MailboxRequest,
     TmclCommand,
@@ -72,9 +72,9 @@ from youbot_driver.tmcl import (
     get_param,
     set_param,
 )
-from youbot_driver.transport import Transport
+from youbot_hil.driver.transport import Transport
 
-log = logging.getLogger("youbot_driver.ethercat")
+log = logging.getLogger("youbot_hil.driver.ethercat")
 
 _STOP_BYTES = STOP_COMMAND.pack()
 #: Ethernet overhead of one EtherCAT frame with one datagram [bytes]: preamble+SFD 8,

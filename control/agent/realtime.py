@@ -1,0 +1,155 @@
+"""Optional real-time settings for the onboard loop: SCHED_FIFO, CPU affinity, the GC.
+
+Each setting is tried on its own; what the OS refuses is reported in plain words (which
+setting, why, and how to allow it) instead of failing the run, unless ``strict`` is set.
+
+* ``priority`` 1..99: ``sched_setscheduler(SCHED_FIFO)`` for this process. Needs
+  CAP_SYS_NICE or an ``rtprio`` limit (``ulimit -r``, /etc/security/limits.conf, or
+  ``LimitRTPRIO=`` in the systemd unit).
+* ``cpus``: ``sched_setaffinity`` to these CPUs (e.g. the core isolated with ``isolcpus``).
+* ``gc``: ``"default"`` leaves the collector alone; ``"freeze"`` moves everything allocated
+  at start-up to the permanent generation (``gc.freeze``) so collections stay short;
+  ``"off"`` also disables automatic collection while the loop runs (the loop then calls
+  :meth:`GcControl.collect_young` in its slack, once per base tick).
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import os
+from dataclasses import dataclass, field
+
+from youbot_hil.common.errors import ConfigError, ControlError
+
+log = logging.getLogger(__name__)
+
+GC_MODES = ("default", "freeze", "off")
+
+
+class RealtimeError(ControlError):
+    """A real-time setting was refused and ``strict`` was asked for."""
+
+
+@dataclass(frozen=True)
+class RealtimeSettings:
+    """What to ask of the OS (see the module docstring). The defaults change nothing."""
+
+    priority: int = 0
+    cpus: tuple[int, ...] = ()
+    gc: str = "default"
+    strict: bool = False
+
+    def __post_init__(self) -> None:
+        if isinstance(self.priority, bool) or not 0 <= self.priority <= 99:
+            raise ConfigError(f"realtime priority {self.priority!r}: 0 (off) or 1..99")
+        if any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in self.cpus):
+            raise ConfigError(f"realtime cpus {self.cpus!r}: CPU numbers >= 0")
+        if self.gc not in GC_MODES:
+            raise ConfigError(f"realtime gc {self.gc!r}: one of {GC_MODES}")
+
+    @property
+    def requested(self) -> bool:
+        """True when anything beyond the defaults is asked for."""
+        return self.priority > 0 or bool(self.cpus) or self.gc != "default"
+
+
+@dataclass
+class RealtimeReport:
+    """What was applied and what was refused (with the reason and the fix)."""
+
+    applied: list[str] = field(default_factory=list)
+    refused: list[str] = field(default_factory=list)
+
+    def lines(self) -> list[str]:
+        """Human-readable lines."""
+        return [f"realtime: {a}" for a in self.applied] + [
+            f"realtime: NOT applied: {r}" for r in self.refused
+        ]
+
+
+def _priority(settings: RealtimeSettings, report: RealtimeReport) -> None:
+    if settings.priority <= 0:
+        return
+    if not hasattr(os, "sched_setscheduler"):
+        report.refused.append("SCHED_FIFO: not available on this platform")
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(settings.priority))
+    except PermissionError:
+        report.refused.append(
+            f"SCHED_FIFO priority {settings.priority}: not permitted (needs CAP_SYS_NICE or "
+            "an rtprio limit: `ulimit -r`, limits.conf, or LimitRTPRIO= in the systemd unit)"
+        )
+    except OSError as exc:
+        report.refused.append(f"SCHED_FIFO priority {settings.priority}: {exc}")
+    else:
+        report.applied.append(f"SCHED_FIFO priority {settings.priority}")
+
+
+def _affinity(settings: RealtimeSettings, report: RealtimeReport) -> None:
+    if not settings.cpus:
+        return
+    if not hasattr(os, "sched_setaffinity"):
+        report.refused.append("CPU affinity: not available on this platform")
+        return
+    try:
+        os.sched_setaffinity(0, set(settings.cpus))
+    except (OSError, ValueError) as exc:
+        have = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+        report.refused.append(f"CPU affinity {list(settings.cpus)}: {exc} (allowed: {have})")
+    else:
+        report.applied.append(f"CPU affinity {list(settings.cpus)}")
+
+
+class GcControl:
+    """The garbage-collector part of the settings, undone by :meth:`restore`."""
+
+    def __init__(self, mode: str) -> None:
+        if mode not in GC_MODES:
+            raise ConfigError(f"realtime gc {mode!r}: one of {GC_MODES}")
+        self.mode = mode
+        self._was_enabled = gc.isenabled()
+
+    def start(self, report: RealtimeReport) -> None:
+        """Apply the mode at the start of the loop."""
+        if self.mode == "default":
+            return
+        gc.collect()
+        gc.freeze()
+        report.applied.append("gc.freeze() after start-up")
+        if self.mode == "off":
+            gc.disable()
+            report.applied.append("automatic GC off during the loop (young gen in slack)")
+
+    def collect_young(self) -> None:
+        """Collect generation 0 when automatic collection is off (call it in slack)."""
+        if self.mode == "off":
+            gc.collect(0)
+
+    def restore(self) -> None:
+        """Undo: re-enable automatic collection if it was on, unfreeze."""
+        if self.mode == "default":
+            return
+        gc.unfreeze()
+        if self._was_enabled:
+            gc.enable()
+
+
+def apply_realtime(settings: RealtimeSettings) -> tuple[RealtimeReport, GcControl]:
+    """Apply the settings to this process; returns the report and the GC control.
+
+    Raises:
+        RealtimeError: something was refused and ``settings.strict`` is set.
+    """
+    report = RealtimeReport()
+    _priority(settings, report)
+    _affinity(settings, report)
+    gc_control = GcControl(settings.gc)
+    gc_control.start(report)
+    for line in report.lines():
+        (log.warning if "NOT" in line else log.info)(line)
+    if settings.strict and report.refused:
+        gc_control.restore()
+        raise RealtimeError("; ".join(report.refused))
+    return report, gc_control

@@ -1,0 +1,337 @@
+"""Vehicle-arm coordination (seed 3.2.6): TPIK1 for the base, TPIK2 for the arm.
+
+* :meth:`VehicleArmController.tpik1` (base rate, e.g. 50 Hz): the whole hierarchy over
+  y_dot; the base twist is kept (``Tpik1Result.base_twist``), the arm part is discarded.
+* :meth:`VehicleArmController.tpik2` (arm rate, e.g. 250 Hz): the vehicle velocity
+  constraint (non-reactive, J = [0 I3], x_dot = MEASURED base twist) on top, then the same
+  hierarchy; returns the arm joint velocities that are optimal for what the base really does.
+
+Both take the time ``t`` [s] (action transitions) and may run at different rates on
+different configurations. Each call runs the model kinematics once.
+
+Cooperation (seed 3.3, TPIK.md). Every slow tick, agent i:
+
+1. ``r = ctrl.tpik1(q, t, report=True)`` - the non-cooperative run (no ``x_tilde``);
+   ``r.tool_velocity`` is x_dot_t,i = J_t y_dot (eq. 8), 6-D [m/s; rad/s], tool frame
+   origin, world axes (LOCAL_WORLD_ALIGNED; all agents must share the world frame);
+   ``r.admissible`` is H_i (6, 6) = (J_t Q)(J_t Q)^#, Q the iCAT projector left after the
+   levels ABOVE the tool level (``SolveResult.projectors``; Q = I if the tool level is the
+   first one solved), so H_i excludes the tool directions the safety levels (joint limits,
+   obstacles, ...) already hold. The pseudo-inverse is damped for continuity:
+   H = U diag(s^2 / (s^2 + h_damping^2)) U^T from the SVD X = U S V^T of X = J_t Q.
+2. sends (x_dot_t,i, H_i) to the coordinator, receives x_tilde;
+3. ``ctrl.tpik1(q, t, x_tilde=x_tilde)`` -> base twist; fast ticks:
+   ``ctrl.tpik2(q, v_measured, t, x_tilde=x_tilde)`` -> arm joint velocities.
+
+With ``x_tilde`` given, the cooperative tool velocity task (J = J_t, x_dot = x_tilde,
+a = 1) is placed at the highest priority of TPIK1 and right below the vehicle constraint
+in TPIK2 (action A_c); without it, that level is absent.
+
+Bounds passed to the solver: arm |q_dot| <= arm_velocity with position-limit braking
+(q_dot <= brake_gain (upper - q), q_dot >= brake_gain (lower - q)); base twist within
+``base_velocity`` in TPIK1; in TPIK2 the base bound is widened to contain the measured twist
+(the base is not commanded there, and the constraint must hold).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from youbot_hil.common.errors import ConfigError, SolverError
+from youbot_hil.control.model.levels import (
+    ARM_DOF,
+    ARM_SLICE,
+    BASE_DOF,
+    BASE_SLICE,
+    N_DOF,
+    FloatArray,
+    SolveResult,
+    TaskLevel,
+    VelocityBounds,
+)
+from youbot_hil.control.model.youbot import YoubotModel
+from youbot_hil.control.solvers import kernels
+from youbot_hil.control.solvers.icat import IcatConfig, IcatSolver
+from youbot_hil.control.tasks import BaseVelocityLimitTask, CooperativeVelocityTask, Task
+from youbot_hil.control.tasks.actions import ActionManager, Level, LevelStack
+from youbot_hil.control.tasks.velocity import VehicleVelocityTask
+
+YOUBOT_ICAT = IcatConfig(s_th=1e-3, lambda_=1e-4)
+"""iCAT parameters for the youBot hierarchy: damping starts below s_th = 1e-3 in the squared
+units of X^T A X (sigma < 0.03). The youBot tool Jacobian's weakest useful directions have
+sigma ~ 0.1 (its small arm: 0.155 m and 0.135 m links); the generic s_th = 0.01 would damp
+them, and an inexactly projected tool level lets the lower levels (arm shape) leak into it
+(measured: 4 cm tool drift in the reach simulation, 7 mm with this setting)."""
+
+
+class Solver(Protocol):
+    """What the controller needs of a TPIK solver (IcatSolver, HqpSolver)."""
+
+    def solve(
+        self, levels: Sequence[TaskLevel], bounds: VelocityBounds | None = None
+    ) -> SolveResult: ...
+
+
+@dataclass(frozen=True)
+class ControllerLimits:
+    """Hard velocity bounds handed to the solver.
+
+    Attributes:
+        arm_velocity: |q_dot| limit per arm joint [rad/s] (URDF: pi/2).
+        base_velocity: |vx| [m/s], |vy| [m/s], |wz| [rad/s] limits of the base twist.
+        brake_gain: position-limit braking gain [1/s]: q_dot <= brake_gain (upper - q).
+    """
+
+    arm_velocity: float = np.pi / 2
+    base_velocity: tuple[float, float, float] = (0.6, 0.6, 1.2)
+    brake_gain: float = 10.0
+
+    def __post_init__(self) -> None:
+        vals = (self.arm_velocity, *self.base_velocity, self.brake_gain)
+        if not all(np.isfinite(v) and v > 0.0 for v in vals):
+            raise ConfigError(f"controller limits must be finite and > 0: {self}")
+
+
+@dataclass
+class Tpik1Result:
+    """Output of TPIK1.
+
+    Attributes:
+        base_twist: commanded base twist [vx m/s, vy m/s, wz rad/s], base frame, (3,).
+        ydot: the full solution y_dot (8,) (its arm part is not to be actuated).
+        tool_velocity: x_dot_t = J_t y_dot [m/s (3); rad/s (3)], world axes (report only).
+        admissible: H = (J_t Q)(J_t Q)^# (6, 6) (report only).
+        levels: names of the levels solved, in priority order.
+    """
+
+    base_twist: FloatArray
+    ydot: FloatArray
+    tool_velocity: FloatArray | None = None
+    admissible: FloatArray | None = None
+    levels: list[str] = field(default_factory=list)
+
+
+class VehicleArmController:
+    """TPIK1 / TPIK2 over one ActionManager hierarchy.
+
+    Args:
+        model: the youBot model (its kinematics are re-run by each call).
+        actions: the action manager (unified hierarchy and a_p(t)).
+        tool_task: the task whose Jacobian defines J_t (x_dot_t and H); usually the
+            ToolPoseTask of the hierarchy.
+        solver: TPIK solver over the 8 columns of y_dot (TPIK1; TPIK2 when ``arm_solver``
+            is None).
+        arm_solver: a solver built for n = 5 (e.g. ``IcatSolver(n=5)``): TPIK2 then solves
+            the REDUCED hierarchy (see :meth:`tpik2`). None: TPIK2 stacks the vehicle
+            velocity level literally on top and uses ``solver``.
+        limits: the hard bounds.
+        h_damping: damping of the pseudo-inverse in H (singular values of J_t Q below it
+            count as not admissible) [m/s per unit y_dot].
+    """
+
+    def __init__(
+        self,
+        model: YoubotModel,
+        actions: ActionManager,
+        tool_task: Task,
+        solver: Solver,
+        arm_solver: Solver | None = None,
+        limits: ControllerLimits | None = None,
+        h_damping: float = 1e-2,
+    ) -> None:
+        if not any(tool_task in lv.tasks for lv in actions.hierarchy):
+            raise ConfigError(f"tool task {tool_task.name!r} is not in the hierarchy")
+        self.model = model
+        self.actions = actions
+        self.tool_task = tool_task
+        self.solver = solver
+        self.arm_solver = arm_solver
+        self.limits = limits if limits is not None else ControllerLimits()
+        self.h_damping = float(h_damping)
+        self.vehicle = VehicleVelocityTask()
+        self.cooperative = CooperativeVelocityTask()
+        coop = Level("cooperative_velocity", [self.cooperative])
+        top = Level("vehicle_velocity", [self.vehicle])
+        names = [lv.name for lv in (top, coop, *actions.hierarchy)]
+        if len(set(names)) != len(names):
+            raise ConfigError(f"level names must be unique: {names}")
+        self._level_index = {name: i for i, name in enumerate(names)}
+        # one stack for both solves: TPIK1 leaves the vehicle level out (a_p = 0)
+        self._stack = LevelStack([top, coop, *actions.hierarchy])
+        self._tool_index = next(
+            i for i, lv in enumerate(actions.hierarchy) if tool_task in lv.tasks
+        )
+        self._base_limit_tasks = [
+            t for lv in actions.hierarchy for t in lv.tasks if isinstance(t, BaseVelocityLimitTask)
+        ]
+        self._box = np.zeros((2, N_DOF))  # rows: lower, upper
+        self._lower = self._box[0]
+        self._upper = self._box[1]
+        self._box_arm = self._box[:, ARM_SLICE]
+        self._arm_limits = np.stack([model.arm_lower_view, model.arm_upper_view])
+        self._ap1 = np.zeros(len(self._stack.levels))
+        self._ap2 = np.zeros(len(self._stack.levels))
+        self._base_limit = np.asarray(self.limits.base_velocity, dtype=float)
+        self._bounds_obj = VelocityBounds.__new__(VelocityBounds)
+        self._bounds_obj.lower, self._bounds_obj.upper = self._lower, self._upper
+        self._arm_bounds = VelocityBounds.__new__(VelocityBounds)
+        self._arm_bounds.lower = self._lower[ARM_SLICE]
+        self._arm_bounds.upper = self._upper[ARM_SLICE]
+        st = self._stack
+        self._j_base = st.J[:, BASE_SLICE]
+        self._j_arm = st.J[:, ARM_SLICE]
+        self._xred = np.zeros_like(st.xdot)
+        self._reduced = [
+            _view(lv.name, st.J[sl, ARM_SLICE], self._xred[sl], st.A[sl])
+            for lv, sl in zip(st.levels, st.slices, strict=True)
+        ]
+        self.last_base_twist = np.zeros(BASE_DOF)
+
+    # --- bounds --------------------------------------------------------------------------
+    def _bounds(self, base_extra: FloatArray | None) -> VelocityBounds:
+        lim = self.limits
+        vmax = lim.arm_velocity
+        arm = self._box_arm  # [lower; upper] - q, braked, clipped to the velocity limit
+        q = self.model.q_view
+        if kernels.JIT_ENABLED:
+            kernels.arm_bounds_c(q, self._arm_limits, lim.brake_gain, vmax, self._box)
+        else:
+            np.subtract(self._arm_limits, q[:ARM_DOF], out=arm)
+            np.multiply(arm, lim.brake_gain, out=arm)
+            np.minimum(arm, vmax, out=arm)
+            np.maximum(arm, -vmax, out=arm)
+            np.minimum(arm[0], arm[1], out=arm[0])
+        vb = self._upper[BASE_SLICE]
+        vb[:] = self._base_limit
+        if base_extra is not None:
+            np.maximum(vb, np.abs(base_extra) + 1e-6, out=vb)
+        np.negative(vb, out=self._lower[BASE_SLICE])
+        return self._bounds_obj
+
+    def bounds(self) -> VelocityBounds:
+        """The TPIK1 bounds at the model's current configuration (copies)."""
+        b = self._bounds(None)
+        return VelocityBounds(b.lower.copy(), b.upper.copy())
+
+    # --- solves --------------------------------------------------------------------------
+    def _set_cooperative(self, x_tilde: FloatArray | None, ap: FloatArray, idx: int) -> None:
+        if x_tilde is None:
+            ap[idx] = 0.0
+        else:
+            self.cooperative.set_velocity(x_tilde)
+            ap[idx] = 1.0
+
+    def tpik1(
+        self, q: FloatArray, t: float, x_tilde: FloatArray | None = None, report: bool = False
+    ) -> Tpik1Result:
+        """TPIK1 at configuration ``q`` (8,) and time ``t`` [s] -> base twist.
+
+        Args:
+            x_tilde: cooperative tool velocity (6,) on top (action A_c), or None.
+            report: also compute x_dot_t and H (the cooperation report).
+        """
+        self.model.update(q)
+        self._ap1[2:] = self.actions.activations(t)
+        self._set_cooperative(x_tilde, self._ap1, 1)
+        result, levels = self._solve(self.solver, self._ap1, None, False)
+        ydot = _checked(result.ydot, N_DOF, "TPIK1")
+        base = ydot[BASE_SLICE].copy()
+        self.last_base_twist[:] = base
+        for task in self._base_limit_tasks:
+            task.observe(base)
+        out = Tpik1Result(base, ydot.copy(), levels=[lv.name for lv in levels])
+        if report:
+            j_t = self.model.tool_jacobian()
+            out.tool_velocity = j_t @ ydot
+            out.admissible = self._admissible(result, j_t, levels)
+        return out
+
+    def tpik2(
+        self,
+        q: FloatArray,
+        base_twist: FloatArray,
+        t: float,
+        x_tilde: FloatArray | None = None,
+    ) -> FloatArray:
+        """TPIK2 at configuration ``q`` (8,), MEASURED base twist ``base_twist``
+        [vx m/s, vy m/s, wz rad/s] (base frame) and time ``t`` [s] -> arm joint
+        velocities (5,) [rad/s].
+
+        With an ``arm_solver`` the top level (base twist = measured, J = [0 I3], always
+        feasible and full rank) is eliminated exactly instead of solved: its solution
+        manifold is {y_dot : v = v_measured}, so every lower level k is solved over the arm
+        columns alone, J_k,arm q_dot = x_dot_k - J_k,base v_measured (eq. 4 restricted to
+        S_1). That is the same hierarchy with one level and three columns less.
+        """
+        self.vehicle.set_measured(base_twist)
+        v = self.vehicle.xdot
+        self.model.update(q)
+        self._ap2[0] = 1.0
+        self._ap2[2:] = self.actions.activations(t)
+        self._set_cooperative(x_tilde, self._ap2, 1)
+        if self.arm_solver is None:
+            result, _ = self._solve(self.solver, self._ap2, v, False)
+            return _checked(result.ydot, N_DOF, "TPIK2")[ARM_SLICE].copy()
+        self._ap2[0] = 0.0  # the vehicle level is eliminated, not solved
+        result, _ = self._solve(self.arm_solver, self._ap2, v, True)
+        return _checked(result.ydot, ARM_DOF, "TPIK2").copy()
+
+    def _solve(
+        self, solver: Solver, ap: FloatArray, v: FloatArray | None, reduced: bool
+    ) -> tuple[SolveResult, list[TaskLevel]]:
+        """Fill the stack at activations ``ap`` and solve it (the full 8 columns, or with
+        ``reduced`` the arm columns with x_dot_k - J_k,base v); returns the result and the
+        levels solved. An IcatSolver solves the stack rows in one compiled call."""
+        st = self._stack
+        idx = st.fill_indices(self.model, ap)
+        if reduced and v is not None:
+            # x_dot_k - J_k,base v_measured, for the whole stack at once (rows of levels
+            # that are not solved are never read)
+            np.subtract(st.xdot, self._j_base.dot(v), out=self._xred)
+            self._bounds(None)
+            bounds, views = self._arm_bounds, self._reduced
+            J, xdot = self._j_arm, self._xred
+        else:
+            bounds, views = self._bounds(v), st.task_levels
+            J, xdot = st.J, st.xdot
+        levels = [views[i] for i in idx]
+        if type(solver) is IcatSolver:
+            starts, ends = st.row_ranges(idx)
+            return solver.solve_rows(J, xdot, st.A, starts, ends, bounds), levels
+        return solver.solve(levels, bounds), levels
+
+    # --- cooperation -----------------------------------------------------------------------
+    def _admissible(
+        self, result: SolveResult, j_t: FloatArray, levels: Sequence[TaskLevel]
+    ) -> FloatArray:
+        """H = (J_t Q)(J_t Q)^# with Q the projector after the levels above the tool level."""
+        tool_at = self._tool_index + 2  # stack index: vehicle, cooperative, hierarchy...
+        solved_above = sum(1 for lv in levels if self._level_index[lv.name] < tool_at)
+        if solved_above == 0 or not result.projectors:
+            proj = np.eye(N_DOF)
+        else:
+            proj = result.projectors[min(solved_above, len(result.projectors)) - 1]
+        u, s, _ = np.linalg.svd(j_t @ proj, full_matrices=False)
+        gain = s**2 / (s**2 + self.h_damping**2)
+        h: FloatArray = (u * gain) @ u.T
+        return h
+
+
+def _checked(ydot: FloatArray, n: int, what: str) -> FloatArray:
+    # one dot product tests finiteness; an overflow to inf falls back to the exact test
+    if ydot.shape != (n,) or (
+        not math.isfinite(float(ydot.dot(ydot))) and not np.all(np.isfinite(ydot))
+    ):
+        raise SolverError(f"{what}: solver returned a non-finite or mis-shaped y_dot {ydot}")
+    return ydot
+
+
+def _view(name: str, j: FloatArray, xdot: FloatArray, a: FloatArray) -> TaskLevel:
+    lv = TaskLevel.__new__(TaskLevel)
+    lv.name, lv.J, lv.xdot, lv.A = name, j, xdot, a
+    return lv

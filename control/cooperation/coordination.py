@@ -1,0 +1,137 @@
+"""The cooperative policy of the coordinator: seed eqs. 9-12 for N >= 2 agents, pure math.
+
+Velocities are 6-vectors ``[vx, vy, vz, wx, wy, wz]`` [m/s, rad/s] of the object frame, all in
+the same (world) coordinates; H_i are 6x6 projectors on the tool velocities agent i can produce
+(TPIK.md, Cooperation). For N agents the constraint matrix stacks consecutive differences
+``C = [H_1 - H_2; H_2 - H_3; ...]``, so ``C x = 0`` iff ``H_i x = H_j x`` for every pair.
+
+``C^# C`` is computed from the SVD of C with an absolute singular-value threshold ``tol``:
+directions where the agents' H differ by less than ``tol`` count as agreeing. (A relative
+threshold, as ``numpy.linalg.pinv``'s, would keep numerical noise as constraints when
+all H are equal.)
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from youbot_hil.common.errors import CommandError, ConfigError
+
+FloatArray = NDArray[np.float64]
+
+MU_0 = 1e-3
+SVD_TOL = 1e-9
+TWIST = 6
+
+
+@dataclass(frozen=True)
+class CooperativeVelocity:
+    """One coordinator solution, with what telemetry needs (the seed's Fig. 7b).
+
+    Attributes:
+        velocity: x_tilde, the feasible cooperative velocity, (6,) [m/s, rad/s].
+        weighted: x_hat, the weighted compromise before projection (eq. 9), (6,).
+        weights: mu_i per agent (eq. 12), (N,).
+        projector: I - C^# C, (6, 6).
+    """
+
+    velocity: FloatArray
+    weighted: FloatArray
+    weights: FloatArray
+    projector: FloatArray
+
+    @property
+    def shares(self) -> FloatArray:
+        """mu_i / sum mu: each agent's share of the compromise, summing to 1."""
+        out: FloatArray = self.weights / np.sum(self.weights)
+        return out
+
+
+def _twist(value: ArrayLike, name: str) -> FloatArray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (TWIST,):
+        raise CommandError(f"{name}: need shape (6,), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise CommandError(f"{name}: NaN or inf in {arr.tolist()}")
+    return arr
+
+
+def _projector(value: ArrayLike, name: str) -> FloatArray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (TWIST, TWIST):
+        raise CommandError(f"{name}: need shape (6, 6), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise CommandError(f"{name}: NaN or inf")
+    return arr
+
+
+def weights(
+    desired: ArrayLike, tool_velocities: Sequence[ArrayLike], mu_0: float = MU_0
+) -> FloatArray:
+    """mu_i = mu_0 + ||x_dot_d - x_dot_t,i|| (eq. 12), (N,)."""
+    if not mu_0 > 0:
+        raise ConfigError(f"mu_0 must be > 0, got {mu_0}")
+    xd = _twist(desired, "desired velocity")
+    xs = np.array([_twist(x, f"tool velocity {i}") for i, x in enumerate(tool_velocities)])
+    out: FloatArray = mu_0 + np.linalg.norm(xs - xd, axis=1)
+    return out
+
+
+def weighted_velocity(tool_velocities: Sequence[ArrayLike], mu: ArrayLike) -> FloatArray:
+    """x_hat = sum mu_i x_dot_t,i / sum mu_i (eq. 9), (6,)."""
+    xs = np.array([_twist(x, f"tool velocity {i}") for i, x in enumerate(tool_velocities)])
+    w = np.asarray(mu, dtype=np.float64)
+    if w.shape != (len(xs),) or not np.all(w > 0):
+        raise CommandError(f"weights must be {len(xs)} positive values, got {w.tolist()}")
+    out: FloatArray = w @ xs / np.sum(w)
+    return out
+
+
+def constraint_matrix(admissible: Sequence[ArrayLike]) -> FloatArray:
+    """C = [H_1 - H_2; H_2 - H_3; ...] (eq. 10 for N agents), (6 (N-1), 6)."""
+    hs = [_projector(h, f"H_{i + 1}") for i, h in enumerate(admissible)]
+    if len(hs) < 2:
+        raise CommandError(f"cooperation needs at least 2 agents, got {len(hs)}")
+    return np.vstack([a - b for a, b in itertools.pairwise(hs)])
+
+
+def feasible_projector(c: FloatArray, tol: float = SVD_TOL) -> FloatArray:
+    """I - C^# C: the projector on ker(C) (eq. 11), with singular values <= tol dropped."""
+    _, s, vt = np.linalg.svd(c)
+    rows = vt[: int(np.sum(s > tol))]
+    out: FloatArray = np.eye(c.shape[1]) - rows.T @ rows
+    return out
+
+
+def cooperative_velocity(
+    desired: ArrayLike,
+    tool_velocities: Sequence[ArrayLike],
+    admissible: Sequence[ArrayLike],
+    mu_0: float = MU_0,
+    tol: float = SVD_TOL,
+) -> CooperativeVelocity:
+    """x_tilde = (I - C^# C) x_hat from the agents' x_dot_t,i and H_i (eqs. 9-12).
+
+    Args:
+        desired: x_dot_d, the desired object velocity (6,) [m/s, rad/s].
+        tool_velocities: x_dot_t,i per agent, each (6,) [m/s, rad/s].
+        admissible: H_i per agent, each (6, 6), same order.
+        mu_0: the weights' floor (> 0).
+        tol: singular values of C at or below it are treated as zero.
+
+    Raises:
+        CommandError: NaN/inf, wrong shapes, fewer than 2 agents, or mismatched counts.
+    """
+    if len(tool_velocities) != len(admissible):
+        raise CommandError(
+            f"{len(tool_velocities)} tool velocities but {len(admissible)} H matrices"
+        )
+    mu = weights(desired, tool_velocities, mu_0)
+    x_hat = weighted_velocity(tool_velocities, mu)
+    projector = feasible_projector(constraint_matrix(admissible), tol)
+    return CooperativeVelocity(projector @ x_hat, x_hat, mu, projector)

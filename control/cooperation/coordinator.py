@@ -1,0 +1,428 @@
+"""The coordinator service: the group's mission manager and the cooperative policy per tick.
+
+Every base tick (default 50 Hz) :meth:`Coordinator.step`:
+
+1. drains the transport and verifies each packet (youbot_hil.control.link.wire; drops are counted);
+2. watches every agent: lost (no authenticated packet stamped within ``report_timeout``;
+   stamps are the senders' timestamps capped at the coordinator's clock), stale report
+   (during transport, the newest report stamped earlier than that), an agent reporting
+   FAULT or STOPPED, an authenticated packet with NaN/invalid content, object
+   pose estimates that disagree. Any of these latches a coordinated stop: a FaultRecord
+   (time, agent, code, reason) and, from this very tick on, a stop command to every agent;
+3. runs the mission: IDLE until every agent reports READY/ACTIVE, then TRANSPORT with
+   x_dot_d from the object pose error (mission.py) and x_tilde from eqs. 9-12
+   (coordination.py), then STOP at the goal (``finished``, not a fault);
+4. sends one signed :class:`~youbot_hil.control.link.wire.CoordinatorCommand` to every agent.
+
+The object pose is the agents' own estimate, carried in each AgentReport (position and
+quaternion in the world frame); the coordinator fuses them (mean) and checks they agree.
+
+The same class runs in lockstep (a VirtualClock and a LoopbackNetwork, the caller calling
+``step()`` once per base tick after the agents' reports were sent) and as its own process
+(``run()`` on the wall clock with absolute deadlines over a UdpTransport).
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from youbot_hil.common.clock import Clock
+from youbot_hil.common.errors import CommandError, ConfigError
+from youbot_hil.control.cooperation.coordination import MU_0, cooperative_velocity
+from youbot_hil.control.cooperation.mission import (
+    MissionConfig,
+    desired_velocity,
+    goal_reached,
+    mean_pose,
+)
+from youbot_hil.control.link.keys import Key
+from youbot_hil.control.link.udp import Address, Transport
+from youbot_hil.control.link.wire import (
+    Action,
+    AgentReport,
+    AgentStatus,
+    CoordinatorCommand,
+    DropReason,
+    Packet,
+    PacketError,
+    Register,
+    Signer,
+    Verifier,
+    WireStats,
+)
+
+log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+ZERO6 = (0.0,) * 6
+
+
+class FaultCode(enum.IntEnum):
+    """Why the group stopped (sent as ``stop_code``)."""
+
+    NONE = 0
+    LOST_AGENT = 1
+    STALE_REPORT = 2
+    AGENT_FAULT = 3
+    INVALID_REPORT = 4
+    POSE_DISAGREEMENT = 5
+    SOLVER = 6
+    OPERATOR = 7
+    GOAL_REACHED = 8  # not a fault: the normal end of the mission
+
+
+@dataclass(frozen=True)
+class FaultRecord:
+    """One reason for the coordinated stop.
+
+    Attributes:
+        time_s: coordinator time [s]; tick: coordinator tick; agent_id: the agent, or None.
+    """
+
+    time_s: float
+    tick: int
+    agent_id: int | None
+    code: FaultCode
+    reason: str
+
+
+@dataclass(frozen=True)
+class AgentEndpoint:
+    """An agent of the group: its id (its packets' sender id) and, optionally, its address.
+
+    Without an address the coordinator answers to where its authenticated packets come from.
+    """
+
+    agent_id: int
+    address: Address | None = None
+
+
+@dataclass(frozen=True)
+class CoordinatorConfig:
+    """Everything the coordinator needs besides keys, transport and clock.
+
+    Attributes:
+        agents: the group, at least two.
+        mission: the object goal and the desired-velocity law.
+        coordinator_id: sender id of the coordinator's packets.
+        key_id: the key to sign with (None: the key file's first).
+        base_rate_hz: tick rate [Hz].
+        report_timeout_ticks: an agent is lost when silent for more than this many ticks.
+        replay_window_s / future_window_s: timestamp windows of the Verifier [s].
+        max_pose_spread_m: largest disagreement of the object pose estimates [m].
+        mu_0: floor of the cooperation weights (eq. 12).
+        auto_start: begin TRANSPORT as soon as every agent reports READY.
+        stop_repeats: stop commands sent before ``run`` returns (lost packets).
+    """
+
+    agents: tuple[AgentEndpoint, ...]
+    mission: MissionConfig
+    coordinator_id: int = 0
+    key_id: int | None = None
+    base_rate_hz: float = 50.0
+    report_timeout_ticks: float = 1.5
+    replay_window_s: float = 1.0
+    future_window_s: float = 0.5
+    max_pose_spread_m: float = 0.1
+    mu_0: float = MU_0
+    auto_start: bool = True
+    stop_repeats: int = 5
+
+    def __post_init__(self) -> None:
+        ids = [a.agent_id for a in self.agents]
+        if len(ids) < 2:
+            raise ConfigError(f"a cooperative group needs at least 2 agents, got {len(ids)}")
+        if len(set(ids)) != len(ids) or self.coordinator_id in ids:
+            raise ConfigError(f"agent ids {ids} must be unique and differ from the coordinator's")
+        if not 0 < self.base_rate_hz <= 1000:
+            raise ConfigError(f"base_rate_hz {self.base_rate_hz} must be in (0, 1000]")
+        if not self.report_timeout_ticks >= 1.0:
+            raise ConfigError("report_timeout_ticks must be >= 1 (one tick of slack)")
+        if not (self.max_pose_spread_m > 0 and self.mu_0 > 0 and self.stop_repeats >= 1):
+            raise ConfigError("max_pose_spread_m and mu_0 must be > 0, stop_repeats >= 1")
+
+    @property
+    def period_s(self) -> float:
+        """Base tick period [s]."""
+        return 1.0 / self.base_rate_hz
+
+    @property
+    def report_timeout_s(self) -> float:
+        """Silence after which an agent is lost [s]."""
+        return self.report_timeout_ticks * self.period_s
+
+
+@dataclass
+class AgentState:
+    """What the coordinator knows about one agent."""
+
+    agent_id: int
+    address: Address | None
+    name: str = ""
+    last_heard_s: float | None = None  # newest packet's timestamp, capped at our clock [s]
+    report: AgentReport | None = None
+    report_stamp_s: float = -np.inf  # the same for the newest report [s]
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """Telemetry of one tick (the seed's Fig. 7: x_dot_d, x_tilde, each x_dot_t,i, mu_i)."""
+
+    tick: int
+    time_s: float
+    action: Action
+    desired: FloatArray
+    cooperative: FloatArray
+    tool_velocities: Mapping[int, FloatArray]
+    weights: Mapping[int, float]
+    object_position: FloatArray | None
+    goal_distance_m: float | None
+
+
+@dataclass
+class Coordinator:
+    """The group's coordinator. See the module docstring for one tick.
+
+    Args:
+        config: the group and mission.
+        key: the signing key; verification accepts every key of ``keys``.
+        keys: accepted keys by id (default: just ``key``).
+        transport: where packets come and go.
+        clock: shared time base with the agents.
+    """
+
+    config: CoordinatorConfig
+    key: Key
+    transport: Transport
+    clock: Clock
+    keys: Mapping[int, Key] | None = None
+    action: Action = Action.IDLE
+    tick: int = 0
+    faults: list[FaultRecord] = field(default_factory=list)
+    stop_cause: FaultRecord | None = None
+    finished: bool = False
+    last: TickRecord | None = None
+    unexpected: int = 0  # authenticated packets from non-agents or of the wrong type
+
+    def __post_init__(self) -> None:
+        cfg = self.config
+        self.agents = {a.agent_id: AgentState(a.agent_id, a.address) for a in cfg.agents}
+        keys = self.keys if self.keys is not None else {self.key.key_id: self.key}
+        self._verifier = Verifier(keys, self.clock, cfg.replay_window_s, cfg.future_window_s)
+        self._signer = Signer(self.key, cfg.coordinator_id, self.clock)
+        self._fault_keys: set[tuple[int | None, FaultCode]] = set()
+        self._configured = {a.agent_id for a in cfg.agents if a.address is not None}
+
+    @property
+    def stats(self) -> WireStats:
+        """Receive-side counters (drops per reason)."""
+        return self._verifier.stats
+
+    @property
+    def stopped(self) -> bool:
+        """True once a stop has latched (fault, operator, or goal)."""
+        return self.action is Action.STOP
+
+    # --- one tick -----------------------------------------------------------------------------
+    def step(self) -> CoordinatorCommand:
+        """One base tick at ``clock.now()``: receive, watch, decide, send; returns the command."""
+        now = self.clock.now()
+        self.tick += 1
+        self.poll(now)
+        self._watch(now)
+        desired, coop, weights = self._mission(now)
+        command = self._command(now, desired, coop)
+        self._broadcast(command)
+        self._record(now, desired, coop, weights)
+        return command
+
+    def stop(self, reason: str, code: FaultCode = FaultCode.OPERATOR) -> None:
+        """Latch a coordinated stop from outside (operator, signal)."""
+        self._fault(self.clock.now(), None, code, reason)
+
+    def run(
+        self,
+        max_ticks: int | None = None,
+        should_stop: Callable[[], bool] | None = None,
+        after_tick: Callable[[TickRecord], None] | None = None,
+    ) -> int:
+        """Tick on absolute deadlines until the mission ends; returns the ticks run.
+
+        ``after_tick(record)`` sees every tick's record (telemetry, summaries).
+
+        After a stop latches (fault, goal, ``should_stop()``), sends ``stop_repeats`` more
+        stop commands, then returns. Overrun deadlines are skipped, not caught up.
+        """
+        period = self.config.period_s
+        deadline = self.clock.now()
+        ticks, repeats = 0, 0
+        while repeats < self.config.stop_repeats and (max_ticks is None or ticks < max_ticks):
+            if should_stop is not None and not self.stopped and should_stop():
+                self.stop("operator stop")
+            self.step()
+            if after_tick is not None and self.last is not None:
+                after_tick(self.last)
+            ticks += 1
+            repeats += int(self.stopped)
+            deadline += period
+            now = self.clock.now()
+            if now > deadline:
+                deadline += period * np.ceil((now - deadline) / period)
+            self.clock.sleep_until(deadline)
+        return ticks
+
+    # --- receive ------------------------------------------------------------------------------
+    def poll(self, now: float) -> None:
+        """Drain the transport and take in every verified packet."""
+        for data, addr in self.transport.recv():
+            try:
+                packet = self._verifier.check(data)
+            except PacketError as exc:
+                self._on_drop(now, exc)
+                continue
+            self._take(now, packet, addr)
+
+    def _on_drop(self, now: float, exc: PacketError) -> None:
+        bad_content = exc.reason in (DropReason.NON_FINITE, DropReason.BAD_VALUE)
+        if bad_content and exc.sender_id in self.agents:
+            self._fault(now, exc.sender_id, FaultCode.INVALID_REPORT, f"invalid packet: {exc}")
+
+    def _take(self, now: float, packet: Packet, addr: Address) -> None:
+        agent = self.agents.get(packet.sender_id)
+        msg = packet.message
+        if agent is None or isinstance(msg, CoordinatorCommand):
+            self.unexpected += 1
+            return
+        # Both watchdogs use one time base: the sender's timestamp, capped at our clock (a
+        # sender clock running ahead must not extend its own liveness).
+        stamp = min(now, packet.header.timestamp_us / 1e6)
+        agent.last_heard_s = max(stamp, agent.last_heard_s or -np.inf)
+        if agent.agent_id not in self._configured:
+            agent.address = addr  # learned from an authenticated, fresh packet
+        if isinstance(msg, Register):
+            agent.name = msg.name
+        elif isinstance(msg, AgentReport) and stamp >= agent.report_stamp_s:
+            agent.report = msg
+            agent.report_stamp_s = stamp
+
+    # --- watch --------------------------------------------------------------------------------
+    def _watch(self, now: float) -> None:
+        timeout = self.config.report_timeout_s
+        for agent in self.agents.values():
+            if agent.last_heard_s is not None and now - agent.last_heard_s > timeout:
+                silent_ms = 1e3 * (now - agent.last_heard_s)
+                self._fault(
+                    now, agent.agent_id, FaultCode.LOST_AGENT, f"lost: silent {silent_ms:.0f} ms"
+                )
+            elif self.action is Action.TRANSPORT and now - agent.report_stamp_s > timeout:
+                self._fault(now, agent.agent_id, FaultCode.STALE_REPORT, "stale report")
+            report = agent.report
+            if report is not None and report.status is AgentStatus.FAULT:
+                why = f"agent fault {report.fault_code}: {report.reason}"
+                self._fault(now, agent.agent_id, FaultCode.AGENT_FAULT, why)
+            elif report is not None and report.status is AgentStatus.STOPPED and not self.stopped:
+                self._fault(now, agent.agent_id, FaultCode.AGENT_FAULT, "agent stopped")
+
+    def _fault(self, now: float, agent_id: int | None, code: FaultCode, reason: str) -> None:
+        if (agent_id, code) in self._fault_keys:
+            return
+        self._fault_keys.add((agent_id, code))
+        record = FaultRecord(now, self.tick, agent_id, code, reason)
+        if code is not FaultCode.GOAL_REACHED:
+            self.faults.append(record)
+            log.error("coordinated stop: agent %s: %s", agent_id, reason)
+        if self.stop_cause is None:
+            self.stop_cause = record
+        self.action = Action.STOP
+
+    # --- mission ------------------------------------------------------------------------------
+    def _fresh_reports(self, now: float) -> list[AgentReport] | None:
+        timeout = self.config.report_timeout_s
+        reports = [a.report for a in self.agents.values() if now - a.report_stamp_s <= timeout]
+        full = len(reports) == len(self.agents) and all(r is not None for r in reports)
+        return [r for r in reports if r is not None] if full else None
+
+    def _mission(self, now: float) -> tuple[FloatArray, FloatArray, dict[int, float]]:
+        zero = np.zeros(6)
+        reports = self._fresh_reports(now)
+        if self.action is Action.IDLE and reports is not None and self.config.auto_start:
+            ready = (AgentStatus.READY, AgentStatus.ACTIVE)
+            if all(r.status in ready for r in reports):
+                self.action = Action.TRANSPORT
+        if self.action is not Action.TRANSPORT or reports is None:
+            return zero, zero, {}
+        try:
+            return self._cooperate(now, reports)
+        except CommandError as exc:
+            self._fault(now, None, FaultCode.SOLVER, f"cooperative velocity: {exc}")
+            return zero, zero, {}
+
+    def _cooperate(
+        self, now: float, reports: list[AgentReport]
+    ) -> tuple[FloatArray, FloatArray, dict[int, float]]:
+        zero = np.zeros(6)
+        mission = self.config.mission
+        p, q, spread = mean_pose(
+            [r.object_position for r in reports], [r.object_quaternion for r in reports]
+        )
+        if spread > self.config.max_pose_spread_m:
+            why = f"object pose estimates disagree by {spread:.3f} m"
+            self._fault(now, None, FaultCode.POSE_DISAGREEMENT, why)
+            return zero, zero, {}
+        if goal_reached(p, q, mission):
+            self._fault(now, None, FaultCode.GOAL_REACHED, "goal reached")
+            self.finished = True
+            return zero, zero, {}
+        desired = desired_velocity(p, q, mission)
+        sol = cooperative_velocity(
+            desired,
+            [r.velocity_array() for r in reports],
+            [r.admissible_matrix() for r in reports],
+            self.config.mu_0,
+        )
+        if not np.all(np.isfinite(sol.velocity)):
+            raise CommandError("x_tilde is not finite")
+        weights = {aid: float(w) for aid, w in zip(self.agents, sol.weights, strict=True)}
+        return desired, sol.velocity, weights
+
+    # --- send ---------------------------------------------------------------------------------
+    def _command(self, now: float, desired: FloatArray, coop: FloatArray) -> CoordinatorCommand:
+        if not self.stopped:
+            return CoordinatorCommand(
+                self.tick, now, self.action, False, tuple(coop), tuple(desired)
+            )
+        first = self.stop_cause
+        code = int(first.code) if first else int(FaultCode.OPERATOR)
+        reason = first.reason if first else "stopped"
+        if first is not None and first.agent_id is not None:
+            reason = f"agent {first.agent_id}: {reason}"
+        return CoordinatorCommand(self.tick, now, Action.STOP, True, ZERO6, ZERO6, code, reason)
+
+    def _broadcast(self, command: CoordinatorCommand) -> None:
+        data = self._signer.sign(command)
+        for agent in self.agents.values():
+            if agent.address is not None:
+                self.transport.send(data, agent.address)
+
+    def _record(
+        self, now: float, desired: FloatArray, coop: FloatArray, weights: dict[int, float]
+    ) -> None:
+        velocities = {
+            a.agent_id: a.report.velocity_array() for a in self.agents.values() if a.report
+        }
+        reports = [a.report for a in self.agents.values() if a.report is not None]
+        position: FloatArray | None = None
+        distance: float | None = None
+        if reports:
+            position = np.mean([r.object_position for r in reports], axis=0)
+            goal = np.asarray(self.config.mission.goal_position)
+            distance = float(np.linalg.norm(goal - position))
+        self.last = TickRecord(
+            self.tick, now, self.action, desired, coop, velocities, weights, position, distance
+        )

@@ -1,0 +1,1 @@
+"""Benchmarks that print figures and write JSON: ``youbot-hil bench driver|control``."""

@@ -1,0 +1,117 @@
+"""``youbot-hil agent --config robot.toml``: the onboard agent on the wall clock.
+
+Opens the driver (CAN: one bus object per device; EtherCAT: one shared transport), the
+NatNet client (connects to Motive), the signed UDP link to the coordinator; loads the
+compiled control kernels (before any motor is enabled); configures the devices, applies
+the optional real-time settings (a clear message when refused), then runs the dual-rate loop
+until the group stops, ``--duration`` passes or SIGINT/SIGTERM (an operator stop,
+reported to the coordinator). Exit 0 unless the agent faulted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from youbot_hil.common.clock import Clock, WallClock
+from youbot_hil.control import jit
+from youbot_hil.control.agent.config import AgentConfig, load_agent_config
+from youbot_hil.control.agent.realtime import apply_realtime
+from youbot_hil.control.agent.runtime import Agent, AgentState
+from youbot_hil.control.link.agent_link import CoordinatorLink
+from youbot_hil.control.link.keys import load_keys
+from youbot_hil.control.link.udp import UdpTransport
+from youbot_hil.driver.config import open_transport
+from youbot_hil.driver.devices import BASE_CONFIG, Arm, Base
+from youbot_hil.driver.transport import Transport
+from youbot_hil.mocap.client import NatNetClient
+from youbot_hil.mocap.estimator import PoseEstimator
+
+
+def register(sub: Any) -> None:
+    """Add the ``agent`` subcommand."""
+    p = sub.add_parser("agent", help="run one robot's onboard agent")
+    p.add_argument("--config", type=Path, required=True, help="robot TOML file")
+    p.add_argument("--duration", type=float, default=None, help="stop after this long [s]")
+    p.set_defaults(func=run)
+
+
+@dataclass
+class AgentParts:
+    """An agent composed from its config, with the transports it opened."""
+
+    agent: Agent
+    transports: list[Transport]
+
+    def close(self) -> None:
+        """Close the agent and its driver transports (never raises)."""
+        self.agent.close()
+        for t in self.transports:
+            t.close()
+
+
+def compose(cfg: AgentConfig, clock: Clock, connect_timeout_s: float = 2.0) -> AgentParts:
+    """Open the driver, connect the NatNet client, open the signed link; the agent."""
+    keys = load_keys(cfg.key_file)
+    arm_transport = open_transport(cfg.driver)
+    base_transport = open_transport(cfg.driver) if cfg.driver.transport == "can" else arm_transport
+    transports = (
+        [arm_transport] if base_transport is arm_transport else [arm_transport, base_transport]
+    )
+    arm = Arm(arm_transport, config=cfg.driver.device_config(), specs=cfg.driver.arm_specs())
+    base = Base(
+        base_transport, config=cfg.driver.device_config(BASE_CONFIG), specs=cfg.driver.base_specs()
+    )
+    client = NatNetClient(cfg.mocap, clock)
+    try:
+        client.connect(connect_timeout_s)
+        link = CoordinatorLink(
+            UdpTransport(cfg.listen), keys.signing_key(cfg.key_id), cfg.params.agent_id,
+            cfg.coordinator, clock, keys=keys,
+        )  # fmt: skip
+    except BaseException:
+        client.close()
+        for t in transports:
+            t.close()
+        raise
+    agent = Agent(cfg.params, arm, base, client, PoseEstimator(clock), link, clock, poll_mocap=True)
+    return AgentParts(agent, transports)
+
+
+def warm_up() -> float:
+    """Compile or load the control kernels (youbot_hil.control.jit.warmup) before any
+    motor is enabled, so the loop's first tick does not pay for it; returns the time it took [s]."""
+    t0 = time.perf_counter()
+    jit.warmup()
+    return time.perf_counter() - t0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Compose the agent from its config and run it."""
+    cfg = load_agent_config(args.config)
+    warm_s = warm_up()
+    print(f"control kernels ready in {warm_s:.2f} s", flush=True)
+    clock = WallClock()
+    parts = compose(cfg, clock)
+    agent = parts.agent
+    stop: list[int] = []
+    previous = signal.signal(signal.SIGTERM, lambda signum, _f: stop.append(signum))
+    report, gc_control = apply_realtime(cfg.realtime)
+    for line in report.lines():
+        print(line, flush=True)
+    try:
+        agent.prepare()
+        agent.run(args.duration, should_stop=lambda: bool(stop), gc_control=gc_control)
+    except KeyboardInterrupt:
+        agent.stop("interrupted")
+    finally:
+        gc_control.restore()
+        signal.signal(signal.SIGTERM, previous)
+        parts.close()
+    for record in agent.records:
+        print(f"t={record.time_s:.3f} s {record.code.name}: {record.reason}", flush=True)
+    return 1 if agent.state is AgentState.FAULT else 0

@@ -1,0 +1,207 @@
+"""``youbot-hil coordinator --config FILE``: the group's coordinator over signed UDP.
+
+Binds the configured address (127.0.0.1 by default), prints ``listening on HOST:PORT``, then
+ticks at the base rate until the mission ends (goal or coordinated stop), ``max_ticks``
+passes, or it is interrupted (Ctrl-C: a stop is sent to every agent before exit). Exit code
+0 when the goal was reached or the run was cut by max_ticks/interrupt without a fault, 1
+after a fault stop (the records are printed). ``--summary PATH`` writes a JSON summary at
+exit (outcome, stop records, counters, and per tick: time [s, monotonic], action, weights,
+goal distance [m]), which ``youbot-hil demo --processes`` merges into its results.
+
+Telemetry (youbot_hil.tools.telemetry options
+``--rerun-save/--rerun-spawn/--rerun-connect/--plot``): desired and cooperative object velocity and
+the weights at every tick, action changes and fault records as text events, on ``sim_time`` from
+the first tick. ``--agent-name ID=NAME`` names the agents in it. The process demo adds
+``--recording-id`` (one recording shared with the agents), ``--time-origin-file`` (sim_time counts
+from the t0 in that file; nothing is logged before it appears) and ``--telemetry-dump``
+(counters and series as JSON at exit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from youbot_hil.common.clock import WallClock
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.control.cooperation.coordinator import Coordinator, FaultRecord, TickRecord
+from youbot_hil.control.cooperation.coordinator_config import load_coordinator_config
+from youbot_hil.control.link.keys import load_keys
+from youbot_hil.control.link.udp import UdpTransport
+from youbot_hil.tools.demo.processes.telemetry import PartSpec, PartTelemetry
+from youbot_hil.tools.telemetry import add_rerun_arguments
+
+
+def register(sub: Any) -> None:
+    """Add the ``coordinator`` subcommand."""
+    p = sub.add_parser("coordinator", help="run the group coordinator (signed UDP)")
+    p.add_argument("--config", type=Path, required=True, help="coordinator TOML file")
+    p.add_argument("--summary", type=Path, default=None, help="write a JSON summary here")
+    add_rerun_arguments(p)
+    p.add_argument(
+        "--agent-name", action="append", default=[], metavar="ID=NAME",
+        help="name of an agent in the telemetry (repeatable; default: its id)",
+    )  # fmt: skip
+    p.add_argument("--recording-id", default=None, help="Rerun recording id (shared)")
+    p.add_argument("--time-origin-file", type=Path, default=None, help="JSON with t0 [s]")
+    p.add_argument("--telemetry-dump", type=Path, default=None, help="counters/series at exit")
+    p.set_defaults(func=run)
+
+
+class CoordinatorTelemetry:
+    """The coordinator's part of the recording, from each tick's record (``after_tick``).
+
+    Args:
+        part: the sink and time origin; names: agent id -> name; coordinator: its faults.
+    """
+
+    def __init__(self, part: PartTelemetry, names: dict[int, str], coordinator: Coordinator):
+        self.part, self.names, self.coordinator = part, names, coordinator
+        self._action: str | None = None
+        self._faults = 0
+
+    def tick(self, r: TickRecord) -> None:
+        """Log one tick (never blocks: the sink queues or drops)."""
+        t = self.part.time(r.time_s)
+        if t is None:
+            return
+        tel = self.part.tel
+        if r.tick > 0:
+            tel.desired_velocity(t, r.desired.tolist())
+            tel.cooperative_velocity(t, r.cooperative.tolist())
+            if r.weights:
+                tel.weights(t, {self.names.get(i, str(i)): w for i, w in r.weights.items()})
+        if r.action.name != self._action:
+            self._action = r.action.name
+            tel.text_event(t, "INFO", f"coordinator: action {r.action.name}")
+        for f in self.coordinator.faults[self._faults :]:
+            who = self.names.get(f.agent_id, str(f.agent_id)) if f.agent_id is not None else "group"
+            ft = self.part.time(f.time_s)
+            tel.text_event(t if ft is None else ft, "ERROR",
+                           f"coordinator: {f.code.name} ({who}): {f.reason}")  # fmt: skip
+        self._faults = len(self.coordinator.faults)
+
+
+def _names(args: argparse.Namespace, ids: list[int]) -> dict[int, str]:
+    names = {i: str(i) for i in ids}
+    for item in args.agent_name:
+        key, sep, name = str(item).partition("=")
+        if not sep or not key.strip().isdigit() or not name.strip():
+            raise ConfigError(f"--agent-name {item!r}: expected ID=NAME, e.g. 1=a")
+        names[int(key)] = name.strip()
+    return names
+
+
+def _part(args: argparse.Namespace, names: dict[int, str]) -> PartTelemetry | None:
+    wanted = (args.rerun_save, args.rerun_connect, args.plot, args.telemetry_dump)
+    if all(w is None for w in wanted) and not args.rerun_spawn:
+        return None
+    spec = PartSpec(
+        recording_id=args.recording_id,
+        agents=tuple(names[i] for i in sorted(names)),
+        save=args.rerun_save,
+        connect=args.rerun_connect,
+        origin_file=args.time_origin_file,
+        dump=args.telemetry_dump,
+        series=args.telemetry_dump is not None,
+    )
+    return PartTelemetry(spec, plot=args.plot, spawn=args.rerun_spawn)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Load config and keys, bind, tick until done; print the stop records."""
+    setup = load_coordinator_config(args.config)
+    keys = load_keys(setup.key_file)
+    key = keys.signing_key(setup.config.key_id)
+    names = _names(args, [a.agent_id for a in setup.config.agents])
+    part = _part(args, names)
+    transport = UdpTransport(setup.listen)
+    host, port = transport.address
+    print(f"listening on {host}:{port}", flush=True)
+    interrupted: list[int] = []
+
+    def on_signal(signum: int, _frame: FrameType | None) -> None:
+        interrupted.append(signum)
+
+    previous = signal.signal(signal.SIGTERM, on_signal)
+    coordinator = Coordinator(setup.config, key, transport, WallClock(), keys=keys)
+    ticks: list[dict[str, Any]] = []
+    tel = CoordinatorTelemetry(part, names, coordinator) if part is not None else None
+
+    def record(r: TickRecord) -> None:
+        if args.summary is not None:
+            ticks.append(_tick_row(r))
+        if tel is not None:
+            tel.tick(r)
+
+    try:
+        coordinator.run(setup.max_ticks, should_stop=lambda: bool(interrupted), after_tick=record)
+    except KeyboardInterrupt:
+        coordinator.stop("interrupted")
+        coordinator.run(coordinator.config.stop_repeats)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        transport.close()
+        if args.summary is not None:
+            _write_summary(args.summary, coordinator, ticks)
+        if part is not None:
+            part.close()
+    return _report(coordinator)
+
+
+def _tick_row(r: TickRecord) -> dict[str, Any]:
+    return {
+        "t": r.time_s,
+        "action": r.action.name,
+        "weights": {str(k): float(v) for k, v in r.weights.items()},
+        "distance_m": r.goal_distance_m,
+    }
+
+
+def _fault_dict(f: FaultRecord) -> dict[str, Any]:
+    return {
+        "time_s": f.time_s,
+        "tick": f.tick,
+        "agent_id": f.agent_id,
+        "code": f.code.name,
+        "reason": f.reason,
+    }
+
+
+def _write_summary(path: Path, coordinator: Coordinator, ticks: list[dict[str, Any]]) -> None:
+    cause = coordinator.stop_cause
+    doc = {
+        "finished": coordinator.finished,
+        "action": coordinator.action.name,
+        "tick": coordinator.tick,
+        "stop_cause": _fault_dict(cause) if cause is not None else None,
+        "faults": [_fault_dict(f) for f in coordinator.faults],
+        "stats": coordinator.stats.as_dict(),
+        "unexpected": coordinator.unexpected,
+        "ticks": ticks,
+    }
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(doc), encoding="utf-8")
+    tmp.replace(path)
+
+
+def _report(coordinator: Coordinator) -> int:
+    cause = coordinator.stop_cause
+    print(f"ticks {coordinator.tick}, action {coordinator.action.name}", flush=True)
+    if cause is not None:
+        who = f"agent {cause.agent_id}" if cause.agent_id is not None else "group"
+        print(f"stopped at t={cause.time_s:.3f} s ({who}): {cause.code.name}: {cause.reason}")
+    for record in coordinator.faults:
+        print(
+            f"fault t={record.time_s:.3f} agent={record.agent_id} {record.code.name}: "
+            f"{record.reason}",
+            file=sys.stderr,
+        )
+    drops = {k: v for k, v in coordinator.stats.as_dict().items() if v and k != "accepted"}
+    print(f"packets accepted {coordinator.stats.accepted}, dropped {drops or 0}", flush=True)
+    return 1 if coordinator.faults and not coordinator.finished else 0

@@ -1,0 +1,97 @@
+"""Open what ``--bus`` / ``--config`` name, optionally with a simulated youBot beside it.
+
+Shared by ``jog`` and ``bench driver``: the same code talks to a real robot or to the
+simulated one; ``--with-sim`` starts a :class:`SimulatedYoubot` in this process on the
+same bus (the way to use an in-process ``virtual:`` bus from the command line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.driver.bus import open_bus
+from youbot_hil.driver.can_transport import CanTransport
+from youbot_hil.driver.config import DriverConfig, load_driver_config, open_transport
+from youbot_hil.driver.devices import DeviceConfig
+from youbot_hil.driver.transport import Transport
+from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
+
+DEFAULT_BUS = "virtual:youbot"
+SIM_NODE_TIMEOUT_CYCLES = 25
+
+
+def add_hardware_arguments(p: Any) -> None:
+    """``--bus``, ``--config`` and ``--with-sim`` on a subcommand parser."""
+    p.add_argument("--bus", help=f"python-can bus INTERFACE:CHANNEL (default {DEFAULT_BUS})")
+    p.add_argument("--ethercat", metavar="IFACE", help="EtherCAT on this network interface")
+    p.add_argument("--config", type=Path, help="robot TOML file; its [driver] table is used")
+    p.add_argument(
+        "--with-sim",
+        action="store_true",
+        help="start a simulated youBot in this process on the same bus (needed for virtual:)",
+    )
+
+
+@dataclass
+class Hardware:
+    """An open transport, and the in-process simulated youBot when one was asked for."""
+
+    transport: Transport
+    sim: SimulatedYoubot | None
+    description: str
+    config: DriverConfig
+
+    def device_config(self, base: DeviceConfig | None = None) -> DeviceConfig:
+        """The devices' settings from the driver config. With the simulated youBot in this
+        process (``--with-sim``) its threads share the interpreter with the driver, so the
+        node watchdog allows ``SIM_NODE_TIMEOUT_CYCLES`` silent cycles instead of 5."""
+        cfg = self.config.device_config(base)
+        if self.sim is None:
+            return cfg
+        cycles = max(cfg.node_timeout_cycles, SIM_NODE_TIMEOUT_CYCLES)
+        return replace(cfg, node_timeout_cycles=cycles)
+
+
+def driver_config(args: argparse.Namespace) -> DriverConfig:
+    """The driver config that ``--bus``, ``--ethercat`` or ``--config`` name."""
+    given = [a for a in ("bus", "ethercat", "config") if getattr(args, a) is not None]
+    if len(given) > 1:
+        raise ConfigError(f"give one of --bus, --ethercat, --config (got {given})")
+    if args.config is not None:
+        return load_driver_config(args.config)
+    if args.ethercat is not None:
+        return DriverConfig(transport="ethercat", interface=args.ethercat)
+    return DriverConfig(bus=args.bus or DEFAULT_BUS)
+
+
+@contextlib.contextmanager
+def open_hardware(args: argparse.Namespace) -> Iterator[Hardware]:
+    """Open the transport of ``args`` (and the simulation); close both on exit."""
+    if args.config is not None and args.bus is not None:
+        raise ConfigError("give --bus or --config, not both")
+    cfg = (
+        load_driver_config(args.config)
+        if args.config
+        else DriverConfig(bus=args.bus or DEFAULT_BUS)
+    )
+    if args.with_sim and cfg.transport != "can":
+        raise ConfigError("--with-sim needs a CAN bus (the simulated youBot speaks CAN)")
+    sim_bus = open_bus(cfg.bus) if args.with_sim else None
+    sim = SimulatedYoubot(sim_bus, owns_bus=True) if sim_bus is not None else None
+    transport = CanTransport(open_bus(cfg.bus)) if cfg.transport == "can" else open_transport(cfg)
+    where = cfg.bus if cfg.transport == "can" else f"ethercat:{cfg.interface}"
+    try:
+        if sim is not None:
+            sim.start()
+        label = where + (" (simulated youBot in-process)" if sim else "")
+        yield Hardware(transport, sim, label, cfg)
+    finally:
+        transport.close()
+        if sim is not None:
+            sim.close()

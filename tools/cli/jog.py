@@ -1,0 +1,135 @@
+"""``youbot-hil jog``: enable, command one velocity, hold it, stop, print the states read.
+
+``jog base VX VY WZ`` [m/s, m/s, rad/s] or ``jog joint N VELOCITY`` [rad/s] for
+``--duration S``; it talks to whatever is on the bus, a real youBot or a simulated one.
+Every limit and watchdog of the driver applies; the motion ramps down at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+from youbot_hil.common.clock import WallClock
+from youbot_hil.common.errors import CommandError, DeviceFault
+from youbot_hil.driver.devices import BASE_CONFIG, Arm, Base, DeviceState, JointStates, MotorDevice
+from youbot_hil.tools.cli.hardware import Hardware, add_hardware_arguments, open_hardware
+
+STOP_TIMEOUT = 3.0  # [s] longest wait for the ramp down
+REPORT_EVERY = 0.5  # [s] progress lines while holding
+SETTLE_CYCLES = 3  # cycles read after the ramp ends, so the final states are at rest
+
+
+def register(sub: Any) -> None:
+    """Add the ``jog`` subcommand."""
+    p = sub.add_parser("jog", help="jog the base or one arm joint for a few seconds")
+    add_hardware_arguments(p)
+    targets = p.add_subparsers(dest="target", metavar="TARGET", required=True)
+    b = targets.add_parser("base", help="base twist VX VY WZ [m/s m/s rad/s]")
+    b.add_argument("vx", type=float)
+    b.add_argument("vy", type=float)
+    b.add_argument("wz", type=float)
+    b.add_argument("--duration", type=float, default=1.0, help="hold time [s] (default 1)")
+    j = targets.add_parser("joint", help="arm joint N (1-5) at VELOCITY [rad/s]")
+    j.add_argument("joint", type=int)
+    j.add_argument("velocity", type=float)
+    j.add_argument("--duration", type=float, default=1.0, help="hold time [s] (default 1)")
+    p.set_defaults(func=run)
+
+
+def _check(args: argparse.Namespace) -> None:
+    if not (math.isfinite(args.duration) and 0 < args.duration <= 60):
+        raise CommandError(f"--duration {args.duration} s: give 0 < S <= 60")
+    if args.target == "joint" and not 1 <= args.joint <= 5:
+        raise CommandError(f"joint {args.joint}: the youBot arm has joints 1-5")
+    values = (args.vx, args.vy, args.wz) if args.target == "base" else (args.velocity,)
+    if not all(math.isfinite(v) for v in values):
+        raise CommandError(f"jog {args.target}: non-finite velocity {values}")
+
+
+def _command(dev: MotorDevice, args: argparse.Namespace) -> None:
+    if isinstance(dev, Base):
+        dev.set_twist(args.vx, args.vy, args.wz)
+    elif isinstance(dev, Arm):
+        qdot = [0.0] * 5
+        qdot[args.joint - 1] = args.velocity
+        dev.set_joint_velocities(qdot)
+
+
+def format_states(title: str, s: JointStates, t0: float = 0.0) -> str:
+    """A small table of one device's joint states in SI units (time relative to ``t0``)."""
+    lines = [f"{title} (t = {s.stamp - t0:.3f} s)"]
+    lines.append(f"  {'axis':<10}{'pos [rad]':>12}{'vel [rad/s]':>13}{'cur [A]':>10}  flags")
+    for i, name in enumerate(s.names):
+        lines.append(
+            f"  {name:<10}{s.positions[i]:>12.4f}{s.velocities[i]:>13.4f}"
+            f"{s.currents[i]:>10.3f}  0x{s.flags[i]:05x}"
+        )
+    return "\n".join(lines)
+
+
+def _extra(dev: MotorDevice) -> str:
+    if isinstance(dev, Base):
+        p, t = dev.pose, dev.twist
+        return (
+            f"  odometry: x {p.x:.4f} m, y {p.y:.4f} m, yaw {p.yaw:.4f} rad; "
+            f"twist vx {t.vx:.4f} m/s, vy {t.vy:.4f} m/s, wz {t.wz:.4f} rad/s"
+        )
+    return ""
+
+
+def jog(hw: Hardware, args: argparse.Namespace) -> MotorDevice:
+    """Run one jog on ``hw``; returns the device (stopped) for inspection."""
+    clock = WallClock()
+    device_config = hw.device_config(BASE_CONFIG if args.target == "base" else None)
+    dev: MotorDevice = (
+        Base(hw.transport, hw.config.base_specs(), device_config)
+        if args.target == "base"
+        else Arm(hw.transport, hw.config.arm_specs(), device_config)
+    )
+    period = dev.config.period
+    dev.configure()
+    dev.cycle(clock.now(), timeout=0.1)
+    dev.enable()
+    t0 = next_t = clock.now()
+    print(format_states(f"{dev.name} before", dev.joint_state, t0))
+    next_report = t0 + REPORT_EVERY
+    try:
+        while clock.now() - t0 < args.duration and dev.state is DeviceState.ENABLED:
+            _command(dev, args)
+            dev.cycle(clock.now(), timeout=period / 2)
+            if clock.now() >= next_report:
+                s = dev.joint_state
+                print(f"  t={s.stamp - t0:5.2f} s  vel [rad/s] " +
+                      " ".join(f"{v:8.4f}" for v in s.velocities))  # fmt: skip
+                next_report += REPORT_EVERY
+            next_t += period
+            clock.sleep_until(next_t)
+    finally:
+        dev.stop()
+        stop_deadline = clock.now() + STOP_TIMEOUT
+        while dev.state is DeviceState.STOPPING and clock.now() < stop_deadline:
+            dev.cycle(clock.now(), timeout=period / 2)
+            next_t += period
+            clock.sleep_until(next_t)
+        for _ in range(SETTLE_CYCLES):  # zero commands; lets the readings settle
+            dev.cycle(clock.now(), timeout=period / 2)
+            next_t += period
+            clock.sleep_until(next_t)
+        dev.close()
+    print(format_states(f"{dev.name} after stop", dev.joint_state, t0))
+    if extra := _extra(dev):
+        print(extra)
+    if dev.fault is not None:
+        raise DeviceFault(str(dev.fault), dev.fault.node)
+    return dev
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``youbot-hil jog``."""
+    _check(args)
+    with open_hardware(args) as hw:
+        print(f"jog {args.target} on {hw.description} for {args.duration:.2f} s")
+        jog(hw, args)
+    return 0

@@ -1,0 +1,116 @@
+"""The simulated Motive as its own process, for ``youbot-hil demo --processes``.
+
+``python -m youbot_hil.tools.demo.processes.mocap --spec mocap.json`` serves a SimMocapServer over
+NatNet on 127.0.0.1 (unicast; command port from the spec, 0 = ephemeral) on the wall clock. The
+bodies' ground truth arrives on a second UDP socket from the agent processes
+(youbot_hil.tools.demo.truth: "the cameras see the robot"). Prints one line ``mocap command
+HOST:PORT truth HOST:PORT`` once serving, then runs until SIGTERM/SIGINT or its parent dies.
+
+Spec (JSON): ``bodies`` [{id, name, x, y, yaw}], ``config`` (SimMocapConfig fields),
+``command_port``, ``truth_port``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import select
+import signal
+import socket
+from pathlib import Path
+from typing import Any
+
+from youbot_hil.common.clock import WallClock
+from youbot_hil.common.errors import MocapError
+from youbot_hil.mocap.transform import Quat, Vec3
+from youbot_hil.sim_backend.mocap_server import (
+    SimBody,
+    SimMocapConfig,
+    SimMocapServer,
+    SimMocapSocketServer,
+)
+from youbot_hil.tools.demo import world
+from youbot_hil.tools.demo.truth import decode_truth
+
+
+class TruthInbox:
+    """The latest true pose of every body, from the truth socket (drained on each capture)."""
+
+    def __init__(self, host: str, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind((host, port))
+        self.sock.setblocking(False)
+        self.latest: dict[int, tuple[Vec3, Quat]] = {}
+        self.received = 0
+        self.rejected = 0
+
+    def drain(self) -> None:
+        """Take every waiting sample."""
+        while True:
+            try:
+                data = self.sock.recv(64)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            try:
+                s = decode_truth(data)
+            except MocapError:
+                self.rejected += 1
+                continue
+            self.received += 1
+            self.latest[s.body_id] = world.body_pose(s.x, s.y, s.yaw)
+
+    def source(self, _t: float) -> dict[int, tuple[Vec3, Quat]]:
+        """The pose source of the simulated Motive."""
+        self.drain()
+        return dict(self.latest)
+
+
+def serve(spec: dict[str, Any]) -> int:
+    """Serve until signalled; returns the exit code."""
+    clock = WallClock()
+    bodies = []
+    for b in spec["bodies"]:
+        p, q = world.body_pose(b["x"], b["y"], b["yaw"])
+        bodies.append(SimBody(int(b["id"]), str(b["name"]), p, q))
+    inbox = TruthInbox("127.0.0.1", int(spec.get("truth_port", 0)))
+    server = SimMocapServer(
+        bodies, clock, SimMocapConfig(**spec.get("config", {})), pose_source=inbox.source
+    )
+    sock = SimMocapSocketServer(server, "127.0.0.1", int(spec.get("command_port", 0)), 0)
+    stop: list[int] = []
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda signum, _f: stop.append(signum))
+    parent = os.getppid()
+    host, port = sock.command_address
+    print(f"mocap command {host}:{port} truth 127.0.0.1:{inbox.sock.getsockname()[1]}", flush=True)
+    period = 1.0 / server.config.rate_hz
+    try:
+        while not stop and os.getppid() == parent:
+            with_truth = select.select([inbox.sock], [], [], 0.0)[0]
+            if with_truth:
+                inbox.drain()
+            sock.serve_once(min(period / 2, 0.005))
+    finally:
+        sock.close()
+        inbox.sock.close()
+    print(
+        f"frames {server.frames_captured}, sent {sock.datagrams_sent}, "
+        f"truth {inbox.received} (rejected {inbox.rejected})",
+        flush=True,
+    )
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point."""
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--spec", type=Path, required=True)
+    args = ap.parse_args(argv)
+    return serve(json.loads(args.spec.read_text(encoding="utf-8")))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,209 @@
+"""The demo's results: one JSON-ready dict, a printed table, and the JSON file.
+
+Keys (all present in every run; units in the names):
+
+goal_reached, final_object_error_m, min_clearance_m {agent: m}, max_grasp_error_m,
+max_grasp_error_rad, peak_avoidance_activation {agent: value},
+mean_weight_toward_avoiding_agent (None when the avoidance never activated),
+deadline_miss_ratio, faults [..], injected [..], stops {..}, limits {..}, timing {loop: ..},
+can {agent: counters}, wire {..}, mocap {agent: ..}, telemetry {..}, run {..}.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from youbot_hil.control.agent.runtime import Agent, AgentFault, AgentState
+from youbot_hil.control.cooperation.coordinator import Coordinator
+from youbot_hil.tools.demo.metrics import TruthMetrics
+
+
+def agent_summary(agent: Agent, sim_stats: Mapping[str, int] | None = None) -> dict[str, Any]:
+    """What the results need of one agent, JSON-ready (a process-mode agent writes this)."""
+    return {
+        "name": agent.params.name,
+        "agent_id": agent.params.agent_id,
+        "state": agent.state.value,
+        "stop_time_s": agent.stop_time_s,
+        "records": [r.as_dict() for r in agent.records],
+        "timing": {t.name: t.stats().as_dict() for t in (agent.fast_timer, agent.slow_timer)},
+        "can": can_counters(agent, sim_stats),
+        "wire": {**agent.link.stats.as_dict(), "sent": agent.link.counters.sent},
+        "mocap": {
+            "fixes": agent.mocap_fixes,
+            "frames": agent.mocap.stats.frames,
+            "decode_errors": agent.mocap.stats.decode_errors,
+            "missed_frames": agent.mocap.stats.missed_frames,
+        },
+    }
+
+
+def agent_faults(name: str, summary: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The agent's own fault records (a coordinator stop is not a fault)."""
+    return [
+        {"source": name, **r}
+        for r in summary["records"]
+        if r["code"] != AgentFault.COORDINATOR_STOP.name
+    ]
+
+
+def coordinator_faults(coordinator: Coordinator, names: Mapping[int, str]) -> list[dict[str, Any]]:
+    """The coordinator's fault records (the goal is not a fault)."""
+    return [
+        {
+            "source": "coordinator",
+            "time_s": f.time_s,
+            "code": f.code.name,
+            "agent": names.get(f.agent_id, f.agent_id) if f.agent_id is not None else None,
+            "reason": f.reason,
+        }
+        for f in coordinator.faults
+    ]
+
+
+def timing(agents: Mapping[str, Mapping[str, Any]]) -> tuple[dict[str, Any], float]:
+    """Per-loop timing and the overall deadline miss ratio."""
+    out: dict[str, Any] = {}
+    ticks = misses = 0
+    for summary in agents.values():
+        for name, st in summary["timing"].items():
+            out[name] = dict(st)
+            ticks += int(st["ticks"]) + int(st["skipped"])
+            misses += int(st["misses"])
+    return out, (misses / ticks if ticks else 0.0)
+
+
+def can_counters(agent: Agent, sim_stats: Mapping[str, int] | None) -> dict[str, Any]:
+    """CAN frame and error counts of one robot (driver side, and simulator side)."""
+    arm = agent.arm.transport.stats.as_dict()
+    base = agent.base.transport.stats.as_dict()
+    total = {k: arm[k] + base[k] for k in arm}
+    return {"driver": total, "sim": dict(sim_stats or {})}
+
+
+def build_results(
+    *,
+    goal_reached: bool,
+    goal: tuple[float, float, float],
+    metrics: TruthMetrics,
+    agents: Mapping[str, Mapping[str, Any]],
+    coordinator: Mapping[str, Any] | None,
+    coordinator_faults_list: list[dict[str, Any]],
+    peak_activation: Mapping[str, float],
+    weights_while_avoiding: list[float],
+    injected: list[dict[str, Any]],
+    run: Mapping[str, Any],
+    telemetry: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Assemble the results dict (see the module docstring) from the agents' summaries
+    (:func:`agent_summary`) and the coordinator's counters (``{**stats, "ticks": n}``)."""
+    loop_timing, miss_ratio = timing(agents)
+    faults = list(coordinator_faults_list)
+    for name, summary in agents.items():
+        faults += agent_faults(name, summary)
+    faults.sort(key=lambda f: float(f["time_s"]))
+    error = float(np.linalg.norm(np.asarray(goal) - metrics.object_position))
+    mean_w = float(np.mean(weights_while_avoiding)) if weights_while_avoiding else None
+    stops = {
+        name: {
+            "state": summary["state"],
+            "stop_time_s": summary["stop_time_s"],
+            "standstill_s": metrics.standstill_s.get(name),
+            "records": list(summary["records"]),
+        }
+        for name, summary in agents.items()
+    }
+    wire: dict[str, Any] = {name: dict(summary["wire"]) for name, summary in agents.items()}
+    if coordinator is not None:
+        wire["coordinator"] = dict(coordinator)
+    return {
+        "goal_reached": bool(goal_reached),
+        "final_object_error_m": error,
+        "min_clearance_m": {k: _finite(v) for k, v in metrics.min_clearance.items()},
+        "max_grasp_error_m": metrics.max_grasp_m,
+        "max_grasp_error_rad": metrics.max_grasp_rad,
+        "peak_avoidance_activation": dict(peak_activation),
+        "mean_weight_toward_avoiding_agent": mean_w,
+        "avoiding_samples": len(weights_while_avoiding),
+        "deadline_miss_ratio": miss_ratio,
+        "faults": faults,
+        "injected": injected,
+        "stops": stops,
+        "limits": {
+            "max_joint_velocity_ratio": metrics.max_velocity_ratio,
+            "min_position_limit_margin_rad": _finite(metrics.min_limit_margin),
+        },
+        "timing": loop_timing,
+        "can": {name: dict(summary["can"]) for name, summary in agents.items()},
+        "wire": wire,
+        "mocap": {name: dict(summary["mocap"]) for name, summary in agents.items()},
+        "telemetry": dict(telemetry or {}),
+        "run": dict(run),
+    }
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    if isinstance(value, dict):
+        return ", ".join(f"{k}: {_fmt(v)}" for k, v in value.items())
+    return str(value)
+
+
+def print_table(results: Mapping[str, Any], stream: TextIO) -> None:
+    """The headline figures as a two-column table."""
+    rows = [
+        ("goal reached", results["goal_reached"]),
+        ("final object error [m]", results["final_object_error_m"]),
+        ("min clearance [m]", results["min_clearance_m"]),
+        ("max grasp error [m]", results["max_grasp_error_m"]),
+        ("max grasp error [rad]", results["max_grasp_error_rad"]),
+        ("peak avoidance activation", results["peak_avoidance_activation"]),
+        ("mean weight toward avoiding agent", results["mean_weight_toward_avoiding_agent"]),
+        ("deadline miss ratio", results["deadline_miss_ratio"]),
+        ("faults", len(results["faults"])),
+        ("max |qdot| / limit", results["limits"]["max_joint_velocity_ratio"]),
+        ("simulated time [s]", results["run"].get("sim_time_s")),
+        ("wall time [s]", results["run"].get("wall_s")),
+    ]
+    for name, st in results["timing"].items():
+        rows.append(
+            (f"{name} step mean/p99 [us]", f"{st['step_mean_us']:.0f} / {st['step_p99_us']:.0f}")
+        )
+    for name, can in results["can"].items():
+        d = can["driver"]
+        errors = d["decode_errors"] + d["bus_errors"] + d["send_errors"]
+        rows.append((f"{name} CAN frames sent/recv/errors", f"{d['frames_sent']} / "
+                     f"{d['frames_received']} / {errors}"))  # fmt: skip
+    width = max(len(r[0]) for r in rows)
+    for name, value in rows:
+        stream.write(f"{name:<{width}}  {_fmt(value)}\n")
+    for fault in results["faults"]:
+        stream.write(f"fault t={fault['time_s']:.3f} s {fault['source']}: {fault['code']}: "
+                     f"{fault['reason']}\n")  # fmt: skip
+
+
+def write_json(results: Mapping[str, Any], path: Path) -> None:
+    """Write the results as indented JSON (creating the directory)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(results, indent=2, default=_json_default) + "\n", encoding="utf-8")
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, AgentState):
+        return value.value
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

@@ -1,0 +1,221 @@
+"""The parts of the demo world, shared by the lockstep run and the process run.
+
+For a scenario: the robots' start configurations, the object frame (midpoint of the grasp
+points unless given), each robot's tool offset (its gripper tool frame -> the object frame),
+the goal, the obstacles as control hemispheres, and builders for one robot's simulated
+youBot + driver devices on its own virtual CAN bus, its MoCap client and estimator, and the
+coordinator's configuration.
+"""
+
+from __future__ import annotations
+
+import uuid
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from youbot_hil.common.clock import Clock
+from youbot_hil.control.agent.runtime import AgentParams
+from youbot_hil.control.cooperation.coordinator import AgentEndpoint, CoordinatorConfig
+from youbot_hil.control.cooperation.mission import MissionConfig
+from youbot_hil.control.link.udp import Address
+from youbot_hil.control.model.youbot import YoubotModel
+from youbot_hil.control.tasks import Hemisphere
+from youbot_hil.driver.bus import open_bus
+from youbot_hil.driver.can_transport import CanTransport
+from youbot_hil.driver.devices import BASE_CONFIG, Arm, Base
+from youbot_hil.driver.mecanum import Pose2D
+from youbot_hil.mocap.client import NatNetClient
+from youbot_hil.mocap.client_config import BodyMapping, ClientConfig
+from youbot_hil.mocap.estimator import PoseEstimator
+from youbot_hil.mocap.transform import MocapTransform, Quat, Vec3, quat_from_yaw
+from youbot_hil.sim_backend.faults import FaultConfig
+from youbot_hil.sim_backend.mocap_server import PoseSource, SimBody, SimMocapConfig
+from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
+from youbot_hil.tools.demo.scenario import RobotSpec, Scenario
+
+FloatArray = NDArray[np.float64]
+MARKER_HEIGHT_M = 0.1  # height of the MoCap rigid body above the floor [m]
+MOCAP_TRANSFORM = MocapTransform.y_up()
+COORDINATOR_PORT = 47100
+GRASP_LINK = "tool_link"  # the grasp point of each gripper (the object's ends)
+
+
+def start_configuration(robot: RobotSpec) -> FloatArray:
+    """q = [arm (5); x, y, yaw] at the start."""
+    return np.array([*robot.arm, *robot.base_pose], dtype=float)
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Geometry of a scenario: object start, goal, each robot's tool offset."""
+
+    object_start: pin.SE3
+    goal: MissionConfig
+    tool_offsets: dict[str, tuple[float, ...]]
+    obstacles: tuple[Hemisphere, ...]
+
+    def object_start_xyzquat(self) -> tuple[float, ...]:
+        """The object start pose as (x, y, z, qx, qy, qz, qw)."""
+        return tuple(float(v) for v in pin.SE3ToXYZQUAT(self.object_start))
+
+
+def layout(scenario: Scenario) -> Layout:
+    """Compute the object frame, the grasp offsets and the goal of ``scenario``."""
+    model = YoubotModel()
+    grasps, points = {}, []
+    for robot in scenario.robots:
+        model.update(start_configuration(robot))
+        grasps[robot.name] = model.tool_placement()
+        points.append(model.frame_placement(GRASP_LINK).translation)
+    if scenario.object_position is not None:
+        position = np.asarray(scenario.object_position, dtype=float)
+    else:
+        position = np.mean(points, axis=0)
+    xyzquat = np.concatenate([position, np.asarray(scenario.object_quaternion, dtype=float)])
+    obj = pin.XYZQUATToSE3(xyzquat)
+    offsets = {
+        name: tuple(float(v) for v in pin.SE3ToXYZQUAT(g.inverse() * obj))
+        for name, g in grasps.items()
+    }
+    m = scenario.mission
+    if m.goal_position is not None:
+        goal = np.asarray(m.goal_position, dtype=float)
+    else:
+        goal = position + np.asarray(m.goal_offset or (0.0, 0.0, 0.0), dtype=float)
+    mission = MissionConfig(
+        goal_position=(float(goal[0]), float(goal[1]), float(goal[2])),
+        goal_quaternion=scenario.object_quaternion,
+        gain_linear=m.gain_linear,
+        gain_angular=m.gain_angular,
+        max_linear_speed=m.max_linear_speed,
+        max_angular_speed=m.max_angular_speed,
+        position_tolerance_m=m.position_tolerance_m,
+        orientation_tolerance_rad=m.orientation_tolerance_rad,
+    )
+    obstacles = tuple(Hemisphere(o.center, o.radius) for o in scenario.obstacles)
+    return Layout(obj, mission, offsets, obstacles)
+
+
+def agent_params(scenario: Scenario, lay: Layout, robot: RobotSpec) -> AgentParams:
+    """The agent parameters of ``robot`` in ``scenario``."""
+    return AgentParams(
+        agent_id=robot.agent_id,
+        name=robot.name,
+        arm_rate_hz=scenario.arm_rate_hz,
+        base_rate_hz=scenario.base_rate_hz,
+        coordinator_timeout_s=2.5 / scenario.base_rate_hz,
+        tool_offset=lay.tool_offsets[robot.name],
+        obstacles=lay.obstacles,
+    )
+
+
+def coordinator_config(
+    scenario: Scenario, lay: Layout, addresses: dict[int, Address] | None = None
+) -> CoordinatorConfig:
+    """The coordinator's group, mission and rate."""
+    addresses = addresses or {}
+    agents = tuple(AgentEndpoint(r.agent_id, addresses.get(r.agent_id)) for r in scenario.robots)
+    return CoordinatorConfig(agents=agents, mission=lay.goal, base_rate_hz=scenario.base_rate_hz)
+
+
+def can_faults(scenario: Scenario) -> FaultConfig:
+    """The per-frame CAN faults of the scenario's noise table."""
+    n = scenario.noise
+    return FaultConfig(
+        drop=n.can_drop, delay=n.can_delay, duplicate=n.can_duplicate, corrupt=n.can_corrupt
+    )
+
+
+@dataclass
+class RobotRig:
+    """A simulated youBot with its driver devices on one virtual CAN bus."""
+
+    spec: RobotSpec
+    bus_url: str
+    sim: SimulatedYoubot
+    arm: Arm
+    base: Base
+
+
+def robot_rig(scenario: Scenario, robot: RobotSpec, seed: int, now: float = 0.0) -> RobotRig:
+    """The robot's SimulatedYoubot on ``virtual:<unique>`` and an Arm + Base on it."""
+    url = f"virtual:youbot-demo-{robot.name}-{uuid.uuid4().hex[:8]}"
+    x, y, yaw = robot.base_pose
+    sim = SimulatedYoubot(
+        open_bus(url),
+        arm_angles=robot.arm,
+        base_pose=Pose2D(x, y, yaw),
+        faults=can_faults(scenario),
+        seed=seed,
+        now=now,
+        owns_bus=True,
+    )
+    arm = Arm(CanTransport(open_bus(url)))
+    base = Base(CanTransport(open_bus(url)), config=BASE_CONFIG)
+    return RobotRig(robot, url, sim, arm, base)
+
+
+def mocap_client(
+    robot: RobotSpec, clock: Clock, server: tuple[str, int] | None = None
+) -> NatNetClient:
+    """A unicast NatNet client for the robot's body (id = agent id)."""
+    host, port = server if server is not None else ("127.0.0.1", 1510)
+    config = ClientConfig(
+        server_address=host,
+        multicast_group=None,
+        command_port=port,
+        bodies=(BodyMapping(robot.name, rigid_body_id=robot.agent_id),),
+        transform=MOCAP_TRANSFORM,
+        stale_after=0.1,
+    )
+    return NatNetClient(config, clock)
+
+
+def estimator(clock: Clock) -> PoseEstimator:
+    """The base pose estimator (default tuning)."""
+    return PoseEstimator(clock)
+
+
+def mocap_bodies(scenario: Scenario) -> list[SimBody]:
+    """One rigid body per robot (id = agent id) at its start pose, MoCap frame."""
+    bodies = []
+    for r in scenario.robots:
+        p, q = body_pose(r.base_pose[0], r.base_pose[1], r.base_pose[2])
+        bodies.append(SimBody(r.agent_id, r.name, p, q))
+    return bodies
+
+
+def body_pose(
+    x: float, y: float, yaw: float
+) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """The MoCap-frame pose of a base at (x, y, yaw) in the world."""
+    return MOCAP_TRANSFORM.inverse_apply((x, y, MARKER_HEIGHT_M), quat_from_yaw(yaw))
+
+
+def mocap_config(scenario: Scenario, seed: int) -> SimMocapConfig:
+    """The simulated Motive's rate, latency and noise."""
+    n = scenario.noise
+    return SimMocapConfig(
+        rate_hz=n.mocap_rate_hz,
+        latency=n.mocap_latency_s,
+        position_noise=n.mocap_position_m,
+        orientation_noise=n.mocap_orientation_rad,
+        dropout_probability=n.mocap_dropout,
+        seed=seed,
+    )
+
+
+def truth_source(rigs: dict[int, SimulatedYoubot]) -> PoseSource:
+    """Ground truth for the simulated Motive: each body's pose from its simulator."""
+
+    def source(_t: float) -> dict[int, tuple[Vec3, Quat]]:
+        out: dict[int, tuple[Vec3, Quat]] = {}
+        for body_id, sim in rigs.items():
+            pose = sim.base_pose()
+            out[body_id] = body_pose(pose.x, pose.y, pose.yaw)
+        return out
+
+    return source
