@@ -13,11 +13,11 @@ counts, also those inside functions and under ``TYPE_CHECKING``.
 from __future__ import annotations
 
 import ast
-import tomllib
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 PKG = "youbot_hil"
@@ -89,10 +89,10 @@ def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     on_stack: set[str] = set()
     found: list[list[str]] = []
     counter = 0
-    for root in graph:
+    for root, edges in graph.items():
         if root in index:
             continue
-        work: list[tuple[str, Iterator[str]]] = [(root, iter(sorted(graph[root])))]
+        work: list[tuple[str, Iterator[str]]] = [(root, iter(sorted(edges)))]
         index[root] = low[root] = counter
         counter += 1
         stack.append(root)
@@ -154,7 +154,11 @@ def _violations() -> list[str]:
                 bad.append(f"{where} (upward: {layer} may import {sorted(ALLOWED[layer])})")
             if layer == "control" and sub in PURE and tlayer in {"driver", "mocap"}:
                 bad.append(f"{where} (control.{sub} imports neither driver nor mocap)")
-            if layer == "control" and sub == "solvers" and target.startswith(f"{PKG}.control.tasks"):
+            if (
+                layer == "control"
+                and sub == "solvers"
+                and target.startswith(f"{PKG}.control.tasks")
+            ):
                 bad.append(f"{where} (the solvers and kernels import no task)")
     return bad
 

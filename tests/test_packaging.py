@@ -8,11 +8,11 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import tomllib
 import zipfile
 from pathlib import Path
 
 import pytest
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 CFG = tomllib.loads((ROOT / "pyproject.toml").read_text())
@@ -65,7 +65,7 @@ def _run(code: str, cwd: Path, env: dict[str, str] | None = None) -> str:
 def test_installed_names_outside_the_checkout(tmp_path: Path) -> None:
     """From any directory: youbot_hil.* imports, none of the folder names does."""
     code = (
-        "import importlib.util as u, youbot_hil.control, youbot_hil.mocap, youbot_hil.tools.cli.main;"
+        "import importlib.util as u, youbot_hil.control, youbot_hil.mocap, youbot_hil.tools.cli;"
         f"print([n for n in {OLD_NAMES!r} if u.find_spec(n) is not None])"
     )
     assert _run(code, tmp_path) == "[]"
