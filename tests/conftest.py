@@ -43,3 +43,14 @@ def bus_pair(bus_url: str) -> Iterator[tuple[can.BusABC, can.BusABC]]:
     yield a, b
     a.shutdown()
     b.shutdown()
+
+
+def exit_code(argv: list[str]) -> int:
+    """The exit code of ``youbot-hil ARGV`` run in-process: what ``main`` returns, or the
+    code of the SystemExit that argparse raises for a usage error."""
+    from youbot_hil.tools.cli.main import main
+
+    try:
+        return main(argv)
+    except SystemExit as exc:
+        return int(exc.code or 0)

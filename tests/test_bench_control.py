@@ -6,7 +6,7 @@ import json
 import math
 from pathlib import Path
 
-from youbot_hil.tools.bench.control import register
+from youbot_hil.tools.bench.control import configure
 from youbot_hil.tools.cli.main import main
 
 
@@ -35,10 +35,10 @@ def test_bench_control_writes_json(tmp_path: Path) -> None:
     assert isinstance(res["jit"]["enabled"], bool) and res["jit"]["warmup_s"] >= 0.0
 
 
-def test_register_adds_the_control_target() -> None:
+def test_configure_adds_the_control_options() -> None:
     import argparse
 
     parser = argparse.ArgumentParser()
-    register(parser.add_subparsers())
-    args = parser.parse_args(["control", "--iterations", "5"])
+    configure(parser)
+    args = parser.parse_args(["--iterations", "5"])
     assert args.iterations == 5 and callable(args.func)

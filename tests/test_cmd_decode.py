@@ -7,6 +7,7 @@ from pathlib import Path
 
 import can
 import pytest
+from conftest import exit_code
 
 from youbot_hil.common.errors import ConfigError
 from youbot_hil.driver import can_codec as cc
@@ -60,5 +61,4 @@ def test_decode_cli_and_bad_file(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert "3 frames: 3 decoded" in capsys.readouterr().out
     with pytest.raises(ConfigError, match="no such file"):
         decode_log(tmp_path / "missing.log", io.StringIO())
-    with pytest.raises(SystemExit):
-        main(["decode", str(tmp_path / "missing.log")])
+    assert exit_code(["decode", str(tmp_path / "missing.log")]) == 2

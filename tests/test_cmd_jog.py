@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 
 import pytest
+from conftest import exit_code
 
-from youbot_hil.common.errors import CommandError
 from youbot_hil.driver.devices import DeviceState
 from youbot_hil.tools.cli.hardware import open_hardware
 from youbot_hil.tools.cli.jog import jog
@@ -48,18 +48,18 @@ def test_base_jog_drives_forward(capsys: pytest.CaptureFixture[str]) -> None:
 @pytest.mark.parametrize(
     ("argv", "match"),
     [
-        (["joint", "6", "0.1"], "joints 1-5"),
-        (["joint", "1", "nan"], "non-finite"),
-        (["base", "0", "0", "0", "--duration", "-1"], "duration"),
+        (["joint", "6", "0.1"], "argument joint: 6 is not a whole number in [1, 5]"),
+        (["joint", "1", "nan"], "argument velocity: nan is not a finite number"),
+        (["base", "0", "0", "0", "--duration", "-1"], "argument --duration: -1 is not a"),
     ],
 )
-def test_bad_jog_arguments_refused(argv: list[str], match: str) -> None:
-    args = _args("--bus", "virtual:jog-bad", *argv)
-    with pytest.raises(CommandError, match=match):
-        args.func(args)
+def test_bad_jog_arguments_refused(
+    argv: list[str], match: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert exit_code(["jog", "--bus", "virtual:jog-bad", *argv]) == 2
+    assert match in capsys.readouterr().err
 
 
 def test_jog_without_anything_on_the_bus_faults_clearly() -> None:
-    with pytest.raises(SystemExit) as exc:
-        main(["jog", "--bus", "virtual:nobody-here", "joint", "1", "0.1", "--duration", "0.1"])
-    assert exc.value.code == 2
+    argv = ["jog", "--bus", "virtual:nobody-here", "joint", "1", "0.1", "--duration", "0.1"]
+    assert exit_code(argv) == 3  # the device faults (silent nodes): a safety stop

@@ -374,7 +374,7 @@ def test_coordinator_process_over_udp(tmp_path: Path) -> None:
         proc.kill()
         for t in ends:
             t.close()
-    assert proc.returncode == 1, err
+    assert proc.returncode == 3, err  # a safety stop (cli.status.FAULT)
     assert "LOST_AGENT" in out + err
     for agent in agents:
         assert agent.commands[-1].stop and "lost" in agent.commands[-1].reason

@@ -7,6 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+from conftest import exit_code
 
 from youbot_hil.common.errors import ConfigError
 from youbot_hil.control.cooperation.coordinator_config import load_coordinator_config
@@ -88,9 +89,8 @@ def test_keygen_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert list(load_keys(path)) == [9]
     secret = load_keys(path)[9].secret.hex()
     assert secret not in capsys.readouterr().out
-    with pytest.raises(SystemExit) as info:
-        main(["keygen", str(path)])
-    assert info.value.code == 2 and "--force" in capsys.readouterr().err
+    assert exit_code(["keygen", str(path)]) == 2
+    assert "--force" in capsys.readouterr().err
     assert main(["keygen", str(path), "--force"]) == 0
     assert load_keys(path)[1].secret.hex() != secret
 
@@ -98,9 +98,8 @@ def test_keygen_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
 def test_coordinator_command_reports_missing_key_file(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    with pytest.raises(SystemExit) as info:
-        main(["coordinator", "--config", str(write(tmp_path, GOOD))])
-    assert info.value.code == 2 and "youbot-hil keygen" in capsys.readouterr().err
+    assert exit_code(["coordinator", "--config", str(write(tmp_path, GOOD))]) == 2
+    assert "youbot-hil keygen" in capsys.readouterr().err
 
 
 def test_address_parsing_and_loopback_accounting() -> None:

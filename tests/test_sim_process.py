@@ -130,9 +130,7 @@ def test_sim_command_in_process_prints_startup_and_status(
 
 
 def test_sim_command_refuses_bad_options() -> None:
-    from youbot_hil.tools.cli.main import main
+    from conftest import exit_code
 
     for argv in (["--fault", "drop=2"], ["--fault", "bogus=1"], ["--duration", "-1"]):
-        with pytest.raises(SystemExit) as exc:
-            main(["sim", "--bus", "virtual:cmd-sim-bad", *argv])
-        assert exc.value.code == 2
+        assert exit_code(["sim", "--bus", "virtual:cmd-sim-bad", *argv]) == 2

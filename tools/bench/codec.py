@@ -7,8 +7,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-import cantools
-
+from youbot_hil.common.optional import require
 from youbot_hil.driver import can_codec as cc
 from youbot_hil.driver.dbc import dbc_path
 from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus
@@ -40,6 +39,7 @@ def _rate(fn: Callable[[], None], n_frames: int, repeat: int) -> float:
 def codec_throughput(n_frames: int = 20000, repeat: int = 3) -> dict[str, Any]:
     """Decode + re-encode frames/s for the struct codec and for cantools, and their ratio."""
     frames = sample_frames(n_frames)
+    cantools = require("cantools", "bench driver (the cantools baseline)")
     db: Any = cantools.database.load_file(str(dbc_path()))
 
     def struct_codec() -> None:

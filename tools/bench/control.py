@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from youbot_hil.common.optional import require
 from youbot_hil.control import jit
 from youbot_hil.control.agent.vehicle_arm import YOUBOT_ICAT, Solver, VehicleArmController
 from youbot_hil.control.model.levels import FloatArray
@@ -38,6 +39,7 @@ from youbot_hil.control.solvers.hqp import HqpSolver
 from youbot_hil.control.solvers.icat import IcatSolver
 from youbot_hil.control.tasks import Hemisphere
 from youbot_hil.control.tasks.stack import default_stack
+from youbot_hil.tools.cli import args as cli_args
 
 DT = 0.02  # [s] TPIK1 period of the recorded run
 ATOM_SLOWDOWN = (4.0, 6.0)  # Atom D510 vs this machine, per core (assumed range)
@@ -94,7 +96,7 @@ def _tpik2_step(
 
 
 def _pink_step(samples: list[tuple[FloatArray, FloatArray]]) -> Callable[[int], object]:
-    import pink
+    pink = require("pink", "bench control (the Pink baseline)")
     from pink.limits import ConfigurationLimit, VelocityLimit
     from pink.tasks import FrameTask, PostureTask
 
@@ -228,6 +230,7 @@ def _print(res: dict[str, Any]) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    require("pink", "bench control (the Pink baseline)")  # before minutes of timing, not after
     res = run(args.iterations, args.warmup)
     _print(res)
     if args.json is not None:
@@ -236,12 +239,13 @@ def _main(args: argparse.Namespace) -> int:
     return 0
 
 
-def register(bench_subparsers: Any) -> None:
-    """Add ``bench control`` to the ``youbot-hil bench`` sub-commands."""
-    p = bench_subparsers.add_parser(
-        "control", help="TPIK1/TPIK2 step time (iCAT, HQP) against Pink on the same problem"
-    )
+def configure(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``youbot-hil bench control``."""
     p.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
-    p.add_argument("--iterations", type=int, default=2000, help="timed steps per solver")
-    p.add_argument("--warmup", type=int, default=100, help="untimed steps first")
+    p.add_argument(
+        "--iterations", type=cli_args.integer(1, 10**7), default=2000, help="timed steps per solver"
+    )
+    p.add_argument(
+        "--warmup", type=cli_args.integer(0, 10**7), default=100, help="untimed steps first"
+    )
     p.set_defaults(func=_main)

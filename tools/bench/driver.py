@@ -23,18 +23,28 @@ from youbot_hil.driver.devices import Arm, Base, DeviceState
 from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
 from youbot_hil.tools.bench.codec import codec_throughput
 from youbot_hil.tools.bench.stats import summarize, table, write_json
+from youbot_hil.tools.cli import args as cli_args
 
 RATES = (250.0, 500.0, 1000.0)
 BASE_RATE = 50.0
 BITRATE = 1_000_000
 
 
-def register(sub: Any) -> None:
-    """Add ``bench driver``."""
-    p = sub.add_parser("driver", help="codec, cycle timing and bus load figures")
+def configure(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``youbot-hil bench driver``."""
     p.add_argument("--json", type=Path, help="also write the figures as JSON")
-    p.add_argument("--seconds", type=float, default=2.0, help="run time per rate [s]")
-    p.add_argument("--frames", type=int, default=20000, help="frames for the codec figure")
+    p.add_argument(
+        "--seconds",
+        type=cli_args.real(0.0, 3600.0, lo_open=True, unit="s"),
+        default=2.0,
+        help="run time per rate [s]",
+    )
+    p.add_argument(
+        "--frames",
+        type=cli_args.integer(1, 10**8),
+        default=20000,
+        help="frames for the codec figure",
+    )
     p.set_defaults(func=run)
 
 

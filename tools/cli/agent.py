@@ -15,7 +15,6 @@ import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from youbot_hil.common.clock import Clock, WallClock
 from youbot_hil.control import jit
@@ -30,13 +29,16 @@ from youbot_hil.driver.devices import BASE_CONFIG, Arm, Base
 from youbot_hil.driver.transport import Transport
 from youbot_hil.mocap.client import NatNetClient
 from youbot_hil.mocap.estimator import PoseEstimator
+from youbot_hil.tools.cli import args as cli_args
+from youbot_hil.tools.cli import status
 
 
-def register(sub: Any) -> None:
-    """Add the ``agent`` subcommand."""
-    p = sub.add_parser("agent", help="run one robot's onboard agent")
+def configure(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``youbot-hil agent``."""
     p.add_argument("--config", type=Path, required=True, help="robot TOML file")
-    p.add_argument("--duration", type=float, default=None, help="stop after this long [s]")
+    p.add_argument(
+        "--duration", type=cli_args.DURATION, default=None, help="stop after this long [s]"
+    )
     p.set_defaults(func=run)
 
 
@@ -103,10 +105,12 @@ def run(args: argparse.Namespace) -> int:
     report, gc_control = apply_realtime(cfg.realtime)
     for line in report.lines():
         print(line, flush=True)
+    ctrl_c = False
     try:
         agent.prepare()
         agent.run(args.duration, should_stop=lambda: bool(stop), gc_control=gc_control)
     except KeyboardInterrupt:
+        ctrl_c = True
         agent.stop("interrupted")
     finally:
         gc_control.restore()
@@ -114,4 +118,6 @@ def run(args: argparse.Namespace) -> int:
         parts.close()
     for record in agent.records:
         print(f"t={record.time_s:.3f} s {record.code.name}: {record.reason}", flush=True)
-    return 1 if agent.state is AgentState.FAULT else 0
+    if ctrl_c:
+        return status.INTERRUPTED
+    return status.FAULT if agent.state is AgentState.FAULT else status.OK

@@ -3,10 +3,11 @@
 Binds the configured address (127.0.0.1 by default), prints ``listening on HOST:PORT``, then
 ticks at the base rate until the mission ends (goal or coordinated stop), ``max_ticks``
 passes, or it is interrupted (Ctrl-C: a stop is sent to every agent before exit). Exit code
-0 when the goal was reached or the run was cut by max_ticks/interrupt without a fault, 1
-after a fault stop (the records are printed). ``--summary PATH`` writes a JSON summary at
-exit (outcome, stop records, counters, and per tick: time [s, monotonic], action, weights,
-goal distance [m]), which ``youbot-hil demo --processes`` merges into its results.
+(tools/cli/status.py): 0 the goal reached, 3 after a fault stop (the records are printed),
+130 Ctrl-C, 1 the run ended otherwise (max_ticks, SIGTERM) without reaching the goal.
+``--summary PATH`` writes a JSON summary at exit (outcome, stop records, counters, and per
+tick: time [s, monotonic], action, weights, goal distance [m]), which ``youbot-hil demo
+--processes`` merges into its results.
 
 Telemetry (youbot_hil.tools.telemetry options
 ``--rerun-save/--rerun-spawn/--rerun-connect/--plot``): desired and cooperative object velocity and
@@ -33,13 +34,13 @@ from youbot_hil.control.cooperation.coordinator import Coordinator, FaultRecord,
 from youbot_hil.control.cooperation.coordinator_config import load_coordinator_config
 from youbot_hil.control.link.keys import load_keys
 from youbot_hil.control.link.udp import UdpTransport
+from youbot_hil.tools.cli import status
 from youbot_hil.tools.demo.processes.telemetry import PartSpec, PartTelemetry
 from youbot_hil.tools.telemetry import add_rerun_arguments
 
 
-def register(sub: Any) -> None:
-    """Add the ``coordinator`` subcommand."""
-    p = sub.add_parser("coordinator", help="run the group coordinator (signed UDP)")
+def configure(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``youbot-hil coordinator``."""
     p.add_argument("--config", type=Path, required=True, help="coordinator TOML file")
     p.add_argument("--summary", type=Path, default=None, help="write a JSON summary here")
     add_rerun_arguments(p)
@@ -139,9 +140,11 @@ def run(args: argparse.Namespace) -> int:
         if tel is not None:
             tel.tick(r)
 
+    ctrl_c = False
     try:
         coordinator.run(setup.max_ticks, should_stop=lambda: bool(interrupted), after_tick=record)
     except KeyboardInterrupt:
+        ctrl_c = True
         coordinator.stop("interrupted")
         coordinator.run(coordinator.config.stop_repeats)
     finally:
@@ -151,7 +154,8 @@ def run(args: argparse.Namespace) -> int:
             _write_summary(args.summary, coordinator, ticks)
         if part is not None:
             part.close()
-    return _report(coordinator)
+    code = _report(coordinator)
+    return status.INTERRUPTED if ctrl_c else code
 
 
 def _tick_row(r: TickRecord) -> dict[str, Any]:
@@ -204,4 +208,6 @@ def _report(coordinator: Coordinator) -> int:
         )
     drops = {k: v for k, v in coordinator.stats.as_dict().items() if v and k != "accepted"}
     print(f"packets accepted {coordinator.stats.accepted}, dropped {drops or 0}", flush=True)
-    return 1 if coordinator.faults and not coordinator.finished else 0
+    if coordinator.finished:
+        return status.OK
+    return status.FAULT if coordinator.faults else status.GOAL_NOT_REACHED

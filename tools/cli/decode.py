@@ -14,10 +14,11 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import can
-import cantools
 
 from youbot_hil.common.errors import ConfigError
+from youbot_hil.common.optional import require
 from youbot_hil.driver.dbc import dbc_path
+from youbot_hil.tools.cli import args as cli_args
 
 
 @dataclass
@@ -30,11 +31,12 @@ class DecodeSummary:
     errors: int = 0
 
 
-def register(sub: Any) -> None:
-    """Add the ``decode`` subcommand."""
-    p = sub.add_parser("decode", help="decode a python-can log (.log, .asc, .blf) with the DBC")
+def configure(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``youbot-hil decode``."""
     p.add_argument("log", type=Path, help="candump .log, .asc or .blf file")
-    p.add_argument("--node", type=int, action="append", help="only these node numbers")
+    p.add_argument(
+        "--node", type=cli_args.integer(1, 127), action="append", help="only these node numbers"
+    )
     p.set_defaults(func=run)
 
 
@@ -63,6 +65,7 @@ def decode_log(path: Path, out: TextIO, nodes: list[int] | None = None) -> Decod
     """
     if not path.is_file():
         raise ConfigError(f"log {path}: no such file")
+    cantools = require("cantools", "decode (the DBC decoder)")
     db: Any = cantools.database.load_file(str(dbc_path()))
     units = {(m.frame_id, s.name): s.unit or "" for m in db.messages for s in m.signals}
     summary = DecodeSummary()
@@ -78,11 +81,50 @@ def decode_log(path: Path, out: TextIO, nodes: list[int] | None = None) -> Decod
     return summary
 
 
+class _Lines:
+    """A text file whose iteration counts the lines handed out (for error messages)."""
+
+    def __init__(self, file: TextIO) -> None:
+        self.file = file
+        self.line = 0
+
+    def __iter__(self) -> Iterator[str]:
+        for text in self.file:
+            self.line += 1
+            yield text
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.file, name)
+
+
+TEXT_READERS: dict[str, tuple[Any, str]] = {
+    ".log": (can.CanutilsLogReader, "candump .log"),
+    ".asc": (can.ASCReader, "Vector .asc"),
+}
+
+
 def _read(path: Path) -> Iterator[can.Message]:
-    try:
-        yield from can.LogReader(str(path))
-    except (ValueError, NotImplementedError) as exc:
-        raise ConfigError(f"log {path}: cannot read it as a CAN log: {exc}") from exc
+    """The frames of ``path``; a file python-can cannot parse is a ConfigError naming the
+    file and the line (text formats) or byte offset (.blf) where it went wrong."""
+    suffix = path.suffix.lower()
+    if suffix in TEXT_READERS:
+        reader, kind = TEXT_READERS[suffix]
+        with path.open(encoding="utf-8") as f:
+            lines = _Lines(f)
+            try:
+                yield from reader(lines)
+            except Exception as exc:  # python-can's parsers raise many types on bad input
+                raise ConfigError(f"{path}:{lines.line}: not a valid {kind} line "
+                                  f"({type(exc).__name__}: {exc})") from exc  # fmt: skip
+    elif suffix == ".blf":
+        with path.open("rb") as f:
+            try:
+                yield from can.BLFReader(f)
+            except Exception as exc:  # BLFParseError, zlib.error, struct.error, ...
+                raise ConfigError(f"{path}: not a valid .blf file near byte {f.tell()} "
+                                  f"({type(exc).__name__}: {exc})") from exc  # fmt: skip
+    else:
+        raise ConfigError(f"{path}: unknown log format {suffix!r}; give a .log, .asc or .blf file")
 
 
 def run(args: argparse.Namespace) -> int:

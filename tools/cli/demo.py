@@ -12,7 +12,11 @@ merges the streams), results["telemetry"]["processes"] has each one's logged/dro
 
 Prints a results table; ``--json PATH`` writes them (tools/demo/results.py lists the keys);
 a Rerun recording is saved next to the JSON unless ``--rerun-save`` says otherwise.
-Exit code 0 when the goal was reached without a fault, 1 otherwise.
+Exit code (tools/cli/status.py): 0 the goal reached without a fault, 1 the run ended (time
+limit) without reaching it, 3 a fault stopped the group, 130 Ctrl-C: the run stops where it is
+(process mode: the coordinator stops the agents and every process writes its part) and the
+partial results are printed and written to ``--json`` as usual, with ``run.end`` =
+"interrupted".
 """
 
 from __future__ import annotations
@@ -25,19 +29,25 @@ from typing import Any
 
 from youbot_hil.common.clock import WallClock
 from youbot_hil.common.errors import ConfigError
+from youbot_hil.tools.cli import args as cli_args
+from youbot_hil.tools.cli import status
 from youbot_hil.tools.demo.lockstep import LockstepDemo, lockstep_results
 from youbot_hil.tools.demo.results import print_table, write_json
-from youbot_hil.tools.demo.scenario import load_scenario, with_agents
+from youbot_hil.tools.demo.scenario import MAX_AGENTS, load_scenario, with_agents
 from youbot_hil.tools.telemetry import add_rerun_arguments, telemetry_from_args
 
 
-def register(sub: Any) -> None:
-    """Add the ``demo`` subcommand."""
-    p = sub.add_parser("demo", help="the seed experiment: two youBots carry one object")
+def configure(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``youbot-hil demo``."""
     p.add_argument("--scenario", type=Path, default=None, help="scenario TOML (default: packaged)")
-    p.add_argument("--seed", type=int, default=0, help="seed of noise and faults (default 0)")
-    p.add_argument("--duration", type=float, default=None, help="simulated time limit [s]")
-    p.add_argument("--agents", type=int, default=None, help="number of agents (default: all)")
+    p.add_argument(
+        "--seed", type=cli_args.SEED, default=0, help="seed of noise and faults (default 0)"
+    )
+    p.add_argument(
+        "--duration", type=cli_args.DURATION, default=None, help="simulated time limit [s]"
+    )
+    p.add_argument("--agents", type=cli_args.integer(2, MAX_AGENTS), default=None,
+                   help=f"number of agents, 2-{MAX_AGENTS} (default: the scenario's)")  # fmt: skip
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     p.add_argument("--realtime", action="store_true", help="pace the run on the wall clock")
     p.add_argument(
@@ -65,8 +75,16 @@ def run(args: argparse.Namespace) -> int:
     if args.json is not None:
         write_json(results, args.json)
         print(f"wrote {args.json}")
-    ok = results["goal_reached"] and not results["faults"]
-    return 0 if ok else 1
+    return exit_code(results)
+
+
+def exit_code(results: dict[str, Any]) -> int:
+    """130 interrupted, 3 a fault stopped the group, 1 the goal not reached, else 0."""
+    if results["run"].get("end") == "interrupted":
+        return status.INTERRUPTED
+    if results["faults"]:
+        return status.FAULT
+    return status.OK if results["goal_reached"] else status.GOAL_NOT_REACHED
 
 
 def _lockstep(scenario: Any, args: argparse.Namespace) -> dict[str, Any]:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
 
 from youbot_hil.common.clock import WallClock
 from youbot_hil.common.errors import CommandError, DeviceFault
@@ -24,9 +23,8 @@ SETTLE_CYCLES = 5
 FIRST_STATUS_TIMEOUT = 0.1  # [s] wait for every node's first status after configure()
 
 
-def register(sub: Any) -> None:
-    """Add the ``home`` subcommand."""
-    p = sub.add_parser("home", help="set the arm's joint zeros (manual by default)")
+def configure(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``youbot-hil home``."""
     add_hardware_arguments(p)
     p.add_argument(
         "--drive-to-stop",

@@ -9,43 +9,61 @@ from __future__ import annotations
 
 import argparse
 import math
-from typing import Any
 
 from youbot_hil.common.clock import WallClock
-from youbot_hil.common.errors import CommandError, DeviceFault
+from youbot_hil.common.errors import DeviceFault
 from youbot_hil.driver.devices import BASE_CONFIG, Arm, Base, DeviceState, JointStates, MotorDevice
+from youbot_hil.driver.mecanum import Twist2D, twist_to_wheels
+from youbot_hil.tools.cli import args as cli_args
 from youbot_hil.tools.cli.hardware import Hardware, add_hardware_arguments, open_hardware
 
 STOP_TIMEOUT = 3.0  # [s] longest wait for the ramp down
+JOG_DURATION = cli_args.real(0.0, 60.0, lo_open=True, unit="s")
+"""How long a jog holds its command: at most a minute [s]."""
 REPORT_EVERY = 0.5  # [s] progress lines while holding
 SETTLE_CYCLES = 3  # cycles read after the ramp ends, so the final states are at rest
 
 
-def register(sub: Any) -> None:
-    """Add the ``jog`` subcommand."""
-    p = sub.add_parser("jog", help="jog the base or one arm joint for a few seconds")
+def configure(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``youbot-hil jog``."""
     add_hardware_arguments(p)
     targets = p.add_subparsers(dest="target", metavar="TARGET", required=True)
     b = targets.add_parser("base", help="base twist VX VY WZ [m/s m/s rad/s]")
-    b.add_argument("vx", type=float)
-    b.add_argument("vy", type=float)
-    b.add_argument("wz", type=float)
-    b.add_argument("--duration", type=float, default=1.0, help="hold time [s] (default 1)")
+    b.add_argument("vx", type=cli_args.real(), help="[m/s]")
+    b.add_argument("vy", type=cli_args.real(), help="[m/s]")
+    b.add_argument("wz", type=cli_args.real(), help="[rad/s]")
+    b.add_argument("--duration", type=JOG_DURATION, default=1.0, help="hold time [s] (default 1)")
     j = targets.add_parser("joint", help="arm joint N (1-5) at VELOCITY [rad/s]")
-    j.add_argument("joint", type=int)
-    j.add_argument("velocity", type=float)
-    j.add_argument("--duration", type=float, default=1.0, help="hold time [s] (default 1)")
+    j.add_argument("joint", type=cli_args.integer(1, 5), help="1-5, base to wrist")
+    j.add_argument("velocity", type=cli_args.real(), help="[rad/s]")
+    j.add_argument("--duration", type=JOG_DURATION, default=1.0, help="hold time [s] (default 1)")
     p.set_defaults(func=run)
 
 
-def _check(args: argparse.Namespace) -> None:
-    if not (math.isfinite(args.duration) and 0 < args.duration <= 60):
-        raise CommandError(f"--duration {args.duration} s: give 0 < S <= 60")
-    if args.target == "joint" and not 1 <= args.joint <= 5:
-        raise CommandError(f"joint {args.joint}: the youBot arm has joints 1-5")
-    values = (args.vx, args.vy, args.wz) if args.target == "base" else (args.velocity,)
-    if not all(math.isfinite(v) for v in values):
-        raise CommandError(f"jog {args.target}: non-finite velocity {values}")
+def saturation_note(dev: MotorDevice, args: argparse.Namespace) -> str | None:
+    """What the driver will do to a request beyond the velocity limits, or None.
+
+    The base scales a twist by one factor so that every wheel stays within its limit (the
+    direction is kept); an arm joint is saturated to its limit.
+    """
+    if isinstance(dev, Base):
+        wheels = twist_to_wheels(Twist2D(args.vx, args.vy, args.wz), dev.geometry)
+        ratios = [lm.max_velocity / abs(w) for w, lm in zip(wheels, dev.limits, strict=True) if w]
+        factor = min([1.0, *ratios])
+        if factor >= 1.0:
+            return None
+        v = (args.vx * factor, args.vy * factor, args.wz * factor)
+        return (f"jog base: ({args.vx:g}, {args.vy:g}, {args.wz:g}) needs wheel speeds above "
+                f"their limit {dev.limits[0].max_velocity:.2f} rad/s; the driver scales the "
+                f"twist by {factor:.3g} to ({v[0]:.3f} m/s, {v[1]:.3f} m/s, "
+                f"{v[2]:.3f} rad/s)")  # fmt: skip
+    if isinstance(dev, Arm):
+        limit = dev.limits[args.joint - 1].max_velocity
+        if abs(args.velocity) > limit:
+            return (f"jog joint {args.joint}: {args.velocity:g} rad/s is beyond the joint's "
+                    f"limit; the driver saturates it to {math.copysign(limit, args.velocity):.3f}"
+                    " rad/s")  # fmt: skip
+    return None
 
 
 def _command(dev: MotorDevice, args: argparse.Namespace) -> None:
@@ -89,6 +107,8 @@ def jog(hw: Hardware, args: argparse.Namespace) -> MotorDevice:
         else Arm(hw.transport, hw.config.arm_specs(), device_config)
     )
     period = dev.config.period
+    if note := saturation_note(dev, args):
+        print(note)
     dev.configure()
     dev.cycle(clock.now(), timeout=0.1)
     dev.enable()
@@ -128,7 +148,6 @@ def jog(hw: Hardware, args: argparse.Namespace) -> MotorDevice:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``youbot-hil jog``."""
-    _check(args)
     with open_hardware(args) as hw:
         print(f"jog {args.target} on {hw.description} for {args.duration:.2f} s")
         jog(hw, args)

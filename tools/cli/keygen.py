@@ -4,17 +4,21 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
 
 from youbot_hil.common.errors import ConfigError
 from youbot_hil.control.link.keys import MAX_KEY_ID, generate_key, write_key_file
+from youbot_hil.tools.cli import args as cli_args
 
 
-def register(sub: Any) -> None:
-    """Add the ``keygen`` subcommand."""
-    p = sub.add_parser("keygen", help="write a new key file for signed agent/coordinator UDP")
+def configure(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``youbot-hil keygen``."""
     p.add_argument("path", type=Path, help="key file to create (mode 0600)")
-    p.add_argument("--key-id", type=int, default=1, help=f"key id 0..{MAX_KEY_ID} (default 1)")
+    p.add_argument(
+        "--key-id",
+        type=cli_args.integer(0, MAX_KEY_ID),
+        default=1,
+        help=f"key id 0..{MAX_KEY_ID} (default 1)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.set_defaults(func=run)
 

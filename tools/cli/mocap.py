@@ -24,13 +24,19 @@ from youbot_hil.sim_backend.mocap_server import (
     SimMocapServer,
     SimMocapSocketServer,
 )
+from youbot_hil.tools.cli import args as cli_args
 
 
-def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add ``mocap-sim`` and ``mocap-echo``."""
-    sim = subparsers.add_parser("mocap-sim", help="simulated Motive: stream fixed rigid bodies")
+def configure_sim(sim: argparse.ArgumentParser) -> None:
+    """The arguments of ``youbot-hil mocap-sim``."""
     _connection_options(sim)
-    sim.add_argument("--rate", type=float, default=120.0, metavar="HZ", help="frame rate [Hz]")
+    sim.add_argument(
+        "--rate",
+        type=cli_args.real(1.0, 1000.0, unit="Hz"),
+        default=120.0,
+        metavar="HZ",
+        help="frame rate [Hz]",
+    )
     sim.add_argument(
         "--body",
         action="append",
@@ -39,13 +45,22 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         metavar="ID:X,Y,Z[,QX,QY,QZ,QW]",
         help="a rigid body in MoCap coordinates [m], as on the wire (repeatable)",
     )
-    sim.add_argument("--duration", type=float, default=None, help="stop after this long [s]")
+    sim.add_argument(
+        "--duration", type=cli_args.DURATION, default=None, help="stop after this long [s]"
+    )
     sim.set_defaults(func=run_sim)
-    echo = subparsers.add_parser("mocap-echo", help="print rigid bodies from a NatNet server")
+
+
+def configure_echo(echo: argparse.ArgumentParser) -> None:
+    """The arguments of ``youbot-hil mocap-echo``."""
     _connection_options(echo)
     echo.add_argument("--server", default="127.0.0.1", help="server address (default %(default)s)")
-    echo.add_argument("--duration", type=float, default=None, help="stop after this long [s]")
-    echo.add_argument("--count", type=int, default=None, help="stop after this many frames")
+    echo.add_argument(
+        "--duration", type=cli_args.DURATION, default=None, help="stop after this long [s]"
+    )
+    echo.add_argument(
+        "--count", type=cli_args.integer(1, 10**9), default=None, help="stop after this many frames"
+    )
     echo.set_defaults(func=run_echo)
 
 
@@ -58,8 +73,10 @@ def _connection_options(parser: argparse.ArgumentParser) -> None:
         help=f"multicast data to GROUP (default {DEFAULT_MULTICAST_GROUP})",
     )
     mode.add_argument("--unicast", metavar="HOST", default=None, help="unicast via HOST")
-    parser.add_argument("--command-port", type=int, default=DEFAULT_COMMAND_PORT, metavar="P")
-    parser.add_argument("--data-port", type=int, default=DEFAULT_DATA_PORT, metavar="P")
+    parser.add_argument(
+        "--command-port", type=cli_args.PORT, default=DEFAULT_COMMAND_PORT, metavar="P"
+    )
+    parser.add_argument("--data-port", type=cli_args.PORT, default=DEFAULT_DATA_PORT, metavar="P")
     parser.add_argument(
         "--interface", default="127.0.0.1", help="local interface for multicast (%(default)s)"
     )

@@ -14,16 +14,16 @@ import threading
 from collections.abc import Callable, Iterator
 from types import FrameType
 
-from youbot_hil.common.errors import ConfigError
 from youbot_hil.driver.bus import open_bus
 from youbot_hil.sim_backend.faults import FaultConfig
 from youbot_hil.sim_backend.motor_controller import ControllerConfig
 from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
+from youbot_hil.tools.cli import args as cli_args
+from youbot_hil.tools.cli import status
 
 
-def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Add the ``sim`` subcommand."""
-    p = subparsers.add_parser("sim", help="run a simulated youBot on a CAN bus until stopped")
+def configure(p: argparse.ArgumentParser) -> None:
+    """The arguments of ``youbot-hil sim``."""
     p.add_argument("--bus", required=True, metavar="URL",
                    help="python-can bus INTERFACE:CHANNEL (virtual:NAME, socketcan:vcan0, "
                         "udp_multicast:239.74.163.2, ...)")  # fmt: skip
@@ -36,23 +36,25 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    help="fault injection, e.g. drop=0.2,delay=0.05,delay_time=0.01,"
                         "duplicate=0.01,corrupt=0.01,bus_error=0.01,silent=5+6,stuck=7,"
                         "incoming=1")  # fmt: skip
-    p.add_argument("--seed", type=int, default=0, help="fault-injection RNG seed (%(default)s)")
-    p.add_argument("--timeout-ms", type=int, default=100, metavar="MS",
+    p.add_argument(
+        "--seed", type=cli_args.SEED, default=0, help="fault-injection RNG seed (%(default)s)"
+    )
+    p.add_argument("--timeout-ms", type=cli_args.integer(0, 65535, unit="ms"), default=100,
+                   metavar="MS",
                    help="controllers' communication timeout at power-up, TMCL 90 "
                         "(%(default)s; 0 = off)")  # fmt: skip
     p.add_argument("--uninitialized", action="store_true",
                    help="controllers start uninitialized and need mode 7 (initialize)")  # fmt: skip
-    p.add_argument("--status-every", type=float, default=1.0, metavar="S",
+    p.add_argument("--status-every", type=cli_args.real(0.0, 3600.0, unit="s"), default=1.0,
+                   metavar="S",
                    help="print a status line this often [s] (%(default)s; 0 = never)")  # fmt: skip
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=cli_args.DURATION, default=None, metavar="S",
                    help="stop after this long [s] (default: run until interrupted)")  # fmt: skip
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Serve until SIGINT/SIGTERM or ``--duration``; 0, or 1 when the simulator failed."""
-    if args.status_every < 0 or (args.duration is not None and args.duration <= 0):
-        raise ConfigError("sim: --status-every must be >= 0 and --duration > 0")
     faults = FaultConfig.parse(args.fault)
     config = ControllerConfig(timeout_ms=args.timeout_ms, initialized=not args.uninitialized)
     bus = open_bus(args.bus)
@@ -75,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     print(f"youbot-hil sim: stopped at t={sim.time:.3f} s; {_counters(sim)}", flush=True)
     if sim.error is not None:
         print(f"youbot-hil sim: failed: {sim.error!r}", flush=True)
-        return 1
+        return status.USAGE
     return 0
 
 

@@ -209,7 +209,8 @@ class LockstepDemo:
     # --- the scheduler ----------------------------------------------------------------------
     def run(self, duration_s: float | None = None) -> RunLog:
         """Run until the group has stopped (goal or fault) and settled, or ``duration_s``
-        (default: the scenario's) of simulated time has passed."""
+        (default: the scenario's) of simulated time has passed, or Ctrl-C (``end_reason``
+        "interrupted"; the log and the metrics hold the ticks run so far)."""
         import time
 
         # Compile (first use) or load the control kernels before the first tick, as the
@@ -222,20 +223,23 @@ class LockstepDemo:
         limit = sc.duration_s if duration_s is None else duration_s
         stopped_at: float | None = None
         k = 0
-        while True:
-            now = k * dt
-            self._wait_for_wall(k, now, dt)
-            self.clock.sleep_until(now)
-            self._tick(now, k % ratio == 0)
-            if stopped_at is None and self._group_stopped():
-                stopped_at = now
-            if stopped_at is not None and now - stopped_at >= sc.settle_s:
-                self.log.end_reason = "stopped"
-                break
-            if now >= limit:
-                self.log.end_reason = "duration"
-                break
-            k += 1
+        try:
+            while True:
+                now = k * dt
+                self._wait_for_wall(k, now, dt)
+                self.clock.sleep_until(now)
+                self._tick(now, k % ratio == 0)
+                if stopped_at is None and self._group_stopped():
+                    stopped_at = now
+                if stopped_at is not None and now - stopped_at >= sc.settle_s:
+                    self.log.end_reason = "stopped"
+                    break
+                if now >= limit:
+                    self.log.end_reason = "duration"
+                    break
+                k += 1
+        except KeyboardInterrupt:  # Ctrl-C: the run ends here; what was done is reported
+            self.log.end_reason = "interrupted"
         self.log.ticks = k + 1
         self.log.sim_time_s = self.clock.now()
         self.log.wall_s = time.perf_counter() - wall0

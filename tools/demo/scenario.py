@@ -287,11 +287,15 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     return parse_scenario(read_toml(p, "scenario"), str(p))
 
 
+MAX_AGENTS = 16
+"""The largest cooperative group a scenario or ``demo --agents`` may hold."""
+
+
 def with_agents(scenario: Scenario, n: int) -> Scenario:
     """The scenario with its first ``n`` robots, or with robots added side by side
     (``AGENT_SPACING_M`` apart, continuing the line of the last two) up to ``n``."""
-    if n < 2:
-        raise ConfigError(f"a cooperative group needs at least 2 agents, got {n}")
+    if not 2 <= n <= MAX_AGENTS:
+        raise ConfigError(f"a cooperative group has 2 to {MAX_AGENTS} agents, got {n}")
     robots = list(scenario.robots[:n])
     while len(robots) < n:
         last, prev = robots[-1], robots[-2]

@@ -6,6 +6,7 @@ import argparse
 from collections.abc import Sequence
 from pathlib import Path
 
+from youbot_hil.common.optional import require
 from youbot_hil.tools.telemetry.api import NullTelemetry, TelemetrySink
 from youbot_hil.tools.telemetry.outputs import TelemetryOutputs
 from youbot_hil.tools.telemetry.sink import Telemetry
@@ -35,6 +36,8 @@ def outputs_from_args(
 ) -> TelemetryOutputs:
     """The outputs the options ask for; ``default_save`` when ``--rerun-save`` is absent."""
     save = getattr(args, "rerun_save", None) or default_save
+    if getattr(args, "plot", None) is not None:
+        require("matplotlib", "--plot")  # before a long run, not at its end
     return TelemetryOutputs(
         save=Path(save) if save is not None else None,
         spawn=bool(getattr(args, "rerun_spawn", False)),

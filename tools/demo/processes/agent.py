@@ -297,7 +297,7 @@ def run(config: Path, spec: dict[str, Any]) -> int:
     tmp.write_text(json.dumps(summary), encoding="utf-8")
     tmp.replace(out)
     print(f"agent {agent.params.name}: {agent.state.value}; warm-up {warm_s:.2f} s", flush=True)
-    return 1 if agent.state is AgentState.FAULT else 0
+    return 3 if agent.state is AgentState.FAULT else 0  # the exit codes of cli.status
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -322,6 +322,35 @@ class ProcessDemo:
         faults = [f for f in faults if f.kind != "nan_report"]
         agents = [r.name for r in self.scenario.robots]
         w = self.watch
+        try:
+            self._watch(agents, faults, wall0, limit)
+        except KeyboardInterrupt:
+            if w.t0 is None:  # nothing ran yet: nothing to keep
+                raise
+            self._wind_down(agents)
+        self.wall_s = time.monotonic() - wall0
+        if w.t0 is not None:
+            self.progress.update(time.monotonic() - w.t0, self._distance(), self._fault_count(),
+                                 True)  # fmt: skip
+        self.progress.close()
+
+    def _wind_down(self, agents: list[str]) -> None:
+        """Ctrl-C (or SIGTERM) during the run: stop the group as the duration limit does (the
+        coordinator sends a stop to every agent), and let every child exit within
+        EXIT_TIMEOUT_S so that each writes its summary and telemetry part."""
+        w = self.watch
+        w.end, w.ended_by_parent = "interrupted", True
+        self._signal("coordinator", signal.SIGTERM)
+        deadline = time.monotonic() + EXIT_TIMEOUT_S
+        for name in ["coordinator", *agents]:
+            try:
+                self.children[name].proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                self._signal(name, signal.SIGTERM)
+        self._take_status()
+
+    def _watch(self, agents: list[str], faults: list[Any], wall0: float, limit: float) -> None:
+        w = self.watch
         while True:
             now = time.monotonic()
             self._take_status()
@@ -348,11 +377,6 @@ class ProcessDemo:
                 w.end = "timeout"
                 break
             self.progress.update(t, self._distance(), self._fault_count())
-        self.wall_s = time.monotonic() - wall0
-        if w.t0 is not None:
-            self.progress.update(time.monotonic() - w.t0, self._distance(), self._fault_count(),
-                                 True)  # fmt: skip
-        self.progress.close()
 
     def _take_status(self) -> None:
         ready, _, _ = select.select([self._status], [], [], 0.05)
@@ -436,6 +460,9 @@ class ProcessDemo:
             self.tel.close()
         if ok and self._own_dir:
             shutil.rmtree(self.dir, ignore_errors=True)
+        else:  # logs are kept for a post-mortem; key material never is
+            for key in self.dir.glob("*.key"):
+                key.unlink(missing_ok=True)
 
     def results(self) -> dict[str, Any]:
         """Merge what the processes wrote into the results dict (youbot_hil.tools.demo.results)."""
