@@ -442,12 +442,15 @@ def test_base_twist_keeps_direction_and_odometry(base_rig: Rig) -> None:
     sent = base_rig.step()
     rpm = [sent[n].value for n in (1, 2, 3, 4)]
     assert rpm[0] == -rpm[1] == rpm[2] == -rpm[3] != 0  # forward: left wheels mirrored
-    # the controllers report wheel angles of a 0.1 m forward move
+    # the controllers report wheel angles of a 0.1 m forward move, in steps the wheels can
+    # make in one cycle (a bigger step is a POSITION_JUMP fault)
     turn = 0.1 / 0.0475
-    for spec, sign in zip(BASE_WHEELS, (-1, 1, -1, 1), strict=True):
-        base_rig.ctl.positions[spec.node] = spec.angle_to_ticks(sign * turn)
-    base.set_twist(0.3, 0.0, 0.0)
-    base_rig.step()
+    steps = 40  # 0.053 rad per 4 ms cycle: 13 rad/s, inside the 16.8 rad/s limit
+    for k in range(1, steps + 1):
+        for spec, sign in zip(BASE_WHEELS, (-1, 1, -1, 1), strict=True):
+            base_rig.ctl.positions[spec.node] = spec.angle_to_ticks(sign * turn * k / steps)
+        base.set_twist(0.3, 0.0, 0.0)
+        base_rig.step()
     assert base.pose.x == pytest.approx(0.1, abs=1e-4)
     assert base.pose.y == pytest.approx(0.0, abs=1e-6)
     with pytest.raises(CommandError, match="wz"):

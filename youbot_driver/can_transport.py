@@ -3,6 +3,14 @@
 Status frames of a node are merged into its last :class:`JointStatus`: FLAGS, TARGETS and
 RAMP update their fields, and STATUS completes the update (the controller sends it last).
 Frames that are not ours, or do not decode, are counted and ignored.
+
+Bounded receive (bus plausibility, docs/bus-plausibility.md): with a ``budget`` of K, one
+``receive()`` decodes at most K frames of the expected nodes and drains (counts, does not
+decode) the ones beyond; it takes at most ``RX_DRAIN_FACTOR * K`` frames off the bus in
+all and leaves the rest queued. Its cost is bounded whatever arrives; a flood shows up in
+``report.over_budget`` and the device decides. A STATUS that differs from one already
+taken for the same node in the same receive is a second answer (``report.answers``); an
+identical repeat of the frame is not.
 """
 
 from __future__ import annotations
@@ -28,9 +36,13 @@ from youbot_driver.can_codec import (
 from youbot_driver.can_layout import frame_bits
 from youbot_driver.process_image import JointCommand, JointStatus
 from youbot_driver.tmcl import MailboxReply, MailboxRequest, TmclStatus
-from youbot_driver.transport import Transport
+from youbot_driver.transport import ReceiveReport, Transport
 
 _EMPTY = JointStatus(0, 0, 0, 0)
+_NODE_MASK = 0x7F
+#: One receive takes at most this many times its budget of frames off the bus in all
+#: (frames of other nodes on a shared bus included); the rest stay queued.
+RX_DRAIN_FACTOR = 4
 
 
 class CanTransport(Transport):
@@ -50,6 +62,10 @@ class CanTransport(Transport):
         self._latest: dict[int, JointStatus] = {}
         self._fresh: dict[int, JointStatus] = {}
         self._replies: dict[int, MailboxReply] = {}
+        self._pending = ReceiveReport()  # filled by the frames until receive() hands it over
+        self._expect: Collection[int] = ()
+        self._budget = 0
+        self._taken = 0
 
     # --- output ------------------------------------------------------------------
     def _send(self, arbitration_id: int, data: bytes) -> None:
@@ -88,9 +104,14 @@ class CanTransport(Transport):
             status = replace(
                 last, position=frame.position, velocity=frame.velocity, current=frame.current
             )
+            previous = self._fresh.get(node)
+            if previous != status:
+                answers = self._pending.answers
+                answers[node] = answers.get(node, 0) + 1
             self._fresh[node] = status
         elif isinstance(frame, FlagsFrame):
             status = replace(last, flags=frame.flags)
+            self._pending.flags_fresh.add(node)
         elif isinstance(frame, TargetsFrame):
             status = replace(
                 last, target_position=frame.target_position, target_velocity=frame.target_velocity
@@ -117,16 +138,55 @@ class CanTransport(Transport):
         self._handle(msg)
         return True
 
-    def receive(self, expect: Collection[int] = (), timeout: float = 0.0) -> dict[int, JointStatus]:
-        """Drain the bus; wait up to ``timeout`` [s] for every node in ``expect``."""
+    def _take_one(self, timeout: float) -> bool:
+        """One frame within the receive budget; False when none came or the budget is spent."""
+        budget = self._budget
+        if not budget:
+            return self._recv_one(timeout)
+        pending = self._pending
+        if self._taken >= budget * RX_DRAIN_FACTOR:
+            pending.over_budget = True
+            return False
+        try:
+            msg = self.bus.recv(timeout=timeout)
+        except (can.CanError, OSError) as exc:
+            self.stats.bus_errors += 1
+            raise BusError(f"receive failed: {exc}") from exc
+        if msg is None:
+            return False
+        self._taken += 1
+        if (msg.arbitration_id & _NODE_MASK) in self._expect:
+            if pending.parsed >= budget:  # drained, counted, not decoded
+                pending.unparsed += 1
+                pending.over_budget = True
+                self.stats.rx_unparsed += 1
+                self.stats.frames_received += 1
+                return True
+            pending.parsed += 1
+        self._handle(msg)
+        return True
+
+    def receive(
+        self, expect: Collection[int] = (), timeout: float = 0.0, budget: int = 0
+    ) -> dict[int, JointStatus]:
+        """Drain the bus (within ``budget``, see the module docstring); wait up to
+        ``timeout`` [s] for every node in ``expect``."""
         deadline = time.monotonic() + timeout
-        while self._recv_one(0.0):
-            pass
-        while not all(n in self._fresh for n in expect):
-            remaining = deadline - time.monotonic()
-            if remaining <= 0 or not self._recv_one(remaining):
-                break
+        self._expect, self._budget, self._taken = expect, max(0, budget), 0
+        try:
+            while self._take_one(0.0):
+                pass
+            while not all(n in self._fresh for n in expect):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self._take_one(remaining):
+                    break
+        finally:
+            self._budget = 0
+        if self._pending.over_budget:
+            self.stats.rx_over_budget += 1
         fresh, self._fresh = self._fresh, {}
+        self.report, self._pending = self._pending, self.report
+        self._pending.clear()
         return fresh
 
     def latest(self, node: int) -> JointStatus | None:

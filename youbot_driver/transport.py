@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Collection, Mapping
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 from youbot_driver.process_image import JointCommand, JointStatus
 from youbot_driver.tmcl import MailboxReply, MailboxRequest
@@ -32,17 +32,56 @@ class TransportStats:
     bus_errors: int = 0
     foreign_frames: int = 0
     mailbox_timeouts: int = 0
+    rx_unparsed: int = 0
+    rx_over_budget: int = 0
 
     def as_dict(self) -> dict[str, int]:
         """The counters by name."""
         return {f.name: int(getattr(self, f.name)) for f in fields(self)}
 
 
+@dataclass(slots=True)
+class ReceiveReport:
+    """What one ``receive()`` saw beyond the statuses it returned (bus plausibility).
+
+    Attributes:
+        answers: node -> distinct STATUS answers that arrived for it (CAN: more than one
+            means a second controller with the node's number, or a second master whose
+            commands it answers; an identical repeat of a frame is not counted again).
+            Empty when the transport cannot tell (EtherCAT addresses a slave by its
+            position in the frame: one answer per slave by construction).
+        flags_fresh: nodes whose error/status flags came with this receive (CAN sends
+            FLAGS on change and every ``FLAGS_EVERY`` commands; EtherCAT every cycle).
+        parsed: frames of the expected nodes decoded.
+        unparsed: frames of the expected nodes drained but not decoded (over ``budget``).
+        over_budget: the receive hit its budget (frames unparsed, or frames left queued).
+    """
+
+    answers: dict[int, int] = field(default_factory=dict)
+    flags_fresh: set[int] = field(default_factory=set)
+    parsed: int = 0
+    unparsed: int = 0
+    over_budget: bool = False
+
+    def clear(self) -> None:
+        """Reset for the next receive (keeps the containers: no allocation)."""
+        self.answers.clear()
+        self.flags_fresh.clear()
+        self.parsed = self.unparsed = 0
+        self.over_budget = False
+
+
 class Transport(ABC):
-    """Exchange process images with a set of motor controllers (nodes)."""
+    """Exchange process images with a set of motor controllers (nodes).
+
+    Attributes:
+        stats: counters since the transport was opened.
+        report: what the last ``receive()`` saw (see :class:`ReceiveReport`).
+    """
 
     def __init__(self) -> None:
         self.stats = TransportStats()
+        self.report = ReceiveReport()
 
     @abstractmethod
     def send_commands(self, commands: Mapping[int, JointCommand]) -> None:
@@ -53,12 +92,17 @@ class Transport(ABC):
         """
 
     @abstractmethod
-    def receive(self, expect: Collection[int] = (), timeout: float = 0.0) -> dict[int, JointStatus]:
+    def receive(
+        self, expect: Collection[int] = (), timeout: float = 0.0, budget: int = 0
+    ) -> dict[int, JointStatus]:
         """Status updates completed since the last call, latest per node.
 
         Waits up to ``timeout`` [s] until every node in ``expect`` has reported; returns
         what it has then (a missing node is simply absent). Never raises on bad frames:
-        they are counted in ``stats.decode_errors``.
+        they are counted in ``stats.decode_errors``. ``budget`` > 0 bounds the work: at
+        most that many frames of the ``expect`` nodes are decoded per call, the rest are
+        drained and counted (``report.unparsed``); 0 means unbounded. :attr:`report` then
+        says what this receive saw.
         """
 
     @abstractmethod

@@ -174,6 +174,15 @@ class Arm(MotorDevice):
             mask &= ~int(StatusFlag.OVER_CURRENT)
         return mask
 
+    def _following_reference(self, i: int) -> float | None:
+        """No following-error check while joint ``i`` pushes into its stop on purpose
+        (drive-to-stop homing) or its stall decays (``STALL_GRACE``): there the commanded
+        velocity is meant not to be reached."""
+        homing = self._homing
+        if (homing is not None and not homing.done[i]) or self._now < self._stall_until[i]:
+            return None
+        return super()._following_reference(i)
+
     # --- gripper -----------------------------------------------------------------------
     @property
     def gripper(self) -> Gripper:

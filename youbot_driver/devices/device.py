@@ -6,11 +6,20 @@ watchdogs). ``now`` [s] comes from a Clock, so the same code runs on the wall cl
 lockstep with a simulation. ``cycle(now, timeout)`` does both.
 
 Nothing at run time raises out of ``write``/``read``: a silent node, error flags, an
-over-current or a bus failure move the device to FAULT (see :attr:`MotorDevice.fault`) and the
-device keeps sending velocity commands that ramp every motor to zero, then zeros, so the
-controllers' own communication timeout only latches when the host is really gone. Command
-setters raise: DeviceStateError when the device is not ENABLED, CommandError for NaN, inf and
-out-of-range values (and the device then stops).
+over-current, a bus failure or a reply that fails a plausibility check move the device to
+FAULT (see :attr:`MotorDevice.fault`) and the device keeps sending velocity commands that
+ramp every motor to zero, then zeros, so the controllers' own communication timeout only
+latches when the host is really gone. Command setters raise: DeviceStateError when the
+device is not ENABLED, CommandError for NaN, inf and out-of-range values (and the device
+then stops).
+
+Bus plausibility (``plausibility``, docs/bus-plausibility.md): every reply is a suspect. A
+position that jumped further than the velocity limit allows (POSITION_JUMP, the status is
+not taken), a second controller answering for a node (DUPLICATE_NODE), a velocity beyond
+the limit plus a margin (OVERSPEED), a velocity the commands cannot explain
+(FOLLOWING_ERROR), a controller mode the driver did not command (MODE_MISMATCH) and a
+receive that exceeds its bounded budget of frames (RX_FLOOD) each fault the device under
+their own :class:`StopKind`; the motors are then commanded to ramp to zero as for any fault.
 """
 
 from __future__ import annotations
@@ -30,6 +39,7 @@ from youbot_common.errors import (
     MailboxError,
 )
 from youbot_driver import limits as lim
+from youbot_driver.devices.plausibility import Plausibility, Violation
 from youbot_driver.devices.types import (
     DeviceConfig,
     DeviceState,
@@ -127,6 +137,9 @@ class MotorDevice:
         self._last_write: float | None = None
         self._last_commands: dict[int, JointCommand] = {}
         self._overrides: dict[int, JointCommand] = {}
+        self._plaus = Plausibility(self.specs, self.config)
+        self._modes = [ControllerMode.VELOCITY] * n  # mode sent this cycle, per axis
+        self._modes_before = [ControllerMode.VELOCITY] * n  # ... and the cycle before
 
     # --- properties ------------------------------------------------------------------
     @property
@@ -395,7 +408,19 @@ class MotorDevice:
                 log.info("%s: stopped", self.name)
         commands.update(self._overrides)
         self._overrides = {}
+        self._note_modes(commands)
         return commands
+
+    def _note_modes(self, commands: dict[int, JointCommand]) -> None:
+        """Remember the modes sent (for the mode check) and rebase the jump check of an
+        axis sent SET_POSITION_TO_REFERENCE (its encoder is set anew)."""
+        self._modes_before, self._modes = self._modes, self._modes_before
+        for i, node in enumerate(self.nodes):
+            command = commands.get(node)
+            mode = command.mode if command is not None else ControllerMode.NO_MORE_ACTION
+            self._modes[i] = mode
+            if mode is ControllerMode.SET_POSITION_TO_REFERENCE:
+                self._plaus.rebase(i, self._now)
 
     def _all_stopped(self) -> bool:
         return all(abs(v) <= self.config.stop_epsilon for v in self._commanded)
@@ -469,21 +494,60 @@ class MotorDevice:
         if self._state is DeviceState.CONNECTED:
             raise DeviceStateError(f"{self.name}: read() before configure()")
         self._now = now
+        plaus = self._plaus
         try:
-            fresh = self.transport.receive(self.nodes, timeout)
+            fresh = self.transport.receive(self.nodes, timeout, plaus.budget)
         except BusError:
             fresh = {}
+        jumps: list[Violation] = []
+        for i, spec in enumerate(self.specs):
+            node = spec.node
+            status = fresh.get(node)
+            if status is None:
+                self._missed[node] += 1
+                continue
+            last_time = self._status_time.get(node, now)
+            jump = plaus.position_jump(i, status, self._status.get(node), now - last_time, now)
+            if jump is not None:  # not taken: nothing downstream sees it
+                jumps.append((StopKind.POSITION_JUMP, jump, node))
+                del fresh[node]
+                continue
+            self._status[node], self._status_time[node] = status, now
+            self._predicted[i], self._predicted_at[i] = spec.ticks_to_angle(status.position), now
+            self._missed[node] = 0
+        self._check_nodes(fresh)
+        for violation in jumps:
+            self._enter_fault(*violation)
+        self._check_plausibility(fresh)
+        self._after_read(now, fresh)
+        return self.joint_state
+
+    def _check_plausibility(self, fresh: dict[int, JointStatus]) -> None:
+        """Duplicate answers, overspeed, following error, mode, receive budget (see
+        ``plausibility``); the first violation faults the device."""
+        plaus, report = self._plaus, self.transport.report
+        answers, flags_fresh = report.answers, report.flags_fresh
         for i, spec in enumerate(self.specs):
             status = fresh.get(spec.node)
             if status is None:
-                self._missed[spec.node] += 1
                 continue
-            self._status[spec.node], self._status_time[spec.node] = status, now
-            self._predicted[i], self._predicted_at[i] = spec.ticks_to_angle(status.position), now
-            self._missed[spec.node] = 0
-        self._check_nodes(fresh)
-        self._after_read(now, fresh)
-        return self.joint_state
+            modes = (self._modes[i], self._modes_before[i])
+            violation = plaus.check_axis(
+                i, status, self._following_reference(i), modes,
+                spec.node in flags_fresh, answers.get(spec.node, 0),
+            )  # fmt: skip
+            if violation is not None:
+                self._enter_fault(*violation)
+        violation = plaus.check_receive(report.over_budget, report.parsed, report.unparsed)
+        if violation is not None:
+            self._enter_fault(*violation)
+
+    def _following_reference(self, i: int) -> float | None:
+        """The velocity axis ``i`` should follow [rad/s], None when it is not commanded in
+        velocity (torque mode; hook for homing)."""
+        if self._targets[i][0] is TargetKind.CURRENT:
+            return None
+        return self._commanded[i]
 
     def _check_nodes(self, fresh: dict[int, JointStatus]) -> None:
         n_silent = self.config.node_timeout_cycles

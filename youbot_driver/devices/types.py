@@ -20,8 +20,10 @@ class DeviceState(Enum):
         ``stop()``, the application watchdog or a refused command -> STOPPING.
     STOPPING: every motor ramps to zero at its deceleration, then -> CONFIGURED
         (an explicit ``enable()`` is needed to move again).
-    FAULT: a node went silent, reported error flags or over-current, or the bus failed;
-        every motor ramps to zero and then holds zero. ``reset_fault()`` -> CONFIGURED.
+    FAULT: a node went silent, reported error flags or over-current, the bus failed, or a
+        reply failed a plausibility check (position jump, duplicate node, overspeed,
+        following error, mode mismatch, receive flood); every motor ramps to zero and then
+        holds zero. ``reset_fault()`` -> CONFIGURED.
     """
 
     CONNECTED = "connected"
@@ -42,6 +44,13 @@ class StopKind(Enum):
     OVER_CURRENT = "over-current"
     BUS = "bus error"
     HOMING = "homing failed"
+    # bus plausibility (docs/bus-plausibility.md): a controller reply that cannot be true
+    POSITION_JUMP = "position jump"
+    DUPLICATE_NODE = "duplicate node"
+    OVERSPEED = "overspeed"
+    FOLLOWING_ERROR = "following error"
+    MODE_MISMATCH = "mode mismatch"
+    RX_FLOOD = "receive flood"
 
 
 @dataclass(frozen=True, slots=True)
@@ -65,6 +74,34 @@ class DeviceConfig:
         fault_flags: status bits that fault the device (default: all error bits).
         position_gain: gain of driver-side position targets [1/s].
         stop_epsilon: a commanded velocity below this counts as stopped [rad/s].
+
+    Bus plausibility (docs/bus-plausibility.md; each check faults the device with its own
+    :class:`StopKind`; the bounds come from each axis' :class:`JointSpec` and ``period``):
+
+    Attributes:
+        overspeed_margin: OVERSPEED when ``|v| > max_velocity * (1 + margin)`` (plus one
+            rpm of quantization) [1]; also the speed the POSITION_JUMP bound allows.
+        overspeed_cycles: ... for this many consecutive statuses.
+        jump_margin_ticks: POSITION_JUMP when a step exceeds the fastest plausible motion
+            ``max_velocity * (1 + overspeed_margin) * (dt + period)`` by more than this
+            [ticks] (``dt``: time since the node's last status; one period of timing slack).
+        following_lag_cycles: FOLLOWING_ERROR bound, part 1: the reply may lag the command
+            by this many cycles, during which the command moves by ``max_acceleration``
+            per second [cycles]. The controller's own ramp (TMCL param 11) must be at least
+            the driver's ``max_acceleration`` (the simulated firmware: twice it).
+        following_margin: bound, part 2, as a fraction of ``max_velocity`` [1].
+        following_cycles: consecutive statuses beyond the bound before the fault.
+        duplicate_cycles: DUPLICATE_NODE after this many consecutive receives with a
+            second, different STATUS for a node (a lost frame is a missing answer, never a
+            second one; a delayed one can make one cycle look doubled).
+        mode_cycles: MODE_MISMATCH after this many consecutive fresh flags that report a
+            motion mode (velocity/position/torque bit) other than the ones commanded in
+            the last two cycles.
+        rx_headroom: receive budget K = ``rx_headroom * REPLY_FRAMES * nodes`` frames of
+            the device's nodes decoded per ``read()`` (``REPLY_FRAMES`` = 4: FLAGS,
+            TARGETS, RAMP, STATUS, the most one COMMAND draws); at most 4 K frames taken
+            off the bus in all.
+        rx_flood_cycles: RX_FLOOD after this many consecutive reads over the budget.
     """
 
     app_timeout: float = 0.05
@@ -78,6 +115,16 @@ class DeviceConfig:
     fault_flags: int = int(ERROR_FLAGS)
     position_gain: float = 10.0
     stop_epsilon: float = 1e-9
+    overspeed_margin: float = 0.1
+    overspeed_cycles: int = 3
+    jump_margin_ticks: int = 16
+    following_lag_cycles: int = 3
+    following_margin: float = 0.1
+    following_cycles: int = 5
+    duplicate_cycles: int = 3
+    mode_cycles: int = 2
+    rx_headroom: int = 2
+    rx_flood_cycles: int = 3
 
     def __post_init__(self) -> None:
         times = (self.app_timeout, self.period, self.max_step, self.mailbox_timeout)
@@ -89,6 +136,15 @@ class DeviceConfig:
             raise ConfigError("device config: cycle counts must be >= 1")
         if not self.position_gain > 0:
             raise ConfigError("device config: position_gain must be > 0")
+        counts = (self.overspeed_cycles, self.following_lag_cycles, self.following_cycles,
+                  self.duplicate_cycles, self.mode_cycles, self.rx_headroom,
+                  self.rx_flood_cycles)  # fmt: skip
+        if min(counts) < 1 or self.jump_margin_ticks < 0:
+            raise ConfigError(f"device config: plausibility cycle counts must be >= 1: {counts}")
+        for name in ("overspeed_margin", "following_margin"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+                raise ConfigError(f"device config: {name} = {value!r} outside 0..1")
 
 
 @dataclass(frozen=True, slots=True)

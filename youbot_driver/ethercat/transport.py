@@ -380,8 +380,16 @@ class EthercatTransport(Transport):
                 "flag (TMCL SAP 158: the device's reset_fault) before commanding motion"
             )
 
-    def receive(self, expect: Collection[int] = (), timeout: float = 0.0) -> dict[int, JointStatus]:
-        """Statuses of the complete cycles since the last call, latest per node."""
+    def receive(
+        self, expect: Collection[int] = (), timeout: float = 0.0, budget: int = 0
+    ) -> dict[int, JointStatus]:
+        """Statuses of the complete cycles since the last call, latest per node.
+
+        ``budget`` is accepted for the interface and not needed: the exchange thread copies
+        one fixed-size input image per slave per cycle, so the work is bounded by the chain.
+        Each slave answers in its own place of the frame (no second answer possible), and
+        every image carries the flags (``report.flags_fresh`` = the nodes returned).
+        """
         deadline = time.monotonic() + timeout
         with self._cond:
             while not all(n in self._fresh for n in expect):
@@ -390,6 +398,9 @@ class EthercatTransport(Transport):
                     break
                 self._cond.wait(remaining)
             fresh, self._fresh = self._fresh, {}
+        self.report.clear()
+        self.report.flags_fresh.update(fresh)
+        self.report.parsed = len(fresh)
         return fresh
 
     def latest(self, node: int) -> JointStatus | None:
