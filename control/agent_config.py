@@ -7,8 +7,9 @@ Format (paths relative to the file)::
     name = "a"                      # MoCap robot name (its [[mocap.bodies]] entry)
     coordinator = "10.0.0.1:47100"  # the coordinator's UDP address
     listen = "0.0.0.0:47101"        # optional: where this agent receives (default any port)
-    key_file = "group.key"          # from `youbot-hil keygen`
+    key_file = "robot_a.key"        # this robot's own key file, from `youbot-hil keygen`
     key_id = 1                      # optional: which key of the file signs
+    freshness_window_s = 0.25       # optional: largest accepted age of a command [s]
     arm_rate_hz = 250.0             # optional, and the other AgentParams fields:
     base_rate_hz = 50.0             #   coordinator_timeout_s, mocap_timeout_s,
     tool_offset = [0, 0, 0, 0, 0, 0, 1]  # startup_timeout_s, max_consecutive_misses, solver,
@@ -30,6 +31,7 @@ from typing import Any
 
 from control.agent import AgentParams
 from control.realtime import RealtimeSettings
+from control.session import DEFAULT_FRESHNESS_S
 from control.tasks import Hemisphere
 from control.udp import Address, parse_address
 from mocap.client_config import ClientConfig
@@ -46,7 +48,8 @@ _FLOATS = (
     "tracking_gain",
 )
 _AGENT_KEYS = {
-    "id", "name", "coordinator", "listen", "key_file", "key_id", "obstacle",
+    "id", "name", "coordinator", "listen", "key_file", "key_id", "freshness_window_s",
+    "obstacle",
     "tool_offset", "max_consecutive_misses", "solver", "base_velocity", *_FLOATS,
 }  # fmt: skip
 
@@ -60,6 +63,7 @@ class AgentConfig:
     listen: Address
     key_file: Path
     key_id: int | None
+    freshness_window_s: float
     driver: DriverConfig
     mocap: ClientConfig
     realtime: RealtimeSettings
@@ -102,6 +106,13 @@ def _params(a: dict[str, Any], where: str) -> AgentParams:
     return AgentParams(agent_id=ident, name=name, obstacles=tuple(obstacles), **kwargs)
 
 
+def _freshness(a: dict[str, Any], where: str) -> float:
+    value = _number(a.get("freshness_window_s", DEFAULT_FRESHNESS_S), f"{where}.freshness")
+    if not 0 < value <= 10:
+        raise ConfigError(f"{where}.freshness_window_s {value} must be in (0, 10] s")
+    return value
+
+
 def parse_agent_config(
     doc: dict[str, Any], base_dir: Path, source: str = "<config>"
 ) -> AgentConfig:
@@ -136,6 +147,7 @@ def parse_agent_config(
         listen=parse_address(a.get("listen", "127.0.0.1:0")),
         key_file=(base_dir / a["key_file"]).resolve(),
         key_id=int(key_id) if key_id is not None else None,
+        freshness_window_s=_freshness(a, f"{source}: [agent]"),
         driver=DriverConfig.from_mapping(doc.get("driver", {}), f"{source}: [driver]"),
         mocap=ClientConfig.from_mapping(doc.get("mocap", {})),
         realtime=realtime,

@@ -1,18 +1,19 @@
 """The agent's end of the coordinator link: signed reports out, verified commands in.
 
-Every datagram from the transport goes through a :class:`~control.wire.Verifier`: forged,
-replayed, reordered, truncated, oversized and malformed packets are dropped and counted
-(``stats``), never acted on. Only a :class:`~control.wire.CoordinatorCommand` from the
-configured coordinator id is taken; anything else that authenticates is counted as
-``unexpected``. The newest command (by its signed timestamp) wins.
+Every datagram from the transport goes through this agent's :class:`~control.session.Session`:
+forged, misdirected, forbidden, unproven (handshake), stale, old-session, replayed,
+reordered, truncated, oversized and malformed packets are dropped and counted (``stats``),
+never acted on. The agent's key file holds one peer, the coordinator, so only it can be
+heard, and only its commands count. Accepted commands arrive in counter order (the session
+refuses older ones), so the last accepted one is the newest.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
 
-from control.keys import Key
+from control.keys import NodeKeys
+from control.session import DEFAULT_FRESHNESS_S, Session
 from control.udp import Address, Transport
 from control.wire import (
     AgentReport,
@@ -20,8 +21,6 @@ from control.wire import (
     Heartbeat,
     PacketError,
     Register,
-    Signer,
-    Verifier,
     WireStats,
 )
 from youbot_common.clock import Clock
@@ -42,45 +41,41 @@ class CoordinatorLink:
 
     Args:
         transport: UDP (``control.udp.UdpTransport``) or in-memory loopback.
-        key: this agent's signing key; ``keys`` the accepted keys (default ``{key}``).
-        agent_id: the sender id of this agent's packets.
+        keys: this agent's key file (its id and its pair key with the coordinator).
         coordinator: the coordinator's address.
-        clock: the shared time base (timestamps and replay windows).
-        coordinator_id: the sender id the commands must carry.
-        replay_window_s / future_window_s: the Verifier's timestamp windows [s].
+        clock: this agent's own clock (watchdog ages and the freshness window).
+        key_id: which key of the pair signs (None: the file's first).
+        freshness_window_s: the largest accepted age of a command, on this clock [s].
+        session_id: fixed session id (tests); default random.
     """
 
     def __init__(
         self,
         transport: Transport,
-        key: Key,
-        agent_id: int,
+        keys: NodeKeys,
         coordinator: Address,
         clock: Clock,
-        keys: Mapping[int, Key] | None = None,
-        coordinator_id: int = 0,
-        replay_window_s: float = 1.0,
-        future_window_s: float = 0.5,
+        key_id: int | None = None,
+        freshness_window_s: float = DEFAULT_FRESHNESS_S,
+        session_id: int | None = None,
     ) -> None:
         self.transport = transport
         self.coordinator = coordinator
-        self.coordinator_id = coordinator_id
+        self.coordinator_id = keys.coordinator.node_id
+        self.agent_id = keys.node_id
         self.clock = clock
-        self._signer = Signer(key, agent_id, clock)
-        accepted = keys if keys is not None else {key.key_id: key}
-        self._verifier = Verifier(accepted, clock, replay_window_s, future_window_s)
+        self.session = Session(keys, clock, freshness_window_s, key_id, session_id)
         self.counters = LinkCounters()
         self.latest: CoordinatorCommand | None = None
-        self.latest_stamp_s = float("-inf")
         self.last_heard_s: float | None = None
 
     @property
     def stats(self) -> WireStats:
         """Drops per reason and accepted packets (receive side)."""
-        return self._verifier.stats
+        return self.session.stats
 
     def _send(self, msg: Register | AgentReport | Heartbeat) -> None:
-        data = self._signer.sign(msg)
+        data = self.session.seal(msg, self.coordinator_id)
         self.transport.send(data, self.coordinator)
         self.counters.sent += 1
 
@@ -93,23 +88,20 @@ class CoordinatorLink:
         self._send(report)
 
     def poll(self, now: float) -> CoordinatorCommand | None:
-        """Take in every verified datagram; returns a command newer than the last one
-        returned, or None. ``now`` [s] stamps ``last_heard_s``."""
+        """Take in every verified datagram; returns the newest command accepted now, or
+        None. ``now`` [s] stamps ``last_heard_s``."""
         fresh: CoordinatorCommand | None = None
         for data, _addr in self.transport.recv():
             try:
-                packet = self._verifier.check(data)
+                packet = self.session.open(data)
             except PacketError:
                 continue
             msg = packet.message
-            if packet.sender_id != self.coordinator_id or not isinstance(msg, CoordinatorCommand):
-                self.counters.unexpected += 1
-                continue
-            stamp = packet.header.timestamp_us / 1e6
-            if stamp < self.latest_stamp_s:
+            if not isinstance(msg, CoordinatorCommand):
+                self.counters.unexpected += 1  # a coordinator heartbeat: not a command
                 continue
             self.counters.commands += 1
-            self.latest, self.latest_stamp_s, self.last_heard_s = msg, stamp, now
+            self.latest, self.last_heard_s = msg, now
             fresh = msg
         return fresh
 

@@ -2,17 +2,19 @@
 
 Every base tick (default 50 Hz) :meth:`Coordinator.step`:
 
-1. drains the transport and verifies each packet (control.wire; drops are counted);
-2. watches every agent: lost (no authenticated packet stamped within ``report_timeout``;
-   stamps are the senders' timestamps capped at the coordinator's clock), stale report
-   (during transport, the newest report stamped earlier than that), an agent reporting
+1. drains the transport and verifies each packet (control.session: the agent's own pair key,
+   freshness proven by the echo of one of our recent packets, counters; drops are counted);
+2. watches every agent: lost (no accepted packet within ``report_timeout``, on the
+   coordinator's own clock: receive times, never the agents' clocks), stale report (during
+   transport, the newest report received earlier than that), an agent reporting
    FAULT or STOPPED, an authenticated packet with NaN/invalid content, object
    pose estimates that disagree. Any of these latches a coordinated stop: a FaultRecord
    (time, agent, code, reason) and, from this very tick on, a stop command to every agent;
 3. runs the mission: IDLE until every agent reports READY/ACTIVE, then TRANSPORT with
    x_dot_d from the object pose error (mission.py) and x_tilde from eqs. 9-12
    (coordination.py), then STOP at the goal (``finished``, not a fault);
-4. sends one signed :class:`~control.wire.CoordinatorCommand` to every agent.
+4. sends the :class:`~control.wire.CoordinatorCommand` to every agent, sealed per agent
+   under that agent's pair key.
 
 The object pose is the agents' own estimate, carried in each AgentReport (position and
 quaternion in the world frame); the coordinator fuses them (mean) and checks they agree.
@@ -33,8 +35,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control.coordination import MU_0, cooperative_velocity
-from control.keys import Key
+from control.keys import NodeKeys, Role
 from control.mission import MissionConfig, desired_velocity, goal_reached, mean_pose
+from control.session import DEFAULT_FRESHNESS_S, Session
 from control.udp import Address, Transport
 from control.wire import (
     Action,
@@ -45,8 +48,6 @@ from control.wire import (
     Packet,
     PacketError,
     Register,
-    Signer,
-    Verifier,
     WireStats,
 )
 from youbot_common.clock import Clock
@@ -105,11 +106,11 @@ class CoordinatorConfig:
     Attributes:
         agents: the group, at least two.
         mission: the object goal and the desired-velocity law.
-        coordinator_id: sender id of the coordinator's packets.
-        key_id: the key to sign with (None: the key file's first).
+        coordinator_id: sender id of the coordinator's packets (its key file's id).
+        key_id: the key id to sign with (None: each agent pair's first key).
         base_rate_hz: tick rate [Hz].
         report_timeout_ticks: an agent is lost when silent for more than this many ticks.
-        replay_window_s / future_window_s: timestamp windows of the Verifier [s].
+        freshness_window_s: largest accepted age of an agent's packet, on our clock [s].
         max_pose_spread_m: largest disagreement of the object pose estimates [m].
         mu_0: floor of the cooperation weights (eq. 12).
         auto_start: begin TRANSPORT as soon as every agent reports READY.
@@ -122,8 +123,7 @@ class CoordinatorConfig:
     key_id: int | None = None
     base_rate_hz: float = 50.0
     report_timeout_ticks: float = 1.5
-    replay_window_s: float = 1.0
-    future_window_s: float = 0.5
+    freshness_window_s: float = DEFAULT_FRESHNESS_S
     max_pose_spread_m: float = 0.1
     mu_0: float = MU_0
     auto_start: bool = True
@@ -139,6 +139,8 @@ class CoordinatorConfig:
             raise ConfigError(f"base_rate_hz {self.base_rate_hz} must be in (0, 1000]")
         if not self.report_timeout_ticks >= 1.0:
             raise ConfigError("report_timeout_ticks must be >= 1 (one tick of slack)")
+        if not 0 < self.freshness_window_s <= 10:
+            raise ConfigError(f"freshness_window_s {self.freshness_window_s} must be in (0, 10]")
         if not (self.max_pose_spread_m > 0 and self.mu_0 > 0 and self.stop_repeats >= 1):
             raise ConfigError("max_pose_spread_m and mu_0 must be > 0, stop_repeats >= 1")
 
@@ -160,9 +162,9 @@ class AgentState:
     agent_id: int
     address: Address | None
     name: str = ""
-    last_heard_s: float | None = None  # newest packet's timestamp, capped at our clock [s]
+    last_heard_s: float | None = None  # our clock when its last packet was accepted [s]
     report: AgentReport | None = None
-    report_stamp_s: float = -np.inf  # the same for the newest report [s]
+    report_stamp_s: float = -np.inf  # the same for its newest report [s]
 
 
 @dataclass(frozen=True)
@@ -186,17 +188,17 @@ class Coordinator:
 
     Args:
         config: the group and mission.
-        key: the signing key; verification accepts every key of ``keys``.
-        keys: accepted keys by id (default: just ``key``).
+        keys: the coordinator's key file (one pair key per agent; its id is the config's).
         transport: where packets come and go.
-        clock: shared time base with the agents.
+        clock: the coordinator's own clock (never compared with an agent's).
+        session_id: fixed session id (tests); default random.
     """
 
     config: CoordinatorConfig
-    key: Key
+    keys: NodeKeys
     transport: Transport
     clock: Clock
-    keys: Mapping[int, Key] | None = None
+    session_id: int | None = None
     action: Action = Action.IDLE
     tick: int = 0
     faults: list[FaultRecord] = field(default_factory=list)
@@ -208,16 +210,17 @@ class Coordinator:
     def __post_init__(self) -> None:
         cfg = self.config
         self.agents = {a.agent_id: AgentState(a.agent_id, a.address) for a in cfg.agents}
-        keys = self.keys if self.keys is not None else {self.key.key_id: self.key}
-        self._verifier = Verifier(keys, self.clock, cfg.replay_window_s, cfg.future_window_s)
-        self._signer = Signer(self.key, cfg.coordinator_id, self.clock)
+        check_group_keys(cfg, self.keys)
+        self.session = Session(
+            self.keys, self.clock, cfg.freshness_window_s, cfg.key_id, self.session_id
+        )
         self._fault_keys: set[tuple[int | None, FaultCode]] = set()
         self._configured = {a.agent_id for a in cfg.agents if a.address is not None}
 
     @property
     def stats(self) -> WireStats:
         """Receive-side counters (drops per reason)."""
-        return self._verifier.stats
+        return self.session.stats
 
     @property
     def stopped(self) -> bool:
@@ -277,34 +280,44 @@ class Coordinator:
         """Drain the transport and take in every verified packet."""
         for data, addr in self.transport.recv():
             try:
-                packet = self._verifier.check(data)
+                packet = self.session.open(data)
             except PacketError as exc:
-                self._on_drop(now, exc)
+                self._on_drop(now, exc, addr)
                 continue
             self._take(now, packet, addr)
 
-    def _on_drop(self, now: float, exc: PacketError) -> None:
+    def _on_drop(self, now: float, exc: PacketError, addr: Address) -> None:
+        agent = self.agents.get(exc.sender_id) if exc.sender_id is not None else None
+        if agent is None:
+            return
         bad_content = exc.reason in (DropReason.NON_FINITE, DropReason.BAD_VALUE)
-        if bad_content and exc.sender_id in self.agents:
-            self._fault(now, exc.sender_id, FaultCode.INVALID_REPORT, f"invalid packet: {exc}")
+        if bad_content:
+            self._fault(now, agent.agent_id, FaultCode.INVALID_REPORT, f"invalid packet: {exc}")
+        elif exc.reason is DropReason.UNPROVEN and agent.agent_id not in self._configured:
+            # The handshake needs an answer: an authentic packet of a (new) session gives the
+            # address, unless the accepted session of that agent is still alive.
+            silent = agent.last_heard_s is None or (
+                now - agent.last_heard_s > self.config.report_timeout_s
+            )
+            if agent.address is None or silent:
+                agent.address = addr
 
     def _take(self, now: float, packet: Packet, addr: Address) -> None:
         agent = self.agents.get(packet.sender_id)
         msg = packet.message
         if agent is None or isinstance(msg, CoordinatorCommand):
-            self.unexpected += 1
+            self.unexpected += 1  # unreachable: the session refuses both (defence in depth)
             return
-        # Both watchdogs use one time base: the sender's timestamp, capped at our clock (a
-        # sender clock running ahead must not extend its own liveness).
-        stamp = min(now, packet.header.timestamp_us / 1e6)
-        agent.last_heard_s = max(stamp, agent.last_heard_s or -np.inf)
+        # Both watchdogs use our own clock: the packet is proven younger than the freshness
+        # window, and accepted in counter order, so the newest accepted is the newest sent.
+        agent.last_heard_s = now
         if agent.agent_id not in self._configured:
             agent.address = addr  # learned from an authenticated, fresh packet
         if isinstance(msg, Register):
             agent.name = msg.name
-        elif isinstance(msg, AgentReport) and stamp >= agent.report_stamp_s:
+        elif isinstance(msg, AgentReport):
             agent.report = msg
-            agent.report_stamp_s = stamp
+            agent.report_stamp_s = now
 
     # --- watch --------------------------------------------------------------------------------
     def _watch(self, now: float) -> None:
@@ -400,10 +413,9 @@ class Coordinator:
         return CoordinatorCommand(self.tick, now, Action.STOP, True, ZERO6, ZERO6, code, reason)
 
     def _broadcast(self, command: CoordinatorCommand) -> None:
-        data = self._signer.sign(command)
         for agent in self.agents.values():
             if agent.address is not None:
-                self.transport.send(data, agent.address)
+                self.transport.send(self.session.seal(command, agent.agent_id), agent.address)
 
     def _record(
         self, now: float, desired: FloatArray, coop: FloatArray, weights: dict[int, float]
@@ -421,3 +433,16 @@ class Coordinator:
         self.last = TickRecord(
             self.tick, now, self.action, desired, coop, velocities, weights, position, distance
         )
+
+
+def check_group_keys(config: CoordinatorConfig, keys: NodeKeys) -> None:
+    """ConfigError unless ``keys`` is the coordinator's file for exactly this group."""
+    where = f"key file {keys.source} (node {keys.name!r}, id {keys.node_id})"
+    if keys.role is not Role.COORDINATOR:
+        raise ConfigError(f"{where} is an agent's file, not the coordinator's")
+    if keys.node_id != config.coordinator_id:
+        raise ConfigError(f"{where}: the config's coordinator id is {config.coordinator_id}")
+    ids = sorted(a.agent_id for a in config.agents)
+    missing = sorted(set(ids) - set(keys.peers))
+    if missing:
+        raise ConfigError(f"{where} has no key for agent id(s) {missing} (group {ids})")

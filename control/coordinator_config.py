@@ -5,13 +5,12 @@ Format (paths relative to the config file)::
     [coordinator]
     listen = "127.0.0.1"          # bind address (default 127.0.0.1)
     port = 47100                  # UDP port; 0 picks a free one (printed at start)
-    key_file = "group.key"        # from `youbot-hil keygen`
-    key_id = 1                    # optional: which key of the file signs
+    key_file = "coordinator.key"  # the coordinator's own key file, from `youbot-hil keygen`
+    key_id = 1                    # optional: which key of each agent pair signs
     id = 0                        # optional: the coordinator's sender id
     base_rate_hz = 50.0           # optional
     report_timeout_ticks = 1.5    # optional: lost after this many silent ticks
-    replay_window_s = 1.0         # optional
-    future_window_s = 0.5         # optional
+    freshness_window_s = 0.25     # optional: largest accepted age of a report [s]
     max_pose_spread_m = 0.1       # optional
     mu_0 = 0.001                  # optional
     auto_start = true             # optional
@@ -47,8 +46,7 @@ _COORDINATOR_KEYS = {
     "id": int,
     "base_rate_hz": float,
     "report_timeout_ticks": float,
-    "replay_window_s": float,
-    "future_window_s": float,
+    "freshness_window_s": float,
     "max_pose_spread_m": float,
     "mu_0": float,
     "auto_start": bool,
@@ -67,8 +65,7 @@ _MISSION_KEYS = {
 _PASSED_THROUGH = (
     "base_rate_hz",
     "report_timeout_ticks",
-    "replay_window_s",
-    "future_window_s",
+    "freshness_window_s",
     "max_pose_spread_m",
     "mu_0",
     "auto_start",

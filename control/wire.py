@@ -2,38 +2,33 @@
 
 One codec shared by the agents and the coordinator (ARCHITECTURE.md). A packet is::
 
-    header (26 bytes) | payload (payload_len bytes) | tag (16 bytes)
+    header (44 bytes) | payload (payload_len bytes) | tag (16 bytes)
 
-Header, ``struct`` format ``<2sBBHHHQq``:
+Header, ``struct`` format ``<2sBBHHHHQQQQ`` (docs/link-protocol.md has the full protocol):
 
     ====== ===== ==================================================================
     offset bytes field
     ====== ===== ==================================================================
     0      2     magic ``b"YH"``
-    2      1     version (:data:`VERSION` = 1)
+    2      1     version (:data:`VERSION` = 2)
     3      1     message type (:class:`MsgType`)
-    4      2     key id (which shared secret signed it)
+    4      2     key id (which key of the sender/receiver pair signed it)
     6      2     sender id (coordinator 0 by convention, agents 1..)
-    8      2     payload length [bytes]
-    10     8     counter: strictly increasing per (sender, key) stream, u64
-    18     8     timestamp: the sender's clock [us], i64
+    8      2     receiver id (the one node this packet is for)
+    10     2     payload length [bytes]
+    12     8     session: random u64 the sender picked at its start (never 0)
+    20     8     counter: strictly increasing within the sender's session, u64, from 1
+    28     8     echo session: the receiver's session the sender last heard (0: none yet)
+    36     8     echo counter: the newest counter of that session the sender accepted
     ====== ===== ==================================================================
 
-Tag: the first 16 bytes of HMAC-SHA256(secret, header + payload).
+Tag: the first 16 bytes of HMAC-SHA256(pair secret, header + payload), under the pairwise
+key of (sender, receiver) (control.keys). No field holds a time: freshness comes from the
+echo (control.session), so no clock is ever compared between two computers.
 
-Receiving (:class:`Verifier`) follows MAVLink 2's signing rules with HMAC-SHA256: a packet is
-dropped, counted per reason in :class:`WireStats` and never returned when it is oversized
-(> :data:`MAX_PACKET` bytes), truncated, malformed, signed with an unknown key id, carries a
-bad tag, a counter not above the last accepted one of its stream (replayed or reordered), a
-timestamp behind the last accepted one, or a timestamp lagging the receiver's clock by more
-than the replay window (default 1 s; MAVLink uses 60 s) or ahead of it by more than the
-future window. NaN/inf in a payload is dropped too. Sender and receiver clocks must share a
-time base: one VirtualClock in lockstep, ``time.monotonic`` (system-wide) for processes on
-one machine, a synchronised clock (PTP/NTP) across machines.
-
-A sender that restarts with its counter at 1 is accepted again once its new timestamps are
-more than one replay window past the last accepted packet of the old run: no captured packet
-of the old run can satisfy that and still pass the window check.
+This module is pure (:func:`seal`, :func:`unseal`); the per-session state (counters, replay
+window, freshness, who may send what) is control.session. Payloads carry the sender's own
+times (``time_s``) for logs only; no receiver compares them with its clock.
 
 Vectors and frames: velocities are 6-vectors ``[vx, vy, vz, wx, wy, wz]`` [m/s, rad/s] of the
 object frame origin, components in the world frame; H_i is 6x6 in the same coordinates, sent
@@ -42,6 +37,7 @@ row-major; quaternions are ``(x, y, z, w)`` (Pinocchio's XYZQUAT order), world f
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import hashlib
 import hmac
@@ -55,19 +51,17 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from control.keys import Key
-from youbot_common.clock import Clock
 from youbot_common.errors import AuthError, WireError
 
 MAGIC = b"YH"
-VERSION = 1
-HEADER = struct.Struct("<2sBBHHHQq")
+VERSION = 2
+HEADER = struct.Struct("<2sBBHHHHQQQQ")
 HEADER_SIZE = HEADER.size
 TAG_SIZE = 16
 MAX_PACKET = 1024
 MAX_REASON_BYTES = 64
 MAX_NAME_BYTES = 32
 COUNTER_MAX = (1 << 64) - 1
-_REPLAY_BITS = 64
 
 Vec = tuple[float, ...]
 
@@ -107,25 +101,35 @@ class DropReason(enum.Enum):
     BAD_MAGIC = "bad_magic"
     BAD_VERSION = "bad_version"
     BAD_LENGTH = "bad_length"
-    UNKNOWN_KEY = "unknown_key"
-    BAD_TAG = "bad_tag"
+    UNKNOWN_SENDER = "unknown_sender"  # no key for the sender id it claims
+    UNKNOWN_KEY = "unknown_key"  # the pair has no key with that key id
+    BAD_TAG = "bad_tag"  # does not verify under the claimed sender's key
     BAD_TYPE = "bad_type"
+    MISDIRECTED = "misdirected"  # authentic, but for another receiver
+    FORBIDDEN = "forbidden"  # a message kind its sender may not send (agent commanding)
+    UNPROVEN = "unproven"  # authentic, but echoes no packet of this session yet (handshake)
+    STALE = "stale"  # echoes a packet of ours older than the freshness window
+    FUTURE = "future"  # echoes a counter this session never sent to it
+    OLD_SESSION = "old_session"  # a sender session older than the one accepted last
     REPLAYED = "replayed"
     REORDERED = "reordered"
-    STALE = "stale"
-    FUTURE = "future"
     NON_FINITE = "non_finite"
     BAD_VALUE = "bad_value"
 
 
 _AUTH_REASONS = frozenset(
     {
+        DropReason.UNKNOWN_SENDER,
         DropReason.UNKNOWN_KEY,
         DropReason.BAD_TAG,
-        DropReason.REPLAYED,
-        DropReason.REORDERED,
+        DropReason.MISDIRECTED,
+        DropReason.FORBIDDEN,
+        DropReason.UNPROVEN,
         DropReason.STALE,
         DropReason.FUTURE,
+        DropReason.OLD_SESSION,
+        DropReason.REPLAYED,
+        DropReason.REORDERED,
     }
 )
 
@@ -140,7 +144,7 @@ class PacketError(WireError):
 
 
 class PacketAuthError(PacketError, AuthError):
-    """A packet failed authentication, replay or timestamp checks."""
+    """A packet failed authentication, permission, freshness or replay checks."""
 
 
 class NonFiniteError(WireError):
@@ -456,18 +460,21 @@ def decode_payload(msg_type: MsgType, payload: bytes) -> Message:
 # --- sealing --------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class Header:
-    """The authenticated header fields of a packet."""
+    """The authenticated header fields of a packet (see the module docstring)."""
 
     msg_type: MsgType
     key_id: int
     sender_id: int
+    receiver_id: int
+    session: int
     counter: int
-    timestamp_us: int
+    echo_session: int = 0
+    echo_counter: int = 0
 
 
 @dataclass(frozen=True)
 class Packet:
-    """A verified packet: who sent it, when, and the message."""
+    """A verified packet: who sent it to whom, in which session, and the message."""
 
     header: Header
     message: Message
@@ -478,33 +485,43 @@ class Packet:
         return self.header.sender_id
 
 
+KeyLookup = Mapping[int, Mapping[int, Key]]  # sender id -> key id -> key
+
+
 def _tag(secret: bytes, signed: bytes) -> bytes:
     return hmac.new(secret, signed, hashlib.sha256).digest()[:TAG_SIZE]
 
 
-def seal(msg: Message, key: Key, sender_id: int, counter: int, timestamp_us: int) -> bytes:
-    """The signed packet bytes of ``msg`` (pure: the caller owns counter and time)."""
+def seal(msg: Message, key: Key, header: Header) -> bytes:
+    """The signed packet bytes of ``msg`` (pure: the caller owns sessions and counters).
+
+    ``header.msg_type`` and ``header.key_id`` are taken from ``msg`` and ``key``.
+    """
     payload = encode_payload(msg)
     try:
-        header = HEADER.pack(
+        head = HEADER.pack(
             MAGIC,
             VERSION,
             int(msg.TYPE),
             key.key_id,
-            _uint(sender_id, 16, "sender_id"),
+            _uint(header.sender_id, 16, "sender_id"),
+            _uint(header.receiver_id, 16, "receiver_id"),
             len(payload),
-            _uint(counter, 64, "counter"),
-            timestamp_us,
+            _uint(header.session, 64, "session"),
+            _uint(header.counter, 64, "counter"),
+            _uint(header.echo_session, 64, "echo_session"),
+            _uint(header.echo_counter, 64, "echo_counter"),
         )
     except struct.error as exc:
-        raise WireError(f"cannot pack header: {exc} (timestamp {timestamp_us} us)") from exc
-    return header + payload + _tag(key.secret, header + payload)
+        raise WireError(f"cannot pack header: {exc}") from exc
+    return head + payload + _tag(key.secret, head + payload)
 
 
-def unseal(data: bytes, keys: Mapping[int, Key]) -> Packet:
-    """Check size, header and tag, then parse; PacketError when anything is wrong.
+def unseal(data: bytes, keys: KeyLookup) -> Packet:
+    """Check size, header and tag (under the claimed sender's key), then parse.
 
-    No replay state: :class:`Verifier` adds the counter and timestamp checks.
+    PacketError when anything is wrong. No session state: control.session adds the
+    receiver, permission, freshness and replay checks.
     """
     header = _open_header(data, keys)
     payload = data[HEADER_SIZE : len(data) - TAG_SIZE]
@@ -512,7 +529,7 @@ def unseal(data: bytes, keys: Mapping[int, Key]) -> Packet:
         msg_type = MsgType(data[3])
     except ValueError as exc:
         raise _drop(DropReason.BAD_TYPE, f"type {data[3]}", header.sender_id) from exc
-    header = Header(msg_type, header.key_id, header.sender_id, header.counter, header.timestamp_us)
+    header = dataclasses.replace(header, msg_type=msg_type)
     try:
         message = decode_payload(msg_type, payload)
     except PacketError as exc:
@@ -520,13 +537,14 @@ def unseal(data: bytes, keys: Mapping[int, Key]) -> Packet:
     return Packet(header, message)
 
 
-def _open_header(data: bytes, keys: Mapping[int, Key]) -> Header:
+def _open_header(data: bytes, keys: KeyLookup) -> Header:
     """Validate framing and tag; the header with msg_type not yet checked."""
     if len(data) > MAX_PACKET:
         raise _drop(DropReason.OVERSIZED, f"{len(data)} bytes > {MAX_PACKET}")
     if len(data) < HEADER_SIZE + TAG_SIZE:
         raise _drop(DropReason.TRUNCATED, f"{len(data)} bytes < {HEADER_SIZE + TAG_SIZE}")
-    magic, version, _type, key_id, sender, length, counter, ts = HEADER.unpack_from(data)
+    (magic, version, _type, key_id, sender, receiver, length,
+     session, counter, echo_session, echo_counter) = HEADER.unpack_from(data)  # fmt: skip
     if magic != MAGIC:
         raise _drop(DropReason.BAD_MAGIC, f"magic {magic!r}")
     if version != VERSION:
@@ -535,58 +553,42 @@ def _open_header(data: bytes, keys: Mapping[int, Key]) -> Header:
     if len(data) != expected:
         reason = DropReason.TRUNCATED if len(data) < expected else DropReason.BAD_LENGTH
         raise _drop(reason, f"{len(data)} bytes, header says {expected}")
-    key = keys.get(key_id)
+    pair = keys.get(sender)
+    if pair is None:
+        raise _drop(DropReason.UNKNOWN_SENDER, f"no key for sender {sender}")
+    key = pair.get(key_id)
     if key is None:
-        raise _drop(DropReason.UNKNOWN_KEY, f"key id {key_id}")
+        raise _drop(DropReason.UNKNOWN_KEY, f"sender {sender}: no key id {key_id}")
     if not hmac.compare_digest(_tag(key.secret, data[:-TAG_SIZE]), data[-TAG_SIZE:]):
         raise _drop(DropReason.BAD_TAG, f"tag mismatch from sender {sender}, key {key_id}")
-    return Header(MsgType.HEARTBEAT, key_id, sender, counter, ts)
-
-
-# --- stateful ends ----------------------------------------------------------------------------
-def _to_us(t: float) -> int:
-    return round(t * 1e6)
-
-
-class Signer:
-    """Signs outgoing messages of one sender: a counter per packet, the clock's timestamp."""
-
-    def __init__(self, key: Key, sender_id: int, clock: Clock, counter_start: int = 1) -> None:
-        self.key = key
-        self.sender_id = _uint(sender_id, 16, "sender_id")
-        self._clock = clock
-        self._counter = _uint(counter_start, 64, "counter_start")
-        self._last_us = -(1 << 63)
-
-    def sign(self, msg: Message) -> bytes:
-        """The signed bytes of ``msg``; WireError if the message is invalid."""
-        if self._counter > COUNTER_MAX:
-            raise WireError("counter exhausted: generate a new key")
-        ts = max(self._last_us, _to_us(self._clock.now()))
-        data = seal(msg, self.key, self.sender_id, self._counter, ts)
-        self._counter += 1
-        self._last_us = ts
-        return data
+    return Header(
+        MsgType.HEARTBEAT, key_id, sender, receiver, session, counter, echo_session, echo_counter
+    )
 
 
 @dataclass
 class WireStats:
-    """Counters of a receiving end: accepted packets and drops per reason."""
+    """Counters of a receiving end: accepted packets, drops per reason, sessions taken."""
 
     accepted: int = 0
-    stream_resets: int = 0
+    sessions: int = 0  # peer sessions accepted (first contact and every restart of a peer)
     oversized: int = 0
     truncated: int = 0
     bad_magic: int = 0
     bad_version: int = 0
     bad_length: int = 0
+    unknown_sender: int = 0
     unknown_key: int = 0
     bad_tag: int = 0
     bad_type: int = 0
-    replayed: int = 0
-    reordered: int = 0
+    misdirected: int = 0
+    forbidden: int = 0
+    unproven: int = 0
     stale: int = 0
     future: int = 0
+    old_session: int = 0
+    replayed: int = 0
+    reordered: int = 0
     non_finite: int = 0
     bad_value: int = 0
     by_sender: dict[int, int] = field(default_factory=dict)  # drops of authenticated senders
@@ -596,94 +598,17 @@ class WireStats:
         value: int = getattr(self, reason.value)
         return value
 
+    def add(self, reason: DropReason, sender_id: int | None) -> None:
+        """Count one drop (and its sender when it was authenticated)."""
+        setattr(self, reason.value, self.count(reason) + 1)
+        if sender_id is not None:
+            self.by_sender[sender_id] = self.by_sender.get(sender_id, 0) + 1
+
     @property
     def dropped(self) -> int:
-        """All drops."""
+        """All drops (the handshake's UNPROVEN packets included)."""
         return sum(self.count(r) for r in DropReason)
 
     def as_dict(self) -> dict[str, int]:
         """Flat counters for tables and JSON (``by_sender`` left out)."""
         return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "by_sender"}
-
-
-@dataclass
-class _Stream:
-    counter: int
-    timestamp_us: int
-    seen: int  # bit d set: counter - d was accepted
-
-
-class Verifier:
-    """Receives packets: authentication, replay window, timestamps, parsing; counts drops.
-
-    Args:
-        keys: the accepted keys by id.
-        clock: the local clock [s]; must share the senders' time base.
-        window_s: largest accepted lag of a timestamp behind local time [s].
-        future_s: largest accepted lead of a timestamp ahead of local time [s].
-    """
-
-    def __init__(
-        self, keys: Mapping[int, Key], clock: Clock, window_s: float = 1.0, future_s: float = 1.0
-    ) -> None:
-        if not (window_s > 0 and future_s >= 0):
-            raise WireError(f"replay windows must be positive, got {window_s}, {future_s}")
-        self._keys = keys
-        self._clock = clock
-        self._window_us = _to_us(window_s)
-        self._future_us = _to_us(future_s)
-        self._streams: dict[tuple[int, int], _Stream] = {}
-        self.stats = WireStats()
-
-    def check(self, data: bytes) -> Packet:
-        """The verified packet; PacketError (counted) when refused."""
-        try:
-            packet = unseal(bytes(data), self._keys)
-            self._check_fresh(packet.header)
-        except PacketError as exc:
-            self._count(exc)
-            raise
-        self.stats.accepted += 1
-        return packet
-
-    def accept(self, data: bytes) -> Packet | None:
-        """The verified packet, or None when dropped (and counted)."""
-        try:
-            return self.check(data)
-        except PacketError:
-            return None
-
-    def _count(self, exc: PacketError) -> None:
-        setattr(self.stats, exc.reason.value, self.stats.count(exc.reason) + 1)
-        if exc.sender_id is not None:
-            by = self.stats.by_sender
-            by[exc.sender_id] = by.get(exc.sender_id, 0) + 1
-
-    def _check_fresh(self, h: Header) -> None:
-        lag = _to_us(self._clock.now()) - h.timestamp_us
-        if lag > self._window_us:
-            raise _drop(DropReason.STALE, f"timestamp {lag} us behind", h.sender_id)
-        if -lag > self._future_us:
-            raise _drop(DropReason.FUTURE, f"timestamp {-lag} us ahead", h.sender_id)
-        key = (h.sender_id, h.key_id)
-        st = self._streams.get(key)
-        if st is None:
-            self._streams[key] = _Stream(h.counter, h.timestamp_us, 1)
-        elif h.counter > st.counter:
-            if h.timestamp_us < st.timestamp_us:
-                raise _drop(DropReason.REORDERED, "timestamp went backwards", h.sender_id)
-            shift = h.counter - st.counter
-            seen = ((st.seen << shift) | 1) & ((1 << _REPLAY_BITS) - 1) if shift < 64 else 1
-            self._streams[key] = _Stream(h.counter, h.timestamp_us, seen)
-        elif h.timestamp_us > st.timestamp_us + self._window_us:
-            self.stats.stream_resets += 1  # the sender restarted its counter
-            self._streams[key] = _Stream(h.counter, h.timestamp_us, 1)
-        else:
-            raise self._old(st, h)
-
-    @staticmethod
-    def _old(st: _Stream, h: Header) -> PacketError:
-        diff = st.counter - h.counter
-        if diff >= _REPLAY_BITS or (st.seen >> diff) & 1:
-            return _drop(DropReason.REPLAYED, f"counter {h.counter} seen", h.sender_id)
-        return _drop(DropReason.REORDERED, f"counter {h.counter} < {st.counter}", h.sender_id)

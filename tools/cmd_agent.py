@@ -21,12 +21,13 @@ from control import _kernels
 from control.agent import Agent, AgentState
 from control.agent_config import AgentConfig, load_agent_config
 from control.agent_link import CoordinatorLink
-from control.keys import load_keys
+from control.keys import NodeKeys, Role, load_node_keys
 from control.realtime import apply_realtime
 from control.udp import UdpTransport
 from mocap.client import NatNetClient
 from mocap.estimator import PoseEstimator
 from youbot_common.clock import Clock, WallClock
+from youbot_common.errors import ConfigError
 from youbot_driver.config import open_transport
 from youbot_driver.devices import BASE_CONFIG, Arm, Base
 from youbot_driver.transport import Transport
@@ -54,9 +55,21 @@ class AgentParts:
             t.close()
 
 
+def agent_keys(cfg: AgentConfig) -> NodeKeys:
+    """This robot's key file, checked against its config; ConfigError naming both."""
+    keys = load_node_keys(cfg.key_file)
+    where = f"key file {cfg.key_file} (node {keys.name!r}, id {keys.node_id})"
+    if keys.role is not Role.AGENT:
+        raise ConfigError(f"{where} is the coordinator's file; this robot needs its own")
+    if keys.node_id != cfg.params.agent_id:
+        raise ConfigError(f"{where} is not robot id {cfg.params.agent_id}'s ([agent].id)")
+    keys.coordinator.signing_key(cfg.key_id)  # a configured key id must exist
+    return keys
+
+
 def compose(cfg: AgentConfig, clock: Clock, connect_timeout_s: float = 2.0) -> AgentParts:
     """Open the driver, connect the NatNet client, open the signed link; the agent."""
-    keys = load_keys(cfg.key_file)
+    keys = agent_keys(cfg)
     arm_transport = open_transport(cfg.driver)
     base_transport = open_transport(cfg.driver) if cfg.driver.transport == "can" else arm_transport
     transports = (
@@ -70,8 +83,8 @@ def compose(cfg: AgentConfig, clock: Clock, connect_timeout_s: float = 2.0) -> A
     try:
         client.connect(connect_timeout_s)
         link = CoordinatorLink(
-            UdpTransport(cfg.listen), keys.signing_key(cfg.key_id), cfg.params.agent_id,
-            cfg.coordinator, clock, keys=keys,
+            UdpTransport(cfg.listen), keys, cfg.coordinator, clock, key_id=cfg.key_id,
+            freshness_window_s=cfg.freshness_window_s,
         )  # fmt: skip
     except BaseException:
         client.close()

@@ -26,9 +26,9 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from control.coordinator import Coordinator, FaultRecord, TickRecord
+from control.coordinator import Coordinator, FaultRecord, TickRecord, check_group_keys
 from control.coordinator_config import load_coordinator_config
-from control.keys import load_keys
+from control.keys import load_node_keys
 from control.udp import UdpTransport
 from tools.demo_proc_telemetry import PartSpec, PartTelemetry
 from tools.telemetry import add_rerun_arguments
@@ -115,8 +115,8 @@ def _part(args: argparse.Namespace, names: dict[int, str]) -> PartTelemetry | No
 def run(args: argparse.Namespace) -> int:
     """Load config and keys, bind, tick until done; print the stop records."""
     setup = load_coordinator_config(args.config)
-    keys = load_keys(setup.key_file)
-    key = keys.signing_key(setup.config.key_id)
+    keys = load_node_keys(setup.key_file)
+    check_group_keys(setup.config, keys)  # before binding: a wrong file fails here
     names = _names(args, [a.agent_id for a in setup.config.agents])
     part = _part(args, names)
     transport = UdpTransport(setup.listen)
@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         interrupted.append(signum)
 
     previous = signal.signal(signal.SIGTERM, on_signal)
-    coordinator = Coordinator(setup.config, key, transport, WallClock(), keys=keys)
+    coordinator = Coordinator(setup.config, keys, transport, WallClock())
     ticks: list[dict[str, Any]] = []
     tel = CoordinatorTelemetry(part, names, coordinator) if part is not None else None
 
@@ -201,6 +201,7 @@ def _report(coordinator: Coordinator) -> int:
             f"{record.reason}",
             file=sys.stderr,
         )
-    drops = {k: v for k, v in coordinator.stats.as_dict().items() if v and k != "accepted"}
+    skip = ("accepted", "sessions")
+    drops = {k: v for k, v in coordinator.stats.as_dict().items() if v and k not in skip}
     print(f"packets accepted {coordinator.stats.accepted}, dropped {drops or 0}", flush=True)
     return 1 if coordinator.faults and not coordinator.finished else 0

@@ -1,28 +1,92 @@
-"""``youbot-hil keygen PATH``: write a fresh signing key file (mode 0600) for a group."""
+"""``youbot-hil keygen --group a,b --out DIR``: one key file per node of a group (mode 0600).
+
+Writes ``coordinator.key`` (one pairwise secret per robot) and ``robot_<name>.key`` per
+robot (only its secret with the coordinator), then prints where each file goes. Robot ids
+are 1, 2, ... in the order given, or explicit: ``--group a=1,b=2`` (they must match each
+robot's ``[agent].id``). Rotation: ``--key-id N+1`` into a new directory, then
+docs/link-protocol.md ("Keys").
+"""
 
 from __future__ import annotations
 
 import argparse
+import getpass
 from pathlib import Path
 from typing import Any
 
-from control.keys import MAX_KEY_ID, generate_key, write_key_file
+from control.keys import (
+    COORDINATOR_NAME,
+    MAX_KEY_ID,
+    NodeKeys,
+    agent_node_name,
+    generate_group,
+    write_group,
+)
 from youbot_common.errors import ConfigError
+
+INSTALL_DIR = "/etc/youbot-hil"
 
 
 def register(sub: Any) -> None:
     """Add the ``keygen`` subcommand."""
-    p = sub.add_parser("keygen", help="write a new key file for signed agent/coordinator UDP")
-    p.add_argument("path", type=Path, help="key file to create (mode 0600)")
+    p = sub.add_parser(
+        "keygen", help="write per-node key files for a group (signed agent/coordinator UDP)"
+    )
+    p.add_argument(
+        "--group", required=True, metavar="A,B",
+        help="robot names, comma-separated, optionally with ids: a,b or a=1,b=2",
+    )  # fmt: skip
+    p.add_argument("--out", type=Path, required=True, help="directory for the files (0700)")
     p.add_argument("--key-id", type=int, default=1, help=f"key id 0..{MAX_KEY_ID} (default 1)")
-    p.add_argument("--force", action="store_true", help="overwrite an existing file")
+    p.add_argument("--force", action="store_true", help="overwrite existing files")
     p.set_defaults(func=run)
 
 
+def parse_group(text: str) -> list[tuple[str, int]]:
+    """``"a,b"`` -> [("a", 1), ("b", 2)]; ``"a=3,b=5"`` -> [("a", 3), ("b", 5)]."""
+    out: list[tuple[str, int]] = []
+    for i, item in enumerate(p.strip() for p in text.split(",")):
+        name, sep, ident = item.partition("=")
+        if not name:
+            raise ConfigError(f"--group {text!r}: empty robot name")
+        if sep and not ident.strip().isdigit():
+            raise ConfigError(f"--group {text!r}: {item!r} needs NAME=ID with ID a number")
+        out.append((name.strip(), int(ident) if sep else i + 1))
+    if len(out) < 2:
+        raise ConfigError(f"--group {text!r}: a cooperative group needs at least 2 robots")
+    return out
+
+
+def install_lines(paths: dict[str, Path], group: dict[str, NodeKeys]) -> list[str]:
+    """Where each file goes, on which host, with which owner and mode."""
+    user = getpass.getuser()
+    lines = []
+    for name, path in paths.items():
+        keys = group[name]
+        host = "the coordinator host" if name == COORDINATOR_NAME else (
+            f"robot {name.removeprefix('robot_')}'s onboard computer (agent id {keys.node_id})"
+        )
+        lines.append(
+            f"  {path}  ->  {host}: {INSTALL_DIR}/{path.name}, owner = the user that runs "
+            f"the {keys.role.value} (here {user}), mode 0600, directory 0700"
+        )
+    return lines
+
+
 def run(args: argparse.Namespace) -> int:
-    """Generate the key and write it; ConfigError on a bad id or an existing file."""
+    """Generate the group's keys and write them; ConfigError on bad arguments."""
     if not 0 <= args.key_id <= MAX_KEY_ID:
         raise ConfigError(f"--key-id {args.key_id} out of range 0..{MAX_KEY_ID}")
-    write_key_file(args.path, [generate_key(args.key_id)], force=args.force)
-    print(f"wrote key id {args.key_id} to {args.path} (mode 0600); copy it to every node")
+    robots = parse_group(args.group)
+    group = generate_group(robots, key_id=args.key_id)
+    paths = write_group(args.out, group, force=args.force)
+    names = ", ".join(agent_node_name(n) for n, _ in robots)
+    print(f"wrote key id {args.key_id} for coordinator, {names} into {args.out} (mode 0600)")
+    print("install each file on its host only (never copy a file to another node):")
+    for line in install_lines(paths, group):
+        print(line)
+    print(
+        "then point key_file in coordinator.toml and each robot's toml at it, and delete "
+        f"the copies in {args.out}"
+    )
     return 0

@@ -29,7 +29,7 @@ from control import jit
 from control.agent import Agent, AgentState
 from control.agent_link import CoordinatorLink
 from control.coordinator import Coordinator
-from control.keys import generate_key
+from control.keys import COORDINATOR_NAME, agent_node_name, generate_group
 from control.model import YoubotModel
 from control.udp import LoopbackNetwork
 from mocap.natnet import ConnectRequest, encode_connect
@@ -120,13 +120,13 @@ class LockstepDemo:
         self.clock = VirtualClock(0.0)
         self.layout = world.layout(scenario)
         self.network = LoopbackNetwork()
-        self.key = generate_key(1)
+        self.keys = generate_group([(r.name, r.agent_id) for r in scenario.robots])
         self.members: list[Member] = []
         for i, robot in enumerate(scenario.robots):
             self.members.append(self._member(robot, seed * 101 + i))
         self.coordinator = Coordinator(
             world.coordinator_config(scenario, self.layout, {}),
-            self.key,
+            self.keys[COORDINATOR_NAME],
             self.network.endpoint(COORDINATOR_ADDR),
             self.clock,
         )
@@ -181,7 +181,10 @@ class LockstepDemo:
         params = world.agent_params(self.scenario, self.layout, robot)
         addr = ("127.0.0.1", world.COORDINATOR_PORT + robot.agent_id)
         link = CoordinatorLink(
-            self.network.endpoint(addr), self.key, robot.agent_id, COORDINATOR_ADDR, self.clock
+            self.network.endpoint(addr),
+            self.keys[agent_node_name(robot.name)],
+            COORDINATOR_ADDR,
+            self.clock,
         )
         client = world.mocap_client(robot, self.clock)
         agent = Agent(

@@ -1,6 +1,6 @@
 """``youbot-hil demo --processes``: coordinator, agents and MoCap server as processes over UDP.
 
-The parent writes a group key (control.keys), a coordinator TOML, one robot TOML and one
+The parent writes one key file per node (control.keys), a coordinator TOML, one robot TOML and one
 simulated-robot spec per agent into a temporary directory, then starts, on 127.0.0.1 with
 ephemeral ports only (unicast; no multicast):
 
@@ -50,7 +50,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from control.keys import generate_key, write_key_file
+from control.keys import generate_group, write_group
 from control.model import YoubotModel
 from tools import demo_world as world
 from tools.demo import Progress
@@ -196,7 +196,7 @@ class ProcessDemo:
             "[coordinator]",
             'listen = "127.0.0.1"',
             "port = 0",
-            'key_file = "group.key"',
+            'key_file = "coordinator.key"',
             f"base_rate_hz = {self.scenario.base_rate_hz!r}",
             f"report_timeout_ticks = {REPORT_TIMEOUT_TICKS!r}",
             "",
@@ -220,7 +220,7 @@ class ProcessDemo:
             f"id = {p.agent_id}",
             f'name = "{p.name}"',
             f'coordinator = "127.0.0.1:{coordinator_port}"',
-            'key_file = "group.key"',
+            f'key_file = "robot_{p.name}.key"',
             f"arm_rate_hz = {p.arm_rate_hz!r}",
             f"base_rate_hz = {p.base_rate_hz!r}",
             f"coordinator_timeout_s = {COORDINATOR_TIMEOUT_S!r}",
@@ -288,7 +288,8 @@ class ProcessDemo:
     # --- start-up ----------------------------------------------------------------------
     def start(self) -> None:
         """Key, configs, then coordinator, MoCap server and agents (each checked up)."""
-        write_key_file(self.dir / "group.key", [generate_key(1)])
+        robots = [(r.name, r.agent_id) for r in self.scenario.robots]
+        write_group(self.dir, generate_group(robots))
         cfg = self._coordinator_toml()
         summary = str(self.dir / "coordinator.json")
         argv = ["-m", "tools", "coordinator", "--config", str(cfg), "--summary", summary]

@@ -57,3 +57,26 @@ class VirtualClock:
     def sleep_until(self, deadline: float) -> None:
         """Jump to ``deadline`` [s] if it lies ahead."""
         self._now = max(self._now, deadline)
+
+
+class OffsetClock:
+    """Another computer's monotonic clock, seen from ``base``: ``offset + rate * base.now()``.
+
+    For tests of the link between hosts whose clocks count from different boots (``offset``
+    [s], any amount) and run at slightly different rates (``rate``, e.g. 1 + 100e-6).
+    """
+
+    def __init__(self, base: Clock, offset: float = 0.0, rate: float = 1.0) -> None:
+        if not rate > 0:
+            raise ValueError(f"clock rate must be > 0, got {rate}")
+        self._base = base
+        self.offset = float(offset)
+        self.rate = float(rate)
+
+    def now(self) -> float:
+        """This clock's time [s]."""
+        return self.offset + self.rate * self._base.now()
+
+    def sleep_until(self, deadline: float) -> None:
+        """Sleep (on the base clock) until this clock reads ``deadline`` [s]."""
+        self._base.sleep_until((deadline - self.offset) / self.rate)
