@@ -318,12 +318,12 @@ def check_permissions(path: Path) -> None:
     world-writable directory; below a world-writable directory without the sticky bit.
     """
     try:
-        st = path.lstat()
+        st = path.stat()
     except OSError as exc:
         raise ConfigError(f"key file {path}: cannot stat: {exc.strerror}") from exc
     mode = st.st_mode
     if not stat.S_ISREG(mode):
-        raise ConfigError(f"key file {path} is not a regular file (a symlink or special file)")
+        raise ConfigError(f"key file {path} is not a regular file (a directory or special file)")
     uid = os.geteuid()
     if st.st_uid not in (uid, 0):
         raise ConfigError(

@@ -14,7 +14,8 @@ Per packet, in order (each refusal is a :class:`~control.wire.DropReason`, count
    send: only the coordinator commands, an agent registers and reports (FORBIDDEN);
 3. freshness: it echoes this node's current session (else UNPROVEN, the handshake: its
    session and counter are remembered so that our next packet echoes them), a counter we
-   sent to that peer (else FUTURE), no longer ago than ``freshness_s`` (else STALE);
+   sent to that peer (else FUTURE), no longer ago than ``freshness_s`` (else STALE; its
+   counter is still echoed, so that both ends recover one round trip after an outage);
 4. session: a peer session other than the accepted one is taken (the peer restarted) only
    if its echo is newer than every echo of the accepted session (else OLD_SESSION);
    within a session the counter must rise (REPLAYED / REORDERED, 64-packet window).
@@ -71,6 +72,7 @@ class _PeerState:
     verify: dict[int, Key]
     session: int = 0  # the peer session accepted (0: none yet)
     counter: int = 0  # its newest accepted counter
+    heard: int = 0  # its newest authentic counter of that session, accepted or not
     seen: int = 0  # bit d set: counter - d was accepted
     proof_echo: int = 0  # newest of our counters it echoed in an accepted packet
     candidate: tuple[int, int] = (0, 0)  # (session, counter) of its newest unproven packet
@@ -121,6 +123,16 @@ class Session:
         """The session of ``peer_id`` accepted last (0: none yet)."""
         return self._peers[peer_id].session
 
+    def echo(self, peer_id: int) -> tuple[int, int]:
+        """The (session, counter) of ``peer_id`` that our next packet to it echoes."""
+        st = self._peers[peer_id]
+        return (st.session, max(st.counter, st.heard)) if st.session else st.candidate
+
+    @property
+    def next_counter(self) -> int:
+        """The counter our next packet carries."""
+        return self._counter
+
     # --- send -----------------------------------------------------------------------------
     def seal(self, msg: Message, peer_id: int) -> bytes:
         """The signed bytes of ``msg`` for ``peer_id``; WireError if invalid or unknown."""
@@ -131,7 +143,7 @@ class Session:
             raise WireError(f"a {self.keys.role.value} does not send {msg.TYPE.name}")
         if self._counter > COUNTER_MAX:
             raise WireError("session counter exhausted: restart the node")
-        echo = (st.session, st.counter) if st.session else st.candidate
+        echo = self.echo(peer_id)
         header = Header(
             msg.TYPE, st.signing.key_id, self.node_id, peer_id,
             self.session_id, self._counter, echo[0], echo[1],
@@ -171,11 +183,16 @@ class Session:
         if h.msg_type not in ALLOWED[st.peer.role]:
             why = f"a {st.peer.role.value} may not send {h.msg_type.name}"
             raise _drop(DropReason.FORBIDDEN, why, sender)
-        self._check_fresh(st, h)
+        try:
+            self._check_fresh(st, h)
+        except PacketError:
+            if h.session == st.session:  # authentic: echo it, so that the peer can prove
+                st.heard = max(st.heard, h.counter)  # our next packet (outage recovery)
+            raise
         if h.session != st.session:
             if st.session and h.echo_counter <= st.proof_echo:
                 raise _drop(DropReason.OLD_SESSION, f"session {h.session:#x} is older", sender)
-            st.session, st.counter, st.seen = h.session, h.counter, 1
+            st.session, st.counter, st.seen, st.heard = h.session, h.counter, 1, h.counter
             st.proof_echo = h.echo_counter
             self.stats.sessions += 1
             return

@@ -18,7 +18,7 @@ GOOD = """
 id = 2
 name = "b"
 coordinator = "127.0.0.1:47100"
-key_file = "group.key"
+key_file = "robot_a.key"
 arm_rate_hz = 200.0
 base_rate_hz = 50.0
 [[agent.obstacle]]
@@ -44,7 +44,7 @@ def test_loads_a_robot_config(tmp_path: Path) -> None:
     assert cfg.params.agent_id == 2 and cfg.params.ratio == 4
     assert cfg.params.obstacles[0].radius == 0.2
     assert cfg.coordinator == ("127.0.0.1", 47100)
-    assert cfg.key_file == (tmp_path / "group.key").resolve()
+    assert cfg.key_file == (tmp_path / "robot_a.key").resolve()
     assert cfg.driver.bus == "virtual:robot-b" and cfg.mocap.unicast
 
 

@@ -21,24 +21,33 @@ from control.coordinator import (
     CoordinatorConfig,
     FaultCode,
 )
-from control.keys import Key, KeyRing, generate_key, load_keys, write_key_file
+from control.keys import (
+    Key,
+    NodeKeys,
+    Peer,
+    Role,
+    generate_group,
+    load_node_keys,
+    write_group,
+)
 from control.mission import MissionConfig
+from control.session import Session
 from control.udp import Address, LoopbackNetwork, Transport, UdpTransport
 from control.wire import (
+    HEADER,
     Action,
     AgentReport,
     AgentStatus,
     CoordinatorCommand,
     Heartbeat,
     Register,
-    Signer,
-    Verifier,
+    WireStats,
     encode_payload,
 )
 from youbot_common.clock import VirtualClock, WallClock
 
-KEY = Key(1, bytes(range(32)))
-KEYS = KeyRing([KEY])
+GROUP = generate_group([("a", 1), ("b", 2), ("c", 3)])
+COORD_KEYS = GROUP["coordinator"]
 EYE = np.eye(6)
 COORD: Address = ("127.0.0.1", 47100)
 START = np.array([0.0, 0.0, 0.5])
@@ -50,12 +59,16 @@ class FakeAgent:
     """A test-driven agent: signs reports, verifies the commands it gets."""
 
     def __init__(
-        self, transport: Transport, agent_id: int, clock: VirtualClock | WallClock
+        self,
+        transport: Transport,
+        agent_id: int,
+        clock: VirtualClock | WallClock,
+        keys: NodeKeys | None = None,
     ) -> None:
         self.transport = transport
         self.agent_id = agent_id
-        self.signer = Signer(KEY, agent_id, clock)
-        self.verifier = Verifier(KEYS, clock)
+        self.keys = keys if keys is not None else agent_keys(agent_id)
+        self.session = Session(self.keys, clock)
         self.commands: list[CoordinatorCommand] = []
         self.sent: list[bytes] = []
 
@@ -77,16 +90,41 @@ class FakeAgent:
         msg = AgentReport.from_arrays(
             tick, 0.0, velocity, h, position, [0, 0, 0, 1], status, fault_code, reason
         )
-        self.send(self.signer.sign(msg), to)
+        self.send(self.sign(msg), to)
+
+    def sign(self, msg: AgentReport | Heartbeat | Register) -> bytes:
+        return self.session.seal(msg, 0)
 
     def receive(self) -> list[CoordinatorCommand]:
         got = []
         for data, _ in self.transport.recv():
-            packet = self.verifier.accept(data)
+            packet = self.session.accept(data)
             if packet is not None and isinstance(packet.message, CoordinatorCommand):
                 got.append(packet.message)
         self.commands += got
         return got
+
+
+def agent_keys(agent_id: int) -> NodeKeys:
+    return GROUP[f"robot_{'abc'[agent_id - 1]}"]
+
+
+def handshake(clock: VirtualClock, coordinator: Coordinator, agents: list[FakeAgent]) -> None:
+    """One exchange of heartbeats: afterwards every packet of either side proves its age.
+
+    The handshake's own (unproven) packets are not what the tests count: stats start at 0.
+    """
+    for agent in agents:
+        agent.send(agent.sign(Heartbeat(0, 0.0, 0)))
+    coordinator.poll(clock.now())
+    for agent in agents:
+        address = coordinator.agents[agent.agent_id].address
+        assert address is not None
+        data = coordinator.session.seal(Heartbeat(0, 0.0, 0), agent.agent_id)
+        coordinator.transport.send(data, address)
+        agent.receive()
+    assert all(a.session.stats.accepted == 1 for a in agents)
+    coordinator.session.stats = WireStats()
 
 
 def config(n: int, **kw: object) -> CoordinatorConfig:
@@ -98,8 +136,9 @@ def lockstep(n: int, **kw: object) -> tuple[VirtualClock, Coordinator, list[Fake
     clock = VirtualClock(100.0)
     net = LoopbackNetwork()
     cfg = config(n, **kw)
-    coordinator = Coordinator(cfg, KEY, net.endpoint(COORD), clock)
+    coordinator = Coordinator(cfg, COORD_KEYS, net.endpoint(COORD), clock)
     agents = [FakeAgent(net.endpoint(a.address), a.agent_id, clock) for a in cfg.agents]  # type: ignore[arg-type]
+    handshake(clock, coordinator, agents)
     return clock, coordinator, agents
 
 
@@ -197,9 +236,11 @@ def test_nan_report_is_dropped_counted_and_stops() -> None:
         )
     )
     payload[16:24] = struct.pack("<d", math.nan)
-    ts = round(clock.now() * 1e6)
-    header = struct.pack("<2sBBHHHQq", b"YH", 1, 2, 1, 2, len(payload), 1000, ts)
-    data = header + payload + hmac.new(KEY.secret, header + payload, hashlib.sha256).digest()[:16]
+    b = agents[1].session
+    echo = b.echo(0)
+    header = HEADER.pack(b"YH", 2, 2, 1, 2, 0, len(payload), b.session_id, 1000, *echo)
+    secret = agent_keys(2).coordinator.keys[0].secret
+    data = header + payload + hmac.new(secret, header + payload, hashlib.sha256).digest()[:16]
     agents[0].report(1)
     agents[1].send(data)
     command = coordinator.step()
@@ -224,7 +265,7 @@ def test_agent_fault_and_stale_report_stop_with_reason() -> None:
     tick(clock, coordinator, agents)
     for k in range(3):  # agent 2 stays alive with heartbeats but its report goes stale
         agents[0].report(k)
-        agents[1].send(agents[1].signer.sign(Heartbeat(k, 0.0, 1)))
+        agents[1].send(agents[1].sign(Heartbeat(k, 0.0, 1)))
         command = coordinator.step()
         clock.advance(0.02)
     assert command.stop and coordinator.faults[0].code is FaultCode.STALE_REPORT
@@ -246,10 +287,15 @@ def test_attacks_have_no_effect_on_commands_and_are_counted() -> None:
         clock = VirtualClock(100.0)
         net = LoopbackNetwork()
         cfg = config(2)
-        coordinator = Coordinator(cfg, KEY, net.endpoint(COORD), clock)
+        coordinator = Coordinator(cfg, COORD_KEYS, net.endpoint(COORD), clock)
         agents = [FakeAgent(net.endpoint(a.address), a.agent_id, clock) for a in cfg.agents]  # type: ignore[arg-type]
+        handshake(clock, coordinator, agents)
         attacker = net.endpoint(("127.0.0.1", 666))
-        forger = Signer(Key(1, bytes(32)), 2, clock)
+        coordinator_peer = agent_keys(1).coordinator
+        wrong = Peer(0, "coordinator", Role.COORDINATOR, (Key(1, bytes(32)),))
+        forger = Session(NodeKeys(2, "robot_b", Role.AGENT, {0: wrong}), clock)
+        rekeyed = Peer(0, "coordinator", Role.COORDINATOR, (Key(5, coordinator_peer.keys[0].secret),))
+        unknown_key = Session(NodeKeys(1, "robot_a", Role.AGENT, {0: rekeyed}), clock)
         commands = []
         for k in range(8):
             for agent in agents:
@@ -258,12 +304,14 @@ def test_attacks_have_no_effect_on_commands_and_are_counted() -> None:
                 fake = AgentReport.from_arrays(
                     k, 0.0, -DESIRED, EYE, START, [0, 0, 0, 1], AgentStatus.FAULT
                 )
-                attacker.send(forger.sign(fake), COORD)  # forged tag
+                attacker.send(forger.seal(fake, 0), COORD)  # forged tag
                 attacker.send(agents[0].sent[-2], COORD)  # replay of the previous report
                 attacker.send(agents[1].sent[-1][:-3], COORD)  # truncated
                 attacker.send(agents[1].sent[-1] + bytes(2000), COORD)  # oversized
-                attacker.send(Signer(Key(5, KEY.secret), 1, clock).sign(Register("x", 1.0)), COORD)
+                attacker.send(unknown_key.seal(Register("x", 1.0), 0), COORD)
             commands.append(coordinator.step())
+            for agent in agents:
+                agent.receive()
             clock.advance(0.02)
         runs.append((commands, coordinator))
     (clean, _), (attacked_cmds, coordinator) = runs
@@ -278,10 +326,10 @@ def test_reordered_reports_are_dropped() -> None:
     clock, coordinator, agents = lockstep(2)
     tick(clock, coordinator, agents)
     a = agents[0]
-    first = a.signer.sign(
+    first = a.sign(
         AgentReport.from_arrays(1, 0.0, DESIRED, EYE, START, [0, 0, 0, 1], AgentStatus.READY)
     )
-    second = a.signer.sign(
+    second = a.sign(
         AgentReport.from_arrays(2, 0.0, DESIRED * 0.5, EYE, START, [0, 0, 0, 1], AgentStatus.READY)
     )
     a.send(second)
@@ -301,34 +349,33 @@ def test_lockstep_over_real_udp_sockets() -> None:
     try:
         agents_cfg = tuple(AgentEndpoint(i + 1) for i in range(2))  # addresses learned
         cfg = CoordinatorConfig(agents=agents_cfg, mission=MISSION)
-        coordinator = Coordinator(cfg, KEY, end, clock)
+        coordinator = Coordinator(cfg, COORD_KEYS, end, clock)
         agents = [FakeAgent(t, i + 1, clock) for i, t in enumerate(ends)]
-        for k in range(4):
+        for k in range(5):  # the first reports are the handshake (unproven), then 4 ticks
             for agent in agents:
                 agent.report(k, to=end.address)
             command = coordinator.step()
+            for agent in agents:
+                agent.receive()
             clock.advance(0.02)
         for agent in agents:
-            got = agent.receive()
-            assert got[-1] == command and command.action is Action.TRANSPORT
+            assert agent.commands[-1] == command and command.action is Action.TRANSPORT
             assert agent.transport.address == coordinator.agents[agent.agent_id].address
-        assert coordinator.stats.accepted == 8
+        assert coordinator.stats.accepted == 8 and coordinator.stats.unproven == 2
     finally:
         for t in (end, *ends):
             t.close()
 
 
 def test_coordinator_process_over_udp(tmp_path: Path) -> None:
-    key_file = tmp_path / "group.key"
-    write_key_file(key_file, [generate_key(1)])
-    key = load_keys(key_file).default
+    paths = write_group(tmp_path, generate_group([("a", 1), ("b", 2)]))
     ends = [UdpTransport(("127.0.0.1", 0)) for _ in range(2)]
     agent_tables = "".join(
         f'[[agent]]\nid = {i + 1}\naddress = "127.0.0.1:{t.address[1]}"\n\n'
         for i, t in enumerate(ends)
     )
     (tmp_path / "coordinator.toml").write_text(
-        '[coordinator]\nport = 0\nkey_file = "group.key"\n'
+        '[coordinator]\nport = 0\nkey_file = "coordinator.key"\n'
         "report_timeout_ticks = 25\nmax_ticks = 1500\n\n"
         "[mission]\ngoal_position = [1.0, 0.0, 0.5]\n\n" + agent_tables
     )
@@ -352,10 +399,10 @@ def test_coordinator_process_over_udp(tmp_path: Path) -> None:
         assert line.startswith("listening on 127.0.0.1:")
         coord = ("127.0.0.1", int(line.rsplit(":", 1)[1]))
         clock = WallClock()
-        agents = [FakeAgent(t, i + 1, clock) for i, t in enumerate(ends)]
-        for agent in agents:
-            agent.signer = Signer(key, agent.agent_id, clock)
-            agent.verifier = Verifier(KeyRing([key]), clock)
+        agents = [
+            FakeAgent(t, i + 1, clock, load_node_keys(paths[f"robot_{n}"]))
+            for i, (t, n) in enumerate(zip(ends, "ab", strict=True))
+        ]
         transport_seen = False
         for k in range(1000):  # report until the coordinator commands transport, then go silent
             for agent in agents:
@@ -367,6 +414,14 @@ def test_coordinator_process_over_udp(tmp_path: Path) -> None:
                 transport_seen = True
                 break
         assert transport_seen
+        a, b = agents  # robot a goes silent; robot b keeps reporting until the coordinator exits
+        for k in range(1000, 4000):
+            if proc.poll() is not None:
+                break
+            b.report(k, to=coord)
+            ends[1].wait(0.02)
+            a.receive()
+            b.receive()
         out, err = proc.communicate(timeout=60)
         for agent in agents:
             agent.receive()
@@ -376,7 +431,11 @@ def test_coordinator_process_over_udp(tmp_path: Path) -> None:
             t.close()
     assert proc.returncode == 1, err
     assert "LOST_AGENT" in out + err
+    assert b.commands[-1].stop and "agent 1: lost" in b.commands[-1].reason
+    # The silent robot cannot be reached by a command that proves its age (it echoes the
+    # silent robot's last report, long ago): refused as stale; robot a stops on its own
+    # coordinator watchdog instead.
+    assert not a.commands[-1].stop and a.session.stats.stale > 0
     for agent in agents:
-        assert agent.commands[-1].stop and "lost" in agent.commands[-1].reason
         transport = [c for c in agent.commands if c.action is Action.TRANSPORT]
         np.testing.assert_allclose(transport[0].velocity, DESIRED, atol=1e-12)

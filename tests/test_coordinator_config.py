@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from control.coordinator_config import load_coordinator_config
-from control.keys import load_keys
+from control.keys import Role, load_node_keys
 from control.udp import LoopbackNetwork, parse_address
 from tools.cli import main
 from youbot_common.errors import ConfigError
@@ -17,7 +17,7 @@ from youbot_common.errors import ConfigError
 GOOD = """
 [coordinator]
 port = 47200
-key_file = "group.key"
+key_file = "coordinator.key"
 base_rate_hz = 100
 report_timeout_ticks = 2
 
@@ -44,7 +44,7 @@ def test_good_config(tmp_path: Path) -> None:
     setup = load_coordinator_config(write(tmp_path, GOOD))
     cfg = setup.config
     assert setup.listen == ("127.0.0.1", 47200)
-    assert setup.key_file == (tmp_path / "group.key").resolve()
+    assert setup.key_file == (tmp_path / "coordinator.key").resolve()
     assert setup.max_ticks is None
     assert cfg.base_rate_hz == 100.0 and cfg.report_timeout_s == pytest.approx(0.02)
     assert [(a.agent_id, a.address) for a in cfg.agents] == [(1, ("127.0.0.1", 47201)), (2, None)]
@@ -56,7 +56,7 @@ def test_good_config(tmp_path: Path) -> None:
     ("edit", "match"),
     [
         (lambda t: t.replace("base_rate_hz", "base_rate"), "unknown entries"),
-        (lambda t: t.replace('key_file = "group.key"\n', ""), "key_file is required"),
+        (lambda t: t.replace('key_file = "coordinator.key"\n', ""), "key_file is required"),
         (lambda t: t.replace("[2, 0, 0.45]", "[2, 0]"), "expected 3 numbers"),
         (lambda t: t.replace("port = 47200", 'port = "x"'), "expected int"),
         (lambda t: t.replace("port = 47200", "port = 70000"), "out of range"),
@@ -81,18 +81,55 @@ def test_missing_config_file(tmp_path: Path) -> None:
         load_coordinator_config(tmp_path / "none.toml")
 
 
-def test_keygen_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    path = tmp_path / "k.key"
-    assert main(["keygen", str(path), "--key-id", "9"]) == 0
-    assert stat.S_IMODE(path.stat().st_mode) == 0o600
-    assert list(load_keys(path)) == [9]
-    secret = load_keys(path)[9].secret.hex()
-    assert secret not in capsys.readouterr().out
+def test_keygen_writes_one_private_file_per_node(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "keys"
+    assert main(["keygen", "--group", "a,b", "--out", str(out), "--key-id", "9"]) == 0
+    printed = capsys.readouterr().out
+    names = sorted(p.name for p in out.iterdir())
+    assert names == ["coordinator.key", "robot_a.key", "robot_b.key"]
+    assert stat.S_IMODE(out.stat().st_mode) == 0o700
+    keys = {n: load_node_keys(out / n) for n in names}
+    for n in names:
+        assert stat.S_IMODE((out / n).stat().st_mode) == 0o600
+        assert str(out / n) in printed and "mode 0600" in printed
+    coord, a, b = keys["coordinator.key"], keys["robot_a.key"], keys["robot_b.key"]
+    assert (coord.role, coord.node_id, sorted(coord.peers)) == (Role.COORDINATOR, 0, [1, 2])
+    assert (a.node_id, list(a.peers), b.node_id, list(b.peers)) == (1, [0], 2, [0])
+    # each robot holds only its own pair secret, the coordinator both; none is printed
+    sa, sb = a.peer(0).keys[0], b.peer(0).keys[0]
+    assert sa.key_id == 9 and sa != sb
+    assert coord.peer(1).keys == (sa,) and coord.peer(2).keys == (sb,)
+    assert sa.secret.hex() not in printed and sb.secret.hex() not in printed
+    assert sa.secret.hex() not in (out / "robot_b.key").read_text()
     with pytest.raises(SystemExit) as info:
-        main(["keygen", str(path)])
+        main(["keygen", "--group", "a,b", "--out", str(out)])
     assert info.value.code == 2 and "--force" in capsys.readouterr().err
-    assert main(["keygen", str(path), "--force"]) == 0
-    assert load_keys(path)[1].secret.hex() != secret
+    assert main(["keygen", "--group", "a=3,b=5", "--out", str(out), "--force"]) == 0
+    assert load_node_keys(out / "robot_b.key").node_id == 5
+    assert load_node_keys(out / "robot_a.key").peer(0).keys[0] != sa
+
+
+@pytest.mark.parametrize(
+    ("group", "match"), [("a", "at least 2"), ("a,a", "unique"), ("a=x,b", "NAME=ID")]
+)
+def test_keygen_refuses_bad_groups(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], group: str, match: str
+) -> None:
+    with pytest.raises(SystemExit):
+        main(["keygen", "--group", group, "--out", str(tmp_path / "k")])
+    assert match in capsys.readouterr().err
+
+
+def test_coordinator_refuses_an_agents_key_file(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["keygen", "--group", "a,b", "--out", str(tmp_path / "k")]) == 0
+    (tmp_path / "k" / "robot_a.key").rename(tmp_path / "coordinator.key")
+    with pytest.raises(SystemExit) as info:
+        main(["coordinator", "--config", str(write(tmp_path, GOOD))])
+    assert info.value.code == 2 and "an agent's file" in capsys.readouterr().err
 
 
 def test_coordinator_command_reports_missing_key_file(

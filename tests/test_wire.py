@@ -1,4 +1,7 @@
-"""The agent/coordinator wire format: exact bytes, round trips, and every way to be dropped."""
+"""The agent/coordinator wire format: exact bytes, round trips, parsers that never crash.
+
+The stateful checks (receiver, permissions, freshness, sessions, replay) are tests/test_session.py.
+"""
 
 from __future__ import annotations
 
@@ -12,8 +15,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from control.keys import Key, KeyRing
+from control.keys import Key
 from control.wire import (
+    HEADER_SIZE,
     MAX_PACKET,
     Action,
     AgentReport,
@@ -21,24 +25,26 @@ from control.wire import (
     CoordinatorCommand,
     DropReason,
     Heartbeat,
+    Header,
     Message,
     MsgType,
     NonFiniteError,
-    PacketAuthError,
     PacketError,
     Register,
-    Signer,
-    Verifier,
+    WireStats,
     encode_payload,
     seal,
     unseal,
 )
-from youbot_common.clock import VirtualClock
 from youbot_common.errors import AuthError, WireError
 
 KEY = Key(1, bytes(range(32)))
 OTHER = Key(1, bytes(range(1, 33)))
-KEYS = KeyRing([KEY])
+KEYS = {7: {1: KEY}, 1: {1: KEY}, 2: {1: KEY}}  # sender id -> key id -> key
+
+
+def hdr(sender: int = 1, receiver: int = 0, counter: int = 1) -> Header:
+    return Header(MsgType.HEARTBEAT, 1, sender, receiver, 0x1111, counter, 0x2222, 5)
 
 # IEEE-754 little-endian doubles, written out by hand.
 D = {
@@ -74,17 +80,42 @@ def report(tick: int = 1, velocity: float = 1.0, reason: str = "") -> AgentRepor
 
 def raw_packet(payload: bytes, msg_type: int = 2, key: Key = KEY, counter: int = 1) -> bytes:
     """A correctly signed packet around any payload (to reach the parser behind the tag)."""
-    header = struct.pack("<2sBBHHHQq", b"YH", 1, msg_type, key.key_id, 7, len(payload), counter, 0)
+    header = struct.pack(
+        "<2sBBHHHHQQQQ", b"YH", 2, msg_type, key.key_id, 7, 0, len(payload), 9, counter, 0, 0
+    )
     return header + payload + tag(key.secret, header + payload)
 
 
 # --- exact bytes ------------------------------------------------------------------------------
 def test_heartbeat_packet_exact_bytes() -> None:
-    data = seal(Heartbeat(1, 0.5, 2), KEY, sender_id=2, counter=3, timestamp_us=1_000_000)
-    header = bytes.fromhex("59480104010002001100030000000000000040420f0000000000")
+    h = Header(
+        MsgType.HEARTBEAT,
+        key_id=1,
+        sender_id=2,
+        receiver_id=0,
+        session=0x0123456789ABCDEF,
+        counter=3,
+        echo_session=0xFEDCBA9876543210,
+        echo_counter=0x0102,
+    )
+    data = seal(Heartbeat(1, 0.5, 2), KEY, h)
+    header = bytes.fromhex(
+        "5948"  # magic "YH"
+        "02"  # version 2
+        "04"  # type HEARTBEAT
+        "0100"  # key id 1
+        "0200"  # sender 2
+        "0000"  # receiver 0 (the coordinator)
+        "1100"  # payload 17 bytes
+        "efcdab8967452301"  # session
+        "0300000000000000"  # counter 3
+        "1032547698badcfe"  # echo session
+        "0201000000000000"  # echo counter 0x0102
+    )
     payload = bytes.fromhex("0100000000000000") + doubles(0.5) + b"\x02"
     assert data == header + payload + tag(KEY.secret, header + payload)
-    assert len(data) == 26 + 17 + 16
+    assert HEADER_SIZE == 44 and len(data) == 44 + 17 + 16
+    assert unseal(data, KEYS).header == h
 
 
 def test_register_payload_exact_bytes() -> None:
@@ -166,36 +197,57 @@ messages: st.SearchStrategy[Message] = st.one_of(
 )
 
 
+u16 = st.integers(0, 0xFFFF)
+u64 = st.integers(0, 2**64 - 1)
+
+
 @settings(max_examples=200)
-@given(messages, st.integers(0, 0xFFFF), st.integers(0, 2**64 - 1), st.integers(-(2**62), 2**62))
-def test_seal_unseal_round_trip(msg: Message, sender: int, counter: int, ts: int) -> None:
-    data = seal(msg, KEY, sender, counter, ts)
+@given(messages, u16, u16, u16, st.tuples(u64, u64, u64, u64))
+def test_seal_unseal_round_trip(
+    msg: Message, key_id: int, sender: int, receiver: int, ids: tuple[int, int, int, int]
+) -> None:
+    key = Key(key_id, KEY.secret)
+    h = Header(msg.TYPE, key_id, sender, receiver, *ids)
+    data = seal(msg, key, h)
     assert len(data) <= MAX_PACKET
-    packet = unseal(data, KEYS)
-    assert packet.message == msg
-    assert packet.header.msg_type is msg.TYPE
-    assert (packet.sender_id, packet.header.counter, packet.header.timestamp_us) == (
-        sender,
-        counter,
-        ts,
-    )
+    packet = unseal(data, {sender: {key_id: key}})
+    assert packet.message == msg and packet.header == h and packet.sender_id == sender
 
 
-def test_signer_verifier_round_trip() -> None:
-    clock = VirtualClock(10.0)
-    signer, verifier = Signer(KEY, 3, clock), Verifier(KEYS, clock)
-    for tick in range(5):
-        packet = verifier.check(signer.sign(report(tick)))
-        assert packet.message == report(tick) and packet.sender_id == 3
-        assert packet.header.counter == tick + 1
-        clock.advance(0.02)
-    assert verifier.stats.accepted == 5 and verifier.stats.dropped == 0
+def test_sender_and_key_select_the_secret() -> None:
+    data = seal(report(), KEY, hdr(sender=2))
+    assert unseal(data, {2: {1: KEY}}).sender_id == 2
+    for keys, reason in (
+        ({1: {1: KEY}}, DropReason.UNKNOWN_SENDER),
+        ({2: {3: KEY}}, DropReason.UNKNOWN_KEY),
+        ({2: {1: OTHER}}, DropReason.BAD_TAG),
+    ):
+        with pytest.raises(PacketError) as info:
+            unseal(data, keys)
+        assert info.value.reason is reason and isinstance(info.value, AuthError)
+        assert info.value.sender_id is None  # not authenticated: no sender to blame
+
+
+def test_framing_errors() -> None:
+    data = seal(report(), KEY, hdr())
+    for bad, reason in (
+        (data[:-1], DropReason.TRUNCATED),
+        (data[:20], DropReason.TRUNCATED),
+        (b"", DropReason.TRUNCATED),
+        (data + bytes(MAX_PACKET), DropReason.OVERSIZED),
+        (data + b"\x00", DropReason.BAD_LENGTH),
+        (b"XX" + data[2:], DropReason.BAD_MAGIC),
+        (data[:2] + b"\x01" + data[3:], DropReason.BAD_VERSION),
+    ):
+        with pytest.raises(PacketError) as info:
+            unseal(bad, KEYS)
+        assert info.value.reason is reason
 
 
 def test_long_reason_is_cut_on_a_character_boundary() -> None:
     r = report(reason="é" * 40)
     assert r.reason == "é" * 32
-    assert unseal(seal(r, KEY, 1, 1, 0), KEYS).message == r
+    assert unseal(seal(r, KEY, hdr()), KEYS).message == r
 
 
 # --- parsers never crash ------------------------------------------------------------------------
@@ -229,105 +281,21 @@ def test_random_authentic_payloads_parse_or_drop(msg_type: int, payload: bytes) 
 @settings(max_examples=300)
 @given(st.data())
 def test_any_flipped_bit_is_dropped(data: st.DataObject) -> None:
-    packet = bytearray(seal(report(), KEY, 1, 1, 0))
+    packet = bytearray(seal(report(), KEY, hdr()))
     bit = data.draw(st.integers(0, len(packet) * 8 - 1))
     packet[bit // 8] ^= 1 << (bit % 8)
     with pytest.raises(PacketError):
         unseal(bytes(packet), KEYS)
 
 
-# --- drops are counted --------------------------------------------------------------------------
-@pytest.fixture
-def ends() -> tuple[VirtualClock, Signer, Verifier]:
-    clock = VirtualClock(100.0)
-    return clock, Signer(KEY, 5, clock), Verifier(KEYS, clock, window_s=1.0, future_s=0.5)
-
-
-def dropped(verifier: Verifier, data: bytes, reason: DropReason) -> PacketError:
-    before = verifier.stats.count(reason)
-    assert verifier.accept(data) is None
-    assert verifier.stats.count(reason) == before + 1
-    with pytest.raises(PacketError) as info:
-        verifier.check(data)
-    assert info.value.reason is reason
-    return info.value
-
-
-def test_forged_tag_wrong_secret_and_unknown_key(
-    ends: tuple[VirtualClock, Signer, Verifier],
-) -> None:
-    clock, _, verifier = ends
-    forged = bytearray(Signer(KEY, 5, clock).sign(report()))
-    forged[-1] ^= 0xFF
-    exc = dropped(verifier, bytes(forged), DropReason.BAD_TAG)
-    assert isinstance(exc, AuthError) and exc.sender_id is None
-    dropped(verifier, Signer(OTHER, 5, clock).sign(report()), DropReason.BAD_TAG)
-    dropped(verifier, Signer(Key(9, KEY.secret), 5, clock).sign(report()), DropReason.UNKNOWN_KEY)
-    assert verifier.stats.accepted == 0 and verifier.stats.by_sender == {}
-
-
-def test_replayed_and_reordered(ends: tuple[VirtualClock, Signer, Verifier]) -> None:
-    _, signer, verifier = ends
-    p1, p2, p3 = (signer.sign(report(i)) for i in range(3))
-    assert verifier.accept(p1) is not None
-    exc = dropped(verifier, p1, DropReason.REPLAYED)
-    assert isinstance(exc, PacketAuthError) and exc.sender_id == 5
-    assert verifier.accept(p3) is not None
-    dropped(verifier, p2, DropReason.REORDERED)
-    dropped(verifier, p1, DropReason.REPLAYED)
-    dropped(verifier, p3, DropReason.REPLAYED)
-    assert verifier.stats.accepted == 2
-
-
-def test_backwards_timestamp_is_reordered(ends: tuple[VirtualClock, Signer, Verifier]) -> None:
-    _, _, verifier = ends
-    assert verifier.accept(seal(report(), KEY, 5, 1, 100_000_000)) is not None
-    dropped(verifier, seal(report(), KEY, 5, 2, 99_999_000), DropReason.REORDERED)
-
-
-def test_streams_are_per_sender_and_key(ends: tuple[VirtualClock, Signer, Verifier]) -> None:
-    clock, signer, _ = ends
-    verifier = Verifier(KeyRing([KEY, Key(2, OTHER.secret)]), clock)
-    assert verifier.accept(signer.sign(report())) is not None
-    assert verifier.accept(Signer(KEY, 6, clock).sign(report())) is not None
-    assert verifier.accept(Signer(Key(2, OTHER.secret), 5, clock).sign(report())) is not None
-
-
-def test_truncated_oversized_and_bad_length(ends: tuple[VirtualClock, Signer, Verifier]) -> None:
-    _, signer, verifier = ends
-    data = signer.sign(report())
-    dropped(verifier, data[:-1], DropReason.TRUNCATED)
-    dropped(verifier, data[:20], DropReason.TRUNCATED)
-    dropped(verifier, b"", DropReason.TRUNCATED)
-    dropped(verifier, data + bytes(MAX_PACKET), DropReason.OVERSIZED)
-    dropped(verifier, data + b"\x00", DropReason.BAD_LENGTH)
-    dropped(verifier, b"XX" + data[2:], DropReason.BAD_MAGIC)
-    dropped(verifier, data[:2] + b"\x02" + data[3:], DropReason.BAD_VERSION)
-    assert verifier.accept(data) is not None  # the intact packet still passes afterwards
-
-
-def test_stale_and_future_timestamps(ends: tuple[VirtualClock, Signer, Verifier]) -> None:
-    clock, signer, verifier = ends
-    old = signer.sign(report())
-    clock.advance(1.01)
-    dropped(verifier, old, DropReason.STALE)
-    ahead = Signer(KEY, 5, VirtualClock(clock.now() + 0.6)).sign(report())
-    dropped(verifier, ahead, DropReason.FUTURE)
-    assert verifier.accept(signer.sign(report())) is not None
-
-
-def test_non_finite_payload_is_dropped_with_sender(
-    ends: tuple[VirtualClock, Signer, Verifier],
-) -> None:
-    _, _, verifier = ends
+# --- content errors are blamed on the authenticated sender --------------------------------------
+def test_non_finite_payload_is_dropped_with_sender() -> None:
     payload = bytearray(encode_payload(report()))
     payload[16:24] = struct.pack("<d", math.nan)
-    data = raw_packet(bytes(payload), int(MsgType.REPORT))
-    data = data[:18] + struct.pack("<q", 100_000_000) + data[26:-16]
-    data += tag(KEY.secret, data)
-    exc = dropped(verifier, data, DropReason.NON_FINITE)
-    assert exc.sender_id == 7 and not isinstance(exc, AuthError)
-    assert verifier.stats.by_sender == {7: 2}
+    with pytest.raises(PacketError) as info:
+        unseal(raw_packet(bytes(payload), int(MsgType.REPORT)), KEYS)
+    assert info.value.reason is DropReason.NON_FINITE and info.value.sender_id == 7
+    assert not isinstance(info.value, AuthError)
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
@@ -347,21 +315,5 @@ def test_sender_refuses_wrong_shapes() -> None:
         Heartbeat(-1, 0.0, 0)
 
 
-def test_restarted_sender_is_accepted_after_one_window(
-    ends: tuple[VirtualClock, Signer, Verifier],
-) -> None:
-    clock, signer, verifier = ends
-    for i in range(3):
-        assert verifier.accept(signer.sign(report(i))) is not None
-    dropped(verifier, Signer(KEY, 5, clock).sign(report()), DropReason.REPLAYED)
-    clock.advance(1.5)
-    assert verifier.accept(Signer(KEY, 5, clock).sign(report())) is not None
-    assert verifier.stats.stream_resets == 1
-
-
-def test_stats_dict_lists_every_reason(ends: tuple[VirtualClock, Signer, Verifier]) -> None:
-    _, _, verifier = ends
-    assert set(verifier.stats.as_dict()) == {r.value for r in DropReason} | {
-        "accepted",
-        "stream_resets",
-    }
+def test_stats_dict_lists_every_reason() -> None:
+    assert set(WireStats().as_dict()) == {r.value for r in DropReason} | {"accepted", "sessions"}
