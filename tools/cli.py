@@ -26,7 +26,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "tools.cmd_agent",
     "tools.cmd_demo",
 )
-BENCH_MODULES: tuple[str, ...] = ("tools.bench_driver", "tools.bench_control")
+BENCH_MODULES: tuple[str, ...] = ("tools.bench_driver", "tools.bench_control", "tools.bench_link")
 
 log = logging.getLogger("youbot_hil")
 

@@ -1,0 +1,109 @@
+"""``youbot-hil bench link``: the receive cost of one datagram, pairwise HMAC vs Ed25519.
+
+Per datagram (a full agent report, the largest packet of the base rate): verifying its
+HMAC-SHA256 tag (what the link does), the whole ``Session.open`` (tag, parse, session
+checks), and, for comparison, verifying an Ed25519 signature over the same bytes when the
+``cryptography`` package is installed (it is not a dependency). Figures only, never
+pass/fail; median and p99 of ``--repeat`` batches, per datagram [us].
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import hmac
+import importlib
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from control.keys import generate_group
+from control.session import Session
+from control.wire import Action, AgentReport, AgentStatus, CoordinatorCommand
+from tools.bench_stats import write_json
+from youbot_common.clock import VirtualClock
+
+
+def register(sub: Any) -> None:
+    """Add ``bench link``."""
+    p = sub.add_parser("link", help="per-datagram verify cost: HMAC-SHA256 vs Ed25519")
+    p.add_argument("--json", type=Path, help="also write the figures as JSON")
+    p.add_argument("--n", type=int, default=2000, help="datagrams per batch")
+    p.add_argument("--repeat", type=int, default=15, help="batches")
+    p.set_defaults(func=run)
+
+
+def _per_item_us(fn: Callable[[], None], n: int, repeat: int) -> dict[str, float]:
+    samples = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        samples.append(1e6 * (time.perf_counter() - t0) / n)
+    arr = np.asarray(samples)
+    return {"median_us": float(np.median(arr)), "p99_us": float(np.percentile(arr, 99))}
+
+
+def link_costs(n: int = 2000, repeat: int = 15) -> dict[str, Any]:
+    """Verify costs per datagram [us] and the datagram size [bytes]."""
+    group = generate_group([("a", 1), ("b", 2)])
+    clock = VirtualClock(0.0)
+    coord, agent = Session(group["coordinator"], clock), Session(group["robot_a"], clock)
+    report = AgentReport.from_arrays(
+        1, 0.0, np.zeros(6), np.eye(6), np.zeros(3), (0, 0, 0, 1), AgentStatus.ACTIVE
+    )
+    coord.accept(agent.seal(report, 0))  # handshake
+    agent.accept(
+        coord.seal(CoordinatorCommand(1, 0.0, Action.IDLE, False, (0.0,) * 6, (0.0,) * 6), 1)
+    )
+    packets = [agent.seal(report, 0) for _ in range(n * repeat + 1)]
+    data = packets[0]
+    secret = group["robot_a"].coordinator.keys[0].secret
+    body, tag = data[:-16], data[-16:]
+
+    def verify_hmac() -> None:
+        hmac.compare_digest(hmac.new(secret, body, hashlib.sha256).digest()[:16], tag)
+
+    it = iter(packets[1:])
+
+    def session_open() -> None:
+        coord.open(next(it))
+
+    out: dict[str, Any] = {
+        "datagram_bytes": len(data),
+        "hmac_sha256_verify": _per_item_us(verify_hmac, n, repeat),
+        "session_open": _per_item_us(session_open, n, repeat),
+    }
+    out["ed25519_verify"] = _ed25519(body, n, repeat)
+    return out
+
+
+def _ed25519(body: bytes, n: int, repeat: int) -> dict[str, float] | str:
+    try:
+        ed = importlib.import_module("cryptography.hazmat.primitives.asymmetric.ed25519")
+    except ImportError:
+        return "not measured: pip install cryptography"
+    private = ed.Ed25519PrivateKey.generate()
+    public = private.public_key()
+    signature = private.sign(body)
+
+    def verify() -> None:
+        public.verify(signature, body)
+
+    return _per_item_us(verify, max(1, n // 4), repeat)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Print the figures (and write JSON)."""
+    figures = link_costs(args.n, args.repeat)
+    print(f"datagram (agent report): {figures['datagram_bytes']} bytes")
+    for name in ("hmac_sha256_verify", "session_open", "ed25519_verify"):
+        v = figures[name]
+        shown = v if isinstance(v, str) else f"{v['median_us']:.2f} us (p99 {v['p99_us']:.2f})"
+        print(f"{name:20s} {shown}")
+    if args.json is not None:
+        write_json(args.json, figures)
+    return 0
