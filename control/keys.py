@@ -207,10 +207,7 @@ def generate_group(
             coordinator_id,
             COORDINATOR_NAME,
             Role.COORDINATOR,
-            {
-                aid: Peer(aid, agent_node_name(n), Role.AGENT, (pair[aid],))
-                for n, aid in agents
-            },
+            {aid: Peer(aid, agent_node_name(n), Role.AGENT, (pair[aid],)) for n, aid in agents},
         )
     }
     for n, aid in agents:
@@ -394,9 +391,7 @@ def write_private(path: str | os.PathLike[str], text: str, force: bool = False) 
         raise ConfigError(f"cannot write key file {p}: {exc.strerror}") from exc
 
 
-def write_node_keys(
-    path: str | os.PathLike[str], keys: NodeKeys, force: bool = False
-) -> None:
+def write_node_keys(path: str | os.PathLike[str], keys: NodeKeys, force: bool = False) -> None:
     """Write one node's key file with mode 0600."""
     write_private(path, format_node_keys(keys), force)
 

@@ -86,7 +86,8 @@ class Attacker:
         self.sent[who] += 1
 
     def __call__(self, demo: LockstepDemo, now: float) -> None:
-        if now < 0.5 or now > DURATION - 0.1 or len(self.to_b) < 3 or len(self.from_b) < 3 or round(now * 250) % 5:
+        quiet = now < 0.5 or now > DURATION - 0.1 or round(now * 250) % 5
+        if quiet or len(self.to_b) < 3 or len(self.from_b) < 3:
             return
         self._outsider(now)
         self._robot_a(now)

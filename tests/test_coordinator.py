@@ -294,7 +294,8 @@ def test_attacks_have_no_effect_on_commands_and_are_counted() -> None:
         coordinator_peer = agent_keys(1).coordinator
         wrong = Peer(0, "coordinator", Role.COORDINATOR, (Key(1, bytes(32)),))
         forger = Session(NodeKeys(2, "robot_b", Role.AGENT, {0: wrong}), clock)
-        rekeyed = Peer(0, "coordinator", Role.COORDINATOR, (Key(5, coordinator_peer.keys[0].secret),))
+        same_secret = Key(5, coordinator_peer.keys[0].secret)
+        rekeyed = Peer(0, "coordinator", Role.COORDINATOR, (same_secret,))
         unknown_key = Session(NodeKeys(1, "robot_a", Role.AGENT, {0: rekeyed}), clock)
         commands = []
         for k in range(8):

@@ -145,8 +145,11 @@ PEER = '[[peer]]\nnode = "coordinator"\nid = 0\nrole = "coordinator"\nkey_id = 1
             "duplicate key id",
         ),
         (
-            HEAD + (PEER + f'secret = "{SECRET.hex()}"\n').replace("id = 0", "id = 2")
-            + "\n" + PEER + f'secret = "{SECRET.hex()}"',
+            HEAD
+            + (PEER + f'secret = "{SECRET.hex()}"\n').replace("id = 0", "id = 2")
+            + "\n"
+            + PEER
+            + f'secret = "{SECRET.hex()}"',
             "exactly one coordinator peer",
         ),
         (

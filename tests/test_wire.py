@@ -24,8 +24,8 @@ from control.wire import (
     AgentStatus,
     CoordinatorCommand,
     DropReason,
-    Heartbeat,
     Header,
+    Heartbeat,
     Message,
     MsgType,
     NonFiniteError,
@@ -45,6 +45,7 @@ KEYS = {7: {1: KEY}, 1: {1: KEY}, 2: {1: KEY}}  # sender id -> key id -> key
 
 def hdr(sender: int = 1, receiver: int = 0, counter: int = 1) -> Header:
     return Header(MsgType.HEARTBEAT, 1, sender, receiver, 0x1111, counter, 0x2222, 5)
+
 
 # IEEE-754 little-endian doubles, written out by hand.
 D = {

@@ -63,8 +63,12 @@ def install_lines(paths: dict[str, Path], group: dict[str, NodeKeys]) -> list[st
     lines = []
     for name, path in paths.items():
         keys = group[name]
-        host = "the coordinator host" if name == COORDINATOR_NAME else (
-            f"robot {name.removeprefix('robot_')}'s onboard computer (agent id {keys.node_id})"
+        host = (
+            "the coordinator host"
+            if name == COORDINATOR_NAME
+            else (
+                f"robot {name.removeprefix('robot_')}'s onboard computer (agent id {keys.node_id})"
+            )
         )
         lines.append(
             f"  {path}  ->  {host}: {INSTALL_DIR}/{path.name}, owner = the user that runs "
