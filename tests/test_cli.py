@@ -36,8 +36,9 @@ def test_help_lists_every_command_and_the_exit_codes(capsys: pytest.CaptureFixtu
         main(["--help"])
     assert exc.value.code == 0
     out = capsys.readouterr().out
+    flat = " ".join(out.split())  # argparse wraps long help lines
     for cmd in COMMANDS:
-        assert cmd.name in out and cmd.help in out
+        assert cmd.name in out and cmd.help in flat
     for code in (0, 1, 2, 3, 130):
         assert f"\n  {code:<4} " in out
 
@@ -55,8 +56,9 @@ def test_top_level_help_imports_no_heavy_package() -> None:
 
 
 def test_one_command_configures_only_itself() -> None:
-    parser = build_parser(["keygen", "x"])
-    args = parser.parse_args(["keygen", "x.key"])
+    argv = ["keygen", "--group", "a,b", "--out", "keys"]
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
     assert args.func is keygen.run
     with pytest.raises(SystemExit):  # demo was not configured: its options are unknown
         parser.parse_args(["demo", "--duration", "1"])
@@ -80,7 +82,7 @@ def test_one_command_configures_only_itself() -> None:
         ["sim", "--bus", "virtual:x", "--status-every", "nan"],
         ["mocap-sim", "--rate", "0"],
         ["mocap-echo", "--data-port", "70000"],
-        ["keygen", "k.key", "--key-id", "-3"],
+        ["keygen", "--group", "a,b", "--out", "k", "--key-id", "-3"],
         ["bench", "control", "--iterations", "0"],
         ["bench", "driver", "--seconds", "nan"],
     ],
@@ -146,7 +148,7 @@ def test_errors_map_to_exit_codes_without_traceback(
         raise raised
 
     monkeypatch.setattr(keygen, "run", boom)
-    assert main(["keygen", "x.key"]) == code
+    assert main(["keygen", "--group", "a,b", "--out", "keys"]) == code
     assert "Traceback" not in capsys.readouterr().err
 
 

@@ -17,12 +17,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from youbot_hil.common.clock import Clock, WallClock
+from youbot_hil.common.errors import ConfigError
 from youbot_hil.control import jit
 from youbot_hil.control.agent.config import AgentConfig, load_agent_config
 from youbot_hil.control.agent.realtime import apply_realtime
 from youbot_hil.control.agent.runtime import Agent, AgentState
 from youbot_hil.control.link.agent_link import CoordinatorLink
-from youbot_hil.control.link.keys import load_keys
+from youbot_hil.control.link.keys import NodeKeys, Role, load_node_keys
 from youbot_hil.control.link.udp import UdpTransport
 from youbot_hil.driver.config import open_transport
 from youbot_hil.driver.devices import BASE_CONFIG, Arm, Base
@@ -56,9 +57,21 @@ class AgentParts:
             t.close()
 
 
+def agent_keys(cfg: AgentConfig) -> NodeKeys:
+    """This robot's key file, checked against its config; ConfigError naming both."""
+    keys = load_node_keys(cfg.key_file)
+    where = f"key file {cfg.key_file} (node {keys.name!r}, id {keys.node_id})"
+    if keys.role is not Role.AGENT:
+        raise ConfigError(f"{where} is the coordinator's file; this robot needs its own")
+    if keys.node_id != cfg.params.agent_id:
+        raise ConfigError(f"{where} is not robot id {cfg.params.agent_id}'s ([agent].id)")
+    keys.coordinator.signing_key(cfg.key_id)  # a configured key id must exist
+    return keys
+
+
 def compose(cfg: AgentConfig, clock: Clock, connect_timeout_s: float = 2.0) -> AgentParts:
     """Open the driver, connect the NatNet client, open the signed link; the agent."""
-    keys = load_keys(cfg.key_file)
+    keys = agent_keys(cfg)
     arm_transport = open_transport(cfg.driver)
     base_transport = open_transport(cfg.driver) if cfg.driver.transport == "can" else arm_transport
     transports = (
@@ -72,8 +85,8 @@ def compose(cfg: AgentConfig, clock: Clock, connect_timeout_s: float = 2.0) -> A
     try:
         client.connect(connect_timeout_s)
         link = CoordinatorLink(
-            UdpTransport(cfg.listen), keys.signing_key(cfg.key_id), cfg.params.agent_id,
-            cfg.coordinator, clock, keys=keys,
+            UdpTransport(cfg.listen), keys, cfg.coordinator, clock, key_id=cfg.key_id,
+            freshness_window_s=cfg.freshness_window_s,
         )  # fmt: skip
     except BaseException:
         client.close()

@@ -54,7 +54,7 @@ COMMANDS: tuple[Command, ...] = (
     Command("mocap-echo", "youbot_hil.tools.cli.mocap:configure_echo",
             "print rigid bodies from a NatNet server"),
     Command("keygen", "youbot_hil.tools.cli.keygen:configure",
-            "write a new key file for signed agent/coordinator UDP"),
+            "write per-node key files for a group (signed agent/coordinator UDP)"),
     Command("coordinator", "youbot_hil.tools.cli.coordinator:configure",
             "run the group coordinator (signed UDP)"),
     Command("agent", "youbot_hil.tools.cli.agent:configure", "run one robot's onboard agent"),
@@ -66,6 +66,8 @@ BENCH: tuple[Command, ...] = (
             "codec, cycle timing and bus load figures"),
     Command("control", "youbot_hil.tools.bench.control:configure",
             "TPIK1/TPIK2 step time (iCAT, HQP) against Pink on the same problem"),
+    Command("link", "youbot_hil.tools.bench.link:configure",
+            "per-datagram cost of sealing and opening the signed link (HMAC vs Ed25519)"),
 )  # fmt: skip
 BENCH_HELP = "benchmarks that print figures (and write JSON)"
 SAFETY_FAULTS = (DeviceFault, CoordinationError, MocapTimeout)
