@@ -17,7 +17,12 @@ def test_bench_control_writes_json(tmp_path: Path) -> None:
     )
     res = json.loads(out.read_text())
     expected = {"tpik1_icat", "tpik2_icat", "tpik1_qp", "tpik2_qp", "tpik2_icat_stacked", "pink"}
-    assert set(res["steps"]) == expected
+    pinks = {f"pink_{s}" for s in res["pink_baseline"]["timed"]}
+    assert set(res["steps"]) == expected | pinks
+    assert {"daqp", "quadprog", "piqp"} <= set(res["pink_baseline"]["timed"])  # the dev extra
+    fastest = min(res["steps"][k]["median_us"] for k in pinks)
+    assert res["steps"]["pink"]["median_us"] == fastest
+    assert res["steps"][f"pink_{res['pink_baseline']['solver']}"] == res["steps"]["pink"]
     for figures in res["steps"].values():
         for key in ("median_us", "p99_us"):
             assert math.isfinite(figures[key]) and figures[key] > 0.0

@@ -12,7 +12,8 @@ form (vehicle level on top, 8 columns) for comparison.
 
 A step is what one control tick costs: model kinematics + task evaluation + solve
 (TPIK1 -> base twist; TPIK2 with the measured base twist on top -> arm joint velocities).
-Pink (pin-pink, PIQP) solves one weighted QP on the same Pinocchio model per step:
+Pink (pin-pink) solves one weighted QP on the same Pinocchio model per step, timed with every QP
+back-end of PINK_SOLVERS that qpsolvers has here; the fastest in the run is the baseline:
 ``Configuration.update`` (its kinematics) + ``solve_ik`` with a FrameTask on the same tool frame
 and target, a small PostureTask toward the same ready pose, ConfigurationLimit and
 VelocityLimit (the same joint position and velocity limits).
@@ -30,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from youbot_hil.common.errors import SolverError
 from youbot_hil.common.optional import require
 from youbot_hil.control import jit
 from youbot_hil.control.agent.vehicle_arm import YOUBOT_ICAT, Solver, VehicleArmController
@@ -95,7 +97,13 @@ def _tpik2_step(
     return lambda i: ctrl.tpik2(*samples[i % len(samples)], 10.0)
 
 
-def _pink_step(samples: list[tuple[FloatArray, FloatArray]]) -> Callable[[int], object]:
+PINK_SOLVERS = ("daqp", "quadprog", "proxqp", "osqp", "piqp")
+"""QP back-ends Pink is timed with when qpsolvers has them; the fastest is the baseline."""
+
+
+def _pink_step(
+    samples: list[tuple[FloatArray, FloatArray]], solver: str
+) -> Callable[[int], object]:
     pink = require("pink", "bench control (the Pink baseline)")
     from pink.limits import ConfigurationLimit, VelocityLimit
     from pink.tasks import FrameTask, PostureTask
@@ -114,7 +122,7 @@ def _pink_step(samples: list[tuple[FloatArray, FloatArray]]) -> Callable[[int], 
 
     def step(i: int) -> object:
         conf.update(qs[i % len(qs)])
-        return pink.solve_ik(conf, [frame, posture], DT, solver="piqp", limits=limits)
+        return pink.solve_ik(conf, [frame, posture], DT, solver=solver, limits=limits)
 
     return step
 
@@ -167,24 +175,53 @@ def run(iterations: int = 2000, warmup: int = 100) -> dict[str, Any]:
         if name != "icat_stacked":
             steps[f"tpik1_{name}"] = _tpik1_step(c1, samples)
         steps[f"tpik2_{name}"] = _tpik2_step(c2, samples)
-    steps["pink"] = _pink_step(samples)
+    pink_failed: dict[str, str] = {}
+    for backend in _pink_solvers():
+        step = _pink_step(samples, backend)
+        try:
+            step(0)  # a back-end that cannot solve this problem is reported, not timed
+        except Exception as exc:  # qpsolvers/Pink raise several types for a failed solve
+            pink_failed[backend] = f"{type(exc).__name__}: {exc}"
+            continue
+        steps[f"pink_{backend}"] = step
+    if not any(k.startswith("pink_") for k in steps):
+        raise SolverError(f"bench control: Pink solved with no QP back-end: {pink_failed}")
     results: dict[str, Any] = {}
     for name, fn in steps.items():
         ts = _time(fn, iterations, warmup) * 1e6
         results[name] = {"median_us": float(np.median(ts)), "p99_us": float(np.percentile(ts, 99))}
+    pink_runs = {k: v for k, v in results.items() if k.startswith("pink_")}
+    fastest = min(pink_runs, key=lambda k: pink_runs[k]["median_us"])
+    results["pink"] = dict(pink_runs[fastest])  # the baseline: Pink with its fastest back-end
     pink_med = results["pink"]["median_us"]
-    ratios = {f"{k}_vs_pink": v["median_us"] / pink_med for k, v in results.items() if k != "pink"}
+    ratios = {
+        f"{k}_vs_pink": v["median_us"] / pink_med
+        for k, v in results.items()
+        if not k.startswith("pink")
+    }
     ratios["tpik2_vs_pink"] = ratios["tpik2_icat_vs_pink"]
     ratios["tpik1_vs_pink"] = ratios["tpik1_icat_vs_pink"]
     return {
         "iterations": iterations,
         "scenario": "default stack, 1 obstacle in reach, 6-D tool target 0.69 m away",
         "steps": results,
+        "pink_baseline": {
+            "solver": fastest.removeprefix("pink_"),
+            "timed": sorted(k.removeprefix("pink_") for k in pink_runs),
+            "failed": pink_failed,
+        },
         "ratios": ratios,
         "atom_d510": _atom(results),
         "tpik2_icat_breakdown": breakdown,
         "jit": jit_info,
     }
+
+
+def _pink_solvers() -> list[str]:
+    """The back-ends of :data:`PINK_SOLVERS` that qpsolvers can use here."""
+    import qpsolvers
+
+    return [s for s in PINK_SOLVERS if s in qpsolvers.available_solvers]
 
 
 def _atom(results: dict[str, Any]) -> dict[str, Any]:
@@ -202,10 +239,15 @@ def _atom(results: dict[str, Any]) -> dict[str, Any]:
 
 def _print(res: dict[str, Any]) -> None:
     print(f"control bench: {res['iterations']} steps each; {res['scenario']}")
+    base = res["pink_baseline"]
+    print(f"baseline: Pink with its fastest QP back-end in this run, {base['solver']} "
+          f"(timed: {', '.join(base['timed'])})")  # fmt: skip
+    for solver, why in base["failed"].items():
+        print(f"  Pink with {solver} failed on this problem: {why}")
     w = max(len(name) for name in res["steps"])
     print(f"{'step':<{w}} {'median [us]':>12} {'p99 [us]':>10} {'vs Pink':>8}")
     for name, r in res["steps"].items():
-        ratio = res["ratios"].get(f"{name}_vs_pink", 1.0)
+        ratio = r["median_us"] / res["steps"]["pink"]["median_us"]
         print(f"{name:<{w}} {r['median_us']:>12.1f} {r['p99_us']:>10.1f} {ratio:>8.2f}")
     b = res["tpik2_icat_breakdown"]
     print(
