@@ -218,25 +218,46 @@ def test_drive_to_stop_homing_finds_the_stops(rig: SimRig) -> None:
         assert angle == pytest.approx(0.0, abs=2e-3), spec.name  # the home stop is zero
 
 
+TIMING_STOPS = (StopKind.NODE_SILENT, StopKind.NODE_ERROR, StopKind.APPLICATION_WATCHDOG)
+"""What a stall longer than a configured timeout legitimately trips on the wall clock."""
+
+
 def test_real_time_on_the_wall_clock(bus_url: str) -> None:
     """The same cycle API on the wall clock, the simulator in its own thread (no timed
-    assertion: only that the loop works and the arm follows)."""
+    assertion: only that the loop works and the arm follows).
+
+    On a loaded machine this process can be descheduled for longer than a configured timeout
+    (the node watchdog's 25 cycles = 0.1 s, the controllers' own 0.1 s); then the device
+    *must* stop, and it did its job. So: either the arm ran ENABLED and follows, or it
+    stopped on a timing fault and the loop measurably stalled beyond the shortest timeout.
+    """
     slack = DeviceConfig(node_timeout_cycles=25, app_timeout=0.2, mailbox_timeout=0.5)
     rig = SimRig(bus_url, arm_config=slack)
     clock = WallClock()
+    shortest = min(slack.node_timeout_cycles * ARM_DT, 0.1)  # [s] node watchdog, TMCL 90
     try:
         rig.sim.start(clock)
         rig.arm.configure()
         rig.arm.cycle(clock.now(), timeout=0.1)
         rig.arm.enable()
-        next_t = clock.now()
+        next_t = last = clock.now()
+        worst_gap = 0.0
         for _ in range(150):  # 0.6 s at 250 Hz
+            if rig.arm.state is not DeviceState.ENABLED:
+                break
             rig.arm.set_joint_velocities(QDOT)
             rig.arm.cycle(clock.now(), timeout=0.01)
+            now = clock.now()
+            worst_gap, last = max(worst_gap, now - last), now
             next_t += ARM_DT
             clock.sleep_until(next_t)
-        assert rig.arm.state is DeviceState.ENABLED, rig.arm.fault
-        assert rig.arm.joint_state.velocities == pytest.approx(QDOT, abs=0.05)
+        if rig.arm.state is DeviceState.ENABLED:
+            assert rig.arm.joint_state.velocities == pytest.approx(QDOT, abs=0.05)
+        else:  # a stop is right only for a stall beyond a timeout, and only a timing stop
+            fault = rig.arm.fault or rig.arm.last_stop
+            assert fault is not None and fault.kind in TIMING_STOPS, fault
+            assert worst_gap > shortest - ARM_DT, (worst_gap, fault)
+            return
         rig.arm.stop()
         for _ in range(200):
             rig.arm.cycle(clock.now(), timeout=0.01)
