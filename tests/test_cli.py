@@ -210,3 +210,23 @@ def test_process_demo_never_leaves_key_material(tmp_path: Path) -> None:
     demo.close(ok=False)
     assert not list(tmp_path.glob("*.key"))
     assert (tmp_path / "a.err").exists()
+
+
+def test_ctrl_c_ends_a_server_command_with_130() -> None:
+    """``youbot-hil sim`` serves until a signal: SIGINT is Ctrl-C (130), SIGTERM a normal end."""
+    import signal
+
+    for sig, expected in ((signal.SIGINT, status.INTERRUPTED), (signal.SIGTERM, status.OK)):
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "youbot_hil.tools", "sim", "--bus", "virtual:cli-ctrl-c",
+             "--status-every", "0"],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        try:
+            assert proc.stdout is not None
+            assert "ready" in proc.stdout.readline()
+            proc.send_signal(sig)
+            proc.wait(timeout=60)
+        finally:
+            proc.kill()
+        assert proc.returncode == expected

@@ -67,7 +67,13 @@ def run(args: argparse.Namespace) -> int:
         bus.shutdown()
         raise
     done = threading.Event()
-    with _stop_on_signals(done.set), sim:
+    signals: list[int] = []
+
+    def stop(signum: int) -> None:
+        signals.append(signum)
+        done.set()
+
+    with _stop_on_signals(stop), sim:
         sim.start()
         nodes = ",".join(str(n) for n in sim.nodes)
         where = args.bus + (f" + base on {args.base_bus}" if args.base_bus else "")
@@ -78,7 +84,8 @@ def run(args: argparse.Namespace) -> int:
     if sim.error is not None:
         print(f"youbot-hil sim: failed: {sim.error!r}", flush=True)
         return status.USAGE
-    return 0
+    # Ctrl-C ends it as it ends every command; SIGTERM (a service stop) is a normal end
+    return status.INTERRUPTED if signal.SIGINT in signals else status.OK
 
 
 def _serve(sim: SimulatedYoubot, done: threading.Event, every: float,
@@ -117,11 +124,12 @@ def _counters(sim: SimulatedYoubot) -> str:
 
 
 @contextlib.contextmanager
-def _stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
-    """Call ``stop`` on SIGINT/SIGTERM (main thread only), restoring the old handlers."""
+def _stop_on_signals(stop: Callable[[int], None]) -> Iterator[None]:
+    """Call ``stop(signum)`` on SIGINT/SIGTERM (main thread only), restoring the old
+    handlers."""
 
     def handler(signum: int, frame: FrameType | None) -> None:
-        stop()
+        stop(signum)
 
     if threading.current_thread() is not threading.main_thread():
         yield
