@@ -66,6 +66,8 @@ BENCH: tuple[Command, ...] = (
             "codec, cycle timing and bus load figures"),
     Command("control", "youbot_hil.tools.bench.control:configure",
             "TPIK1/TPIK2 step time (iCAT, HQP) against Pink on the same problem"),
+    Command("agent", "youbot_hil.tools.bench.agent:configure",
+            "one agent's arm and base tick, phase by phase (read, TPIK, write, ...)"),
     Command("link", "youbot_hil.tools.bench.link:configure",
             "per-datagram cost of sealing and opening the signed link (HMAC vs Ed25519)"),
 )  # fmt: skip

@@ -138,6 +138,9 @@ class RobotRig:
     sim: SimulatedYoubot
     arm: Arm
     base: Base
+    backend: str = "can-virtual"
+    """How the driver reaches the simulated firmware (``can-virtual``: CAN frames on a
+    python-can virtual bus)."""
 
 
 def robot_rig(scenario: Scenario, robot: RobotSpec, seed: int, now: float = 0.0) -> RobotRig:
