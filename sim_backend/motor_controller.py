@@ -374,10 +374,17 @@ class MotorController:
     # --- process data ----------------------------------------------------------------
     def command(self, command: JointCommand, now: float) -> list[RawFrame]:
         """Apply one COMMAND received at ``now`` [s]; the frames of the reply, STATUS last."""
+        self.take(command, now)
+        return self._reply()
+
+    def take(self, command: JointCommand, now: float) -> None:
+        """Apply one process-data command received at ``now`` [s], whatever bus carried it.
+
+        Re-arms the communication timeout (param 90), as every COMMAND does.
+        """
         self.advance(now)
         self._last_command = now
         self._apply(command.mode, command.value, now)
-        return self._reply()
 
     def _apply(self, mode: ControllerMode, value: int, now: float) -> None:
         if mode == ControllerMode.NO_MORE_ACTION:
@@ -454,10 +461,13 @@ class MotorController:
     # --- TMCL mailbox --------------------------------------------------------------------
     def mailbox(self, request: MailboxRequest, now: float) -> RawFrame:
         """Answer one TMCL request received at ``now`` [s] with its MBX_REPLY frame."""
+        return encode_mailbox_reply(self.node, self.tmcl(request, now))
+
+    def tmcl(self, request: MailboxRequest, now: float) -> MailboxReply:
+        """Answer one TMCL request received at ``now`` [s], whatever bus carried it."""
         self.advance(now)
         status, value = self._tmcl(request, now)
-        reply = MailboxReply(int(status), request.command, request.type, _wrap32(value))
-        return encode_mailbox_reply(self.node, reply)
+        return MailboxReply(int(status), request.command, request.type, _wrap32(value))
 
     def _tmcl(self, req: MailboxRequest, now: float) -> tuple[TmclStatus, int]:
         cmd = req.command

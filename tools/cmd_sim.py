@@ -23,10 +23,21 @@ from youbot_driver.bus import open_bus
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``sim`` subcommand."""
-    p = subparsers.add_parser("sim", help="run a simulated youBot on a CAN bus until stopped")
-    p.add_argument("--bus", required=True, metavar="URL",
-                   help="python-can bus INTERFACE:CHANNEL (virtual:NAME, socketcan:vcan0, "
-                        "udp_multicast:239.74.163.2, ...)")  # fmt: skip
+    p = subparsers.add_parser("sim", help="run a simulated youBot on a CAN bus or an "
+                              "emulated EtherCAT chain until stopped")  # fmt: skip
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--bus", metavar="URL",
+                       help="python-can bus INTERFACE:CHANNEL (virtual:NAME, socketcan:vcan0, "
+                            "udp_multicast:239.74.163.2, ...)")  # fmt: skip
+    where.add_argument("--ethercat", metavar="IFACE",
+                       help="serve the emulated EtherCAT chain on this network interface "
+                            "(raw socket, CAP_NET_RAW; docs/ethercat-emulator.md)")  # fmt: skip
+    p.add_argument("--two-arms", action="store_true", help="EtherCAT: a second arm (nodes 10-14)")
+    p.add_argument("--no-power-boards", action="store_true",
+                   help="EtherCAT: leave out the KR-845/KR-843 power-board slaves")  # fmt: skip
+    p.add_argument("--commands", action="store_true",
+                   help="EtherCAT: read control lines on stdin (fault SPEC, powercycle, stats, "
+                        "quit)")  # fmt: skip
     p.add_argument("--base-bus", metavar="URL", default=None,
                    help="a separate bus for the base wheels (default: --bus)")  # fmt: skip
     which = p.add_mutually_exclusive_group()
@@ -35,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--fault", default="", metavar="SPEC",
                    help="fault injection, e.g. drop=0.2,delay=0.05,delay_time=0.01,"
                         "duplicate=0.01,corrupt=0.01,bus_error=0.01,silent=5+6,stuck=7,"
-                        "incoming=1")  # fmt: skip
+                        "incoming=1; EtherCAT: drop=P,cut=N,silent=5+6,safeop=7,wkc=K")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="fault-injection RNG seed (%(default)s)")
     p.add_argument("--timeout-ms", type=int, default=100, metavar="MS",
                    help="controllers' communication timeout at power-up, TMCL 90 "
@@ -51,6 +62,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 def run(args: argparse.Namespace) -> int:
     """Serve until SIGINT/SIGTERM or ``--duration``; 0, or 1 when the simulator failed."""
+    if args.ethercat:
+        from tools import cmd_sim_ethercat
+
+        return cmd_sim_ethercat.run(args)
     if args.status_every < 0 or (args.duration is not None and args.duration <= 0):
         raise ConfigError("sim: --status-every must be >= 0 and --duration > 0")
     faults = FaultConfig.parse(args.fault)
