@@ -35,6 +35,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--two-arms", action="store_true", help="EtherCAT: a second arm (nodes 10-14)")
     p.add_argument("--no-power-boards", action="store_true",
                    help="EtherCAT: leave out the KR-845/KR-843 power-board slaves")  # fmt: skip
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="EtherCAT: serve with SCHED_FIFO priority N (0: off)")  # fmt: skip
     p.add_argument("--commands", action="store_true",
                    help="EtherCAT: read control lines on stdin (fault SPEC, powercycle, stats, "
                         "quit)")  # fmt: skip

@@ -15,7 +15,10 @@ Each command is answered with a line starting ``ok`` (or ``error``).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import gc
 import json
+import os
 import sys
 import threading
 import time
@@ -50,6 +53,9 @@ def run(args: argparse.Namespace) -> int:
     faults = EthercatFaults.parse(args.fault)
     chain = EmulatedChain(build_chain(spec, config, now=time.monotonic()), faults, args.seed)
     server = EthercatServer(args.ethercat, chain)
+    _set_realtime(args.rt_priority)
+    gc.collect()
+    gc.freeze()  # the set-up objects never need collecting: fewer pauses while serving
     done = threading.Event()
     state = _State(server, spec, config)
     with _stop_on_signals(done.set), server:
@@ -61,11 +67,21 @@ def run(args: argparse.Namespace) -> int:
         if args.commands:
             threading.Thread(target=_read_commands, args=(state, done), daemon=True).start()
         _serve(state, done, args.status_every, args.duration)
-    print(f"youbot-hil sim: stopped; {status_line(state.server)}", flush=True)
-    if server.error is not None:
-        print(f"youbot-hil sim: failed: {server.error!r}", flush=True)
-        return 1
-    return 0
+    with contextlib.suppress(BrokenPipeError):  # the controlling process may be gone
+        print(f"youbot-hil sim: stopped; {status_line(state.server)}", flush=True)
+        if server.error is not None:
+            print(f"youbot-hil sim: failed: {server.error!r}", flush=True)
+    return 0 if server.error is None else 1
+
+
+def _set_realtime(priority: int) -> None:
+    """SCHED_FIFO ``priority`` for the whole process (0: leave the scheduler alone)."""
+    if priority <= 0:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        print(f"youbot-hil sim: SCHED_FIFO {priority} not permitted ({exc})", flush=True)
 
 
 class _State:
