@@ -210,6 +210,12 @@ def test_cut_cable_closes_the_loop_at_the_last_slave_reached() -> None:
     assert not chain.process(buf, len(buf), 0.0) and chain.stats.dropped == 1
 
 
+def test_a_silent_controller_neither_answers_nor_counts_positions() -> None:
+    chain = EmulatedChain(build_chain(ChainSpec()), EthercatFaults(silent_nodes=frozenset({5})))
+    (d,) = _exchange(chain, Datagram.physical(Command.BRD, 0, 0, 0x0000, b"\0\0"))
+    assert d.wkc == 10 and d.adp == 10
+
+
 # --- part 2: real SOEM over veth ---------------------------------------------------------------
 NS_REASON = unavailable_reason()
 needs_netns = pytest.mark.skipif(NS_REASON is not None, reason=str(NS_REASON))
