@@ -274,9 +274,15 @@ class Emulator:
         return all(state[str(n)]["timed_out"] for n in nodes)
 
     def close(self) -> str:
-        self.command("quit")
-        self.proc.wait(10)
-        return self._expect("youbot-hil sim: stopped", 5.0)
+        """Quit and return the emulator's last line; kill it when it does not quit."""
+        try:
+            self.command("quit")
+            self.proc.wait(10)
+            return self._expect("youbot-hil sim: stopped", 5.0)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.proc.wait(5)
 
 
 @pytest.fixture(scope="module")
