@@ -396,6 +396,24 @@ def test_lost_link_after_100_failed_cycles_then_recovery_and_reenable(
 
 
 @needs_netns
+def test_recovery_after_a_power_cycle_readdresses_and_reconfigures(
+    net: tuple[NetNamespace, Emulator], emulator: Emulator
+) -> None:
+    t = open_transport(net[0])
+    try:
+        until(lambda: t.cycle_stats.cycles > 50, "cycles")
+        emulator.command("powercycle")  # every ESC back to INIT without a station address
+        until(lambda: t.link is LinkState.LOST, "link lost")
+        until(lambda: t.link is LinkState.UP, "link back")
+        assert any("readdressed" in e for e in t.events())
+        assert emulator.stats()["states"] == [8] * 11
+        assert t.reenable() == []  # fresh controllers have latched nothing
+        assert t.armed == frozenset(range(1, 10))
+    finally:
+        t.close()
+
+
+@needs_netns
 def test_controller_timeout_latches_and_parameter_158_clears_it(
     net: tuple[NetNamespace, Emulator], emulator: Emulator
 ) -> None:

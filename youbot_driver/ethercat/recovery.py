@@ -5,7 +5,9 @@ SOEM's own examples do in their check loop instead (``simple_test.c`` ``ecatchec
 
 - SAFEOP+ERROR (e.g. the sync-manager watchdog tripped): acknowledge -> SAFEOP;
 - SAFEOP: request OP;
-- any other state above NONE (INIT, PREOP after a power cycle): reconfigure the slave;
+- any other state above NONE (INIT, PREOP after a power cycle): reconfigure the slave; when
+  that does not reach it (a power cycle also cleared its station address), re-address it by
+  position (SOEM's recover) and reconfigure it then;
 - NONE and not yet marked lost: check once more, then mark it lost;
 - lost: try to recover it (re-assign its station address) once it answers again.
 
@@ -91,6 +93,12 @@ def _step(s: SlaveLike, state: int, timeout_us: int) -> str:
     if state > NONE_STATE:
         if s.reconfig(timeout_us) > 0:
             s.is_lost = False
+            return "reconfig"
+        # A power-cycled slave answers by position but has lost its station address, so
+        # the reconfiguration (by station address) cannot reach it: give it back first.
+        if s.recover(timeout_us) > 0 and s.reconfig(timeout_us) > 0:
+            s.is_lost = False
+            return "readdressed"
         return "reconfig"
     if not s.is_lost:
         s.state_check(OP_STATE, timeout_us)
