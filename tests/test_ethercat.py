@@ -1,4 +1,11 @@
-"""EtherCAT transport: exact bytes, and the transport against a stand-in youBot chain."""
+"""EtherCAT transport: exact bytes, and the transport against a stand-in youBot chain.
+
+Real SOEM against the emulated chain (discovery, 1 kHz, lost link, recovery after a replug
+or a power cycle, the timeout latch and SAP 158, TMCL) is tested in
+``test_ethercat_emulator.py``. The stand-in stays for what the emulator cannot show: exact
+cycle counts without a thread, the exact mailbox bytes a request becomes, foreign or
+misconfigured chains, silent mailboxes.
+"""
 
 from __future__ import annotations
 
@@ -133,17 +140,6 @@ def test_full_youbot_maps_nodes_to_positions() -> None:
     assert master.opened == "eth0"
     assert all(s.actual == OP_STATE for s in master.chain)
     assert all(s.output == STOP_COMMAND.pack() for s in master.chain)
-    t.close()
-
-
-def test_arm_alone_keeps_project_node_numbers() -> None:
-    master = StandinMaster(youbot_chain(base=False))
-    t = open_transport(master, layout=ChainLayout(base=False, arm=True))
-    assert t.chain.positions == {5: 1, 6: 2, 7: 3, 8: 4, 9: 5}
-    t.send_commands({5: JointCommand(ControllerMode.VELOCITY, 600)})
-    run(t, 1)
-    assert master.chain[0].controller is not None
-    assert master.chain[0].controller.velocity == 600
     t.close()
 
 
@@ -304,16 +300,6 @@ def test_recovery_acknowledges_watchdog_errors_and_needs_reenable() -> None:
     t.close()
 
 
-def test_recovery_after_power_cycle_reconfigures() -> None:
-    master = StandinMaster(youbot_chain())
-    t = open_transport(master, recovery_every=10)
-    lose_link(master, t)
-    recover(master, t, power_cycled=True)
-    assert any("reconfig" in e for e in t.events())
-    assert all(s.actual == OP_STATE for s in master.chain)
-    t.close()
-
-
 def test_clearing_one_timeout_flag_rearms_only_that_node() -> None:
     master = StandinMaster(youbot_chain())
     t = open_transport(master, recovery_every=10)
@@ -371,22 +357,6 @@ def test_mailbox_timeout_and_small_mailboxes() -> None:
     master.cut(4)
     with pytest.raises(MailboxError, match="node 4"):
         t.mailbox(4, get_param(6), timeout=0.01)
-    t.close()
-
-
-def test_timeout_flag_latches_and_clears_by_mailbox() -> None:
-    master = StandinMaster(youbot_chain())
-    t = open_transport(master)
-    master.lose_frames(120)  # 120 ms without process data: the controllers time out
-    run(t, 120)
-    assert t.link is LinkState.LOST
-    recover(master, t, power_cycled=False)
-    status = t.latest(1)
-    assert status is not None and status.flags & StatusFlag.TIMEOUT
-    t.mailbox(1, clear_timeout_flag())
-    run(t, 1)
-    status = t.latest(1)
-    assert status is not None and not status.flags & StatusFlag.TIMEOUT
     t.close()
 
 

@@ -216,6 +216,15 @@ def test_a_silent_controller_neither_answers_nor_counts_positions() -> None:
     assert d.wkc == 10 and d.adp == 10
 
 
+def test_older_youbots_controller_names_pass_the_drivers_chain_check() -> None:
+    from youbot_driver.ethercat.chain import SlaveInfo, map_chain
+
+    built = build_chain(ChainSpec(wheel_name="TMCM-174", joint_name="TMCM-KR-841"))
+    infos = [SlaveInfo(e.position, e.identity.name, e.identity.output_bytes,
+                       e.identity.input_bytes) for e in built.escs]  # fmt: skip
+    assert map_chain("veth0", ChainLayout(), infos).positions == built.positions
+
+
 # --- part 2: real SOEM over veth ---------------------------------------------------------------
 NS_REASON = unavailable_reason()
 needs_netns = pytest.mark.skipif(NS_REASON is not None, reason=str(NS_REASON))

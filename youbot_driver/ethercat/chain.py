@@ -1,7 +1,8 @@
 """Which slaves form a youBot, and which node number each motor controller gets.
 
 KUKA's driver accepts as joint controllers the slaves named ``TMCM-174`` (base and arm),
-``TMCM-1632`` (newer base) or ``TMCM-1610`` (newer arm) that have process data, and numbers
+``TMCM-1632`` (newer base), ``TMCM-KR-841`` (older arm: the name its shipped
+``youbot-ethercat.cfg`` sets) or ``TMCM-1610`` (newer arm) that have process data, and numbers
 them in chain order: base wheels 1-4, then arm joints 5-9 (an arm alone: 1-5). Every one has
 the 5-byte output and 32-byte input image of ``process_image``. Slaves without process data
 (junctions) are tolerated and ignored; anything else makes the chain "not a youBot".
@@ -20,7 +21,7 @@ from youbot_driver.ethercat.soem import SlaveLike, state_name
 from youbot_driver.process_image import COMMAND_SIZE, STATUS_SIZE
 
 BASE_CONTROLLERS = frozenset({"TMCM-174", "TMCM-1632"})
-ARM_CONTROLLERS = frozenset({"TMCM-174", "TMCM-1610"})
+ARM_CONTROLLERS = frozenset({"TMCM-174", "TMCM-KR-841", "TMCM-1610"})
 CONTROLLERS = BASE_CONTROLLERS | ARM_CONTROLLERS
 DEFAULT_BASE_NODES = (1, 2, 3, 4)
 DEFAULT_ARM_NODES = (5, 6, 7, 8, 9)
