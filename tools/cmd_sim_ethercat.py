@@ -123,6 +123,7 @@ def stats(server: EthercatServer) -> dict[str, Any]:
             "p99": lat.percentile_us(0.99),
             "max": lat.max_ns / 1000.0,
             "count": lat.count,
+            "firmware_mean": server.firmware_ns / max(lat.count, 1) / 1000.0,
         },
         "states": [esc.state for esc in chain.escs],
         "faults": chain.faults.describe(),

@@ -91,6 +91,7 @@ class EthercatServer:
         self.interface = interface
         self.chain = chain
         self.latency = LatencyStats()
+        self.firmware_ns = 0  # time spent in the slaves' firmware after the replies [ns]
         self.error: BaseException | None = None
         self._clock = clock
         self._calls: collections.deque[Callable[[], None]] = collections.deque()
@@ -139,7 +140,9 @@ class EthercatServer:
             if chain.process(buf, size, now):
                 sock.send(view[:size])
                 self.latency.record(perf() - t0)
+            t1 = perf()
             chain.service(now)
+            self.firmware_ns += perf() - t1
 
     def start(self) -> None:
         """Serve in a daemon thread."""
