@@ -107,6 +107,38 @@ BOGUS = b"\xff" * 12 + b"\x88\xa4" + b"\xff\x17" + b"\0" * 20  # says 2047 bytes
 FOREIGN = b"\xff" * 12 + b"\x08\x00" + b"\0" * 30  # IPv4
 
 
+hostile = st.builds(
+    Datagram,
+    st.integers(0, 15),
+    st.integers(0, 255),
+    st.tuples(st.integers(-12, 12), st.sampled_from([0x0010, 0x0120, 0x0502, 0x0600, 0x0610,
+                                                     0x0800, 0x0808, 0x0810, 0x0900, 0x1000,
+                                                     0x1080, 0x1100, 0x1FF0, 0xFFF0]),
+              st.integers(0, 20)).map(lambda t: (t[0] & 0xFFFF) | ((t[1] + t[2]) & 0xFFFF) << 16),
+    st.binary(min_size=0, max_size=40),
+    wkc=st.just(0),
+    irq=st.just(0),
+    circulating=st.just(False),
+)  # fmt: skip
+
+
+@given(st.lists(st.lists(hostile, min_size=1, max_size=6), min_size=1, max_size=12))
+@settings(max_examples=150, deadline=None)
+def test_any_datagrams_leave_the_chain_serving(frames: list[list[Datagram]]) -> None:
+    """Registers, sync managers, FMMUs, mailboxes written with anything: no exception."""
+    chain = EmulatedChain(build_chain(ChainSpec()))
+    _addressed(chain)
+    now = 0.0
+    for dgs in frames:
+        now += 0.001
+        buf = bytearray(encode_frame(HDR, dgs))
+        assert chain.process(buf, len(buf), now)
+        chain.service(now)
+    assert all(len(e.mem) == 0x2000 for e in chain.escs)
+    (d,) = _exchange(chain, Datagram.physical(Command.BRD, 0, 0, 0x0000, b"\0\0"))
+    assert d.wkc == 11
+
+
 @pytest.mark.parametrize("frame", [b"", b"\x00" * 13, FOREIGN, BOGUS])
 def test_truncated_foreign_and_bogus_frames_are_refused(frame: bytes) -> None:
     chain = EmulatedChain(build_chain(ChainSpec()))

@@ -126,7 +126,8 @@ class SyncManager:
         self.end = start + length
         self.last = self.end - 1
         self.control = control
-        self.enabled = enabled and length > 0
+        # an area outside the process RAM is never served (whatever a master writes)
+        self.enabled = enabled and length > 0 and start >= RAM_START and self.end <= MEM_SIZE
 
     @property
     def mailbox(self) -> bool:

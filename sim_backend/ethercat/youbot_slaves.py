@@ -119,6 +119,7 @@ class JointFirmware:
         self.controller = controller
         self.firmware_text = f"{board}V{version}".encode("ascii")[:8]
         self.bad_commands = 0
+        self.bad_requests = 0
         self.mailbox_requests = 0
         self.commands = 0
 
@@ -146,6 +147,9 @@ class JointFirmware:
     def on_mailbox(self, esc: Esc, request: bytes, now: float) -> bytes | None:
         """Answer a raw TMCL request: ``module, command, type, motor, value`` (big-endian)."""
         self.mailbox_requests += 1
+        if len(request) < _TMCL.size:
+            self.bad_requests += 1  # a master shrank the mailbox: nothing to answer
+            return None
         module, command, kind, motor, value = _TMCL.unpack_from(request)
         if command == TmclCommand.FIRMWARE_VERSION:
             return self.firmware_text
