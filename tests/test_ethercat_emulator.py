@@ -12,6 +12,7 @@ instead of hanging, never asserted on.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import queue
 import struct
@@ -258,10 +259,12 @@ def test_older_youbots_controller_names_pass_the_drivers_chain_check() -> None:
 
 
 # --- part 2: real SOEM over veth ---------------------------------------------------------------
-NS_REASON = unavailable_reason()
+NS_REASON = (
+    "pysoem is not installed (pip install 'youbot-hil[ethercat]')"
+    if importlib.util.find_spec("pysoem") is None
+    else unavailable_reason()
+)
 needs_netns = pytest.mark.skipif(NS_REASON is not None, reason=str(NS_REASON))
-if NS_REASON is None:
-    pytest.importorskip("pysoem")
 
 
 def pysoem_module() -> Any:
