@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     if args.ethercat:
         from tools import cmd_sim_ethercat
 
-        return cmd_sim_ethercat.run(args)
+        return cmd_sim_ethercat.run(args, _stop_on_signals)
     if args.status_every < 0 or (args.duration is not None and args.duration <= 0):
         raise ConfigError("sim: --status-every must be >= 0 and --duration > 0")
     faults = FaultConfig.parse(args.fault)

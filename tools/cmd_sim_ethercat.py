@@ -22,6 +22,8 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from typing import Any
 
 from sim_backend.ethercat import (
@@ -42,10 +44,14 @@ def chain_spec(args: argparse.Namespace) -> ChainSpec:
                      power_boards=not getattr(args, "no_power_boards", False))  # fmt: skip
 
 
-def run(args: argparse.Namespace) -> int:
-    """Serve until stopped; 0, or 1 when the server failed."""
-    from tools.cmd_sim import _stop_on_signals  # the CAN sim's signal handling, shared
+def run(
+    args: argparse.Namespace,
+    stop_on_signals: Callable[[Callable[[], None]], AbstractContextManager[None]],
+) -> int:
+    """Serve until stopped; 0, or 1 when the server failed.
 
+    ``stop_on_signals(stop)`` is the ``sim`` command's SIGINT/SIGTERM handling.
+    """
     if args.status_every < 0 or (args.duration is not None and args.duration <= 0):
         raise ConfigError("sim: --status-every must be >= 0 and --duration > 0")
     spec = chain_spec(args)
@@ -58,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     gc.freeze()  # the set-up objects never need collecting: fewer pauses while serving
     done = threading.Event()
     state = _State(server, spec, config)
-    with _stop_on_signals(done.set), server:
+    with stop_on_signals(done.set), server:
         server.start()
         nodes = ",".join(str(n) for n in chain.built.positions)
         print(f"youbot-hil sim: EtherCAT chain of {len(chain.escs)} slaves (nodes {nodes}) on "
