@@ -35,6 +35,17 @@ def _setns(fd: int) -> None:
         raise OSError(err, os.strerror(err))
 
 
+def _remove_stale(prefix: str) -> None:
+    """Delete ``prefix-PID-*`` namespaces whose creating process is gone (a killed run)."""
+    with contextlib.suppress(OSError):
+        for entry in os.listdir("/run/netns"):
+            parts = entry.split("-")
+            ours = len(parts) == 3 and parts[0] == prefix and parts[1].isdigit()
+            if ours and not os.path.exists(f"/proc/{parts[1]}"):
+                with contextlib.suppress(subprocess.SubprocessError, OSError):
+                    _ip("netns", "del", entry)
+
+
 def unavailable_reason() -> str | None:
     """Why namespaces with veth pairs cannot be used here, or None when they can."""
     if shutil.which("ip") is None:
@@ -58,6 +69,7 @@ class NetNamespace:
         self._made = False
 
     def __enter__(self) -> NetNamespace:
+        _remove_stale(self.name.split("-", 1)[0])
         _ip("netns", "add", self.name)
         self._made = True
         try:
