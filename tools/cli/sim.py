@@ -24,9 +24,21 @@ from youbot_hil.tools.cli import status
 
 def configure(p: argparse.ArgumentParser) -> None:
     """The arguments of ``youbot-hil sim``."""
-    p.add_argument("--bus", required=True, metavar="URL",
-                   help="python-can bus INTERFACE:CHANNEL (virtual:NAME, socketcan:vcan0, "
-                        "udp_multicast:239.74.163.2, ...)")  # fmt: skip
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--bus", metavar="URL",
+                       help="python-can bus INTERFACE:CHANNEL (virtual:NAME, socketcan:vcan0, "
+                            "udp_multicast:239.74.163.2, ...)")  # fmt: skip
+    where.add_argument("--ethercat", metavar="IFACE",
+                       help="serve the emulated EtherCAT chain on this network interface "
+                            "(raw socket, CAP_NET_RAW; docs/ethercat-emulator.md)")  # fmt: skip
+    p.add_argument("--two-arms", action="store_true", help="EtherCAT: a second arm (nodes 10-14)")
+    p.add_argument("--no-power-boards", action="store_true",
+                   help="EtherCAT: leave out the KR-845/KR-843 power-board slaves")  # fmt: skip
+    p.add_argument("--rt-priority", type=cli_args.integer(0, 99), default=0, metavar="N",
+                   help="EtherCAT: serve with SCHED_FIFO priority N (0: off)")  # fmt: skip
+    p.add_argument("--commands", action="store_true",
+                   help="EtherCAT: read control lines on stdin (fault SPEC, powercycle, stats, "
+                        "quit)")  # fmt: skip
     p.add_argument("--base-bus", metavar="URL", default=None,
                    help="a separate bus for the base wheels (default: --bus)")  # fmt: skip
     which = p.add_mutually_exclusive_group()
@@ -35,7 +47,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fault", default="", metavar="SPEC",
                    help="fault injection, e.g. drop=0.2,delay=0.05,delay_time=0.01,"
                         "duplicate=0.01,corrupt=0.01,bus_error=0.01,silent=5+6,stuck=7,"
-                        "incoming=1")  # fmt: skip
+                        "incoming=1; EtherCAT: drop=P,cut=N,silent=5+6,safeop=7,wkc=K")  # fmt: skip
     p.add_argument(
         "--seed", type=cli_args.SEED, default=0, help="fault-injection RNG seed (%(default)s)"
     )
@@ -55,6 +67,10 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Serve until SIGINT/SIGTERM or ``--duration``; 0, or 1 when the simulator failed."""
+    if args.ethercat:
+        from youbot_hil.tools.cli import sim_ethercat
+
+        return sim_ethercat.run(args, _stop_on_signals)
     faults = FaultConfig.parse(args.fault)
     config = ControllerConfig(timeout_ms=args.timeout_ms, initialized=not args.uninitialized)
     bus = open_bus(args.bus)
