@@ -62,6 +62,12 @@ class FaultConfig:
     stuck_encoders: frozenset[int] = field(default_factory=frozenset)
     incoming: bool = False
 
+    @property
+    def per_frame(self) -> bool:
+        """True when a bus frame can be lost, delayed, doubled, garbled or preceded by an
+        error frame: only the CAN path carries these (sim_backend.direct does not)."""
+        return any((self.drop, self.delay, self.duplicate, self.corrupt, self.bus_error))
+
     def __post_init__(self) -> None:
         for name in ("drop", "delay", "duplicate", "corrupt", "bus_error"):
             p = getattr(self, name)

@@ -28,6 +28,7 @@ import threading
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from types import TracebackType
+from typing import Protocol
 
 import can
 
@@ -100,6 +101,13 @@ class _Link:
         self.inc = FaultInjector(faults, seed + 1_000_003)
 
 
+class DirectServed(Protocol):
+    """A port below the CAN framing that the simulator serves at each step."""
+
+    def serve(self, now: float) -> None:
+        """Apply what was posted and publish the statuses, at simulation time ``now`` [s]."""
+
+
 class SimulatedYoubot:
     """The simulated youBot: motor nodes on one bus (or arm and base on two).
 
@@ -164,6 +172,7 @@ class SimulatedYoubot:
         self._offset = 0.0
         self._frozen = False
         self._silent: frozenset[int] = frozenset()
+        self._ports: list[DirectServed] = []
         self.error: Exception | None = None
         """The exception that ended the real-time threads, if one did."""
         self.set_faults(self._faults)
@@ -229,14 +238,27 @@ class SimulatedYoubot:
         except KeyError:
             raise ConfigError(f"simulated youBot has no node {node} ({self.nodes})") from None
 
+    def answering(self, node: int) -> MotorController | None:
+        """The firmware of ``node`` if it answers (it exists and is not made silent)."""
+        if node in self._silent:
+            return None
+        return self._nodes.get(node)
+
+    def attach(self, port: DirectServed) -> None:
+        """Serve ``port`` at every :meth:`step` (the direct backend, sim_backend.direct)."""
+        self._ports.append(port)
+
     # --- lockstep -------------------------------------------------------------------------
     def step(self, now: float) -> None:
-        """Advance to ``now`` [s], then answer every frame already queued; never blocks."""
+        """Advance to ``now`` [s], then answer every frame already queued (and every command
+        posted on an attached direct port); never blocks."""
         with self._lock:
             now = max(now, self._t)
             self._advance(now)
             for link in self._links:
                 self._drain(link, now)
+            for port in self._ports:
+                port.serve(now)
             self._release(now)
             self.stats.steps += 1
 

@@ -35,8 +35,8 @@ from youbot_hil.driver.can_codec import (
 )
 from youbot_hil.driver.can_layout import frame_bits
 from youbot_hil.driver.process_image import JointCommand, JointStatus
-from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest, TmclStatus
-from youbot_hil.driver.transport import ReceiveReport, Transport
+from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest
+from youbot_hil.driver.transport import ReceiveReport, Transport, check_reply
 
 _EMPTY = JointStatus(0, 0, 0, 0)
 _NODE_MASK = 0x7F
@@ -209,17 +209,7 @@ class CanTransport(Transport):
                     f"node {node}: no reply to TMCL command {request.command} type "
                     f"{request.type} within {timeout * 1000:.0f} ms"
                 )
-        reply = self._replies.pop(node)
-        if not reply.ok:
-            try:
-                status = TmclStatus(reply.status).name
-            except ValueError:
-                status = str(reply.status)
-            raise MailboxError(
-                f"node {node}: TMCL command {request.command} type {request.type} "
-                f"refused with status {status}"
-            )
-        return reply
+        return check_reply(node, request, self._replies.pop(node))
 
     def close(self) -> None:
         """Shut the bus down (if owned); never raises."""

@@ -11,8 +11,9 @@ from abc import ABC, abstractmethod
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field, fields
 
+from youbot_hil.common.errors import MailboxError
 from youbot_hil.driver.process_image import JointCommand, JointStatus
-from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest
+from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest, TmclStatus
 
 
 @dataclass
@@ -69,6 +70,21 @@ class ReceiveReport:
         self.flags_fresh.clear()
         self.parsed = self.unparsed = 0
         self.over_budget = False
+
+
+def check_reply(node: int, request: MailboxRequest, reply: MailboxReply) -> MailboxReply:
+    """``reply`` if its TMCL status is OK; else MailboxError naming the node, the command and
+    the status (the same message on every transport)."""
+    if reply.ok:
+        return reply
+    try:
+        status = TmclStatus(reply.status).name
+    except ValueError:
+        status = str(reply.status)
+    raise MailboxError(
+        f"node {node}: TMCL command {request.command} type {request.type} "
+        f"refused with status {status}"
+    )
 
 
 class Transport(ABC):

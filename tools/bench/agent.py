@@ -32,6 +32,10 @@ from youbot_hil.tools.bench.stats import summarize, table, write_json
 from youbot_hil.tools.cli import args as cli_args
 
 ARM_PHASES = ("bus_read", "tpik2", "bus_write")
+BACKENDS = ("direct", "can-virtual")
+"""In-process backends timed (tools.demo.world): the firmware below the CAN framing, and
+CAN frames on a python-can virtual bus. EtherCAT against the emulator and CAN across
+processes need a network namespace and a second process: not timed here."""
 BASE_PHASES = ("bus_read", "estimator", "link", "tpik1", "bus_write")
 
 
@@ -84,12 +88,13 @@ class _Phases:
         return out
 
 
-def run(duration_s: float = 8.0, skip_s: float = 1.0) -> dict[str, Any]:
-    """Measure agent ``a`` of the seed scenario over ``duration_s`` simulated seconds."""
+def run(duration_s: float = 8.0, skip_s: float = 1.0, backend: str = "direct") -> dict[str, Any]:
+    """Measure agent ``a`` of the seed scenario over ``duration_s`` simulated seconds, its
+    driver reaching the simulated firmware through ``backend`` (tools.demo.world.BACKENDS)."""
     from youbot_hil.tools.demo.lockstep import LockstepDemo
     from youbot_hil.tools.demo.scenario import load_scenario
 
-    demo = LockstepDemo(load_scenario(None), seed=0)
+    demo = LockstepDemo(load_scenario(None), seed=0, backend=backend)
     member = demo.members[0]
     agent, sim = member.agent, member.rig.sim
 
@@ -167,9 +172,20 @@ def _print(res: dict[str, Any]) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    print("agent bench: running the seed scenario in lockstep ...", file=sys.stderr)
-    res = run(args.duration, args.skip)
-    _print(res)
+    runs = {}
+    for backend in BACKENDS if args.backend == "all" else (args.backend,):
+        print(f"agent bench: the seed scenario in lockstep, backend {backend} ...",
+              file=sys.stderr)  # fmt: skip
+        runs[backend] = run(args.duration, args.skip, backend)
+        _print(runs[backend])
+    if len(runs) > 1:
+        pairs = [(b, r["arm_tick"]["tick"]["median_us"], r["base_tick"]["tick"]["median_us"])
+                 for b, r in runs.items()]  # fmt: skip
+        print(
+            "side by side, median arm tick / base tick [us]: "
+            + ", ".join(f"{b} {arm:.0f} / {base:.0f}" for b, arm, base in pairs)
+        )
+    res = {"backends": runs}
     if args.json is not None:
         write_json(Path(args.json), res)
         print(f"wrote {args.json}")
@@ -183,4 +199,6 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="simulated time to run [s] (default 8)")  # fmt: skip
     p.add_argument("--skip", type=cli_args.real(0.0, 60.0, unit="s"), default=1.0,
                    help="simulated start-up left out of the figures [s] (default 1)")  # fmt: skip
+    p.add_argument("--backend", choices=("all", *BACKENDS), default="all",
+                   help="how the driver reaches the simulated firmware (default: each one)")  # fmt: skip
     p.set_defaults(func=_main)

@@ -34,6 +34,7 @@ from youbot_hil.tools.cli import status
 from youbot_hil.tools.demo.lockstep import LockstepDemo, lockstep_results
 from youbot_hil.tools.demo.results import print_table, write_json
 from youbot_hil.tools.demo.scenario import MAX_AGENTS, load_scenario, with_agents
+from youbot_hil.tools.demo.world import BACKENDS
 from youbot_hil.tools.telemetry import add_rerun_arguments, telemetry_from_args
 
 
@@ -54,6 +55,11 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--processes", action="store_true", help="coordinator, agents, MoCap as processes (UDP)"
     )
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument("--backend", choices=BACKENDS, default="auto",
+                   help="lockstep: how the drivers reach the simulated firmware: direct (the "
+                        "process image, no bus), can-virtual (CAN frames on a python-can "
+                        "virtual bus), auto (direct unless the scenario has CAN frame "
+                        "faults)")  # fmt: skip
     add_rerun_arguments(p)
     p.set_defaults(func=run)
 
@@ -91,9 +97,8 @@ def _lockstep(scenario: Any, args: argparse.Namespace) -> dict[str, Any]:
     default_rrd = args.json.with_suffix(".rrd") if args.json is not None else None
     names = tuple(r.name for r in scenario.robots)
     tel = telemetry_from_args(args, "youbot-hil-demo", agents=names, default_save=default_rrd)
-    demo = LockstepDemo(
-        scenario, seed=args.seed, telemetry=tel, progress=None if args.quiet else sys.stderr
-    )
+    demo = LockstepDemo(scenario, seed=args.seed, telemetry=tel, backend=args.backend,
+                        progress=None if args.quiet else sys.stderr)  # fmt: skip
     if args.realtime:
         demo.pace(WallClock())
     try:

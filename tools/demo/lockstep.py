@@ -108,6 +108,7 @@ class LockstepDemo:
         seed: seeds the simulators, the MoCap noise and the CAN faults.
         telemetry: a sink (default none).
         progress: where the progress line goes (None: nowhere).
+        backend: how each driver reaches its simulated firmware (``world.BACKENDS``).
     """
 
     def __init__(
@@ -116,8 +117,10 @@ class LockstepDemo:
         seed: int = 0,
         telemetry: TelemetrySink | None = None,
         progress: TextIO | None = None,
+        backend: str = "auto",
     ) -> None:
         self.scenario = scenario
+        self.backend = backend
         self.seed = seed
         self.tel: TelemetrySink = telemetry if telemetry is not None else NullTelemetry()
         self.progress = Progress(progress)
@@ -181,7 +184,7 @@ class LockstepDemo:
         p["late_ticks"] = int(p["late_ticks"]) + int(lag > dt)
 
     def _member(self, robot: RobotSpec, seed: int) -> Member:
-        rig = world.robot_rig(self.scenario, robot, seed)
+        rig = world.robot_rig(self.scenario, robot, seed, backend=self.backend)
         params = world.agent_params(self.scenario, self.layout, robot)
         addr = ("127.0.0.1", world.COORDINATOR_PORT + robot.agent_id)
         link = CoordinatorLink(
@@ -398,6 +401,7 @@ def lockstep_results(demo: LockstepDemo, telemetry: dict[str, Any] | None = None
         injected=demo.log.injected,
         run={
             "mode": "realtime" if demo.paced else "lockstep",
+            "backend": demo.members[0].rig.backend,
             "scenario": demo.scenario.name,
             "seed": demo.seed,
             "agents": len(demo.members),

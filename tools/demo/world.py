@@ -17,6 +17,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from youbot_hil.common.clock import Clock
+from youbot_hil.common.errors import ConfigError
 from youbot_hil.control.agent.runtime import AgentParams
 from youbot_hil.control.cooperation.coordinator import AgentEndpoint, CoordinatorConfig
 from youbot_hil.control.cooperation.mission import MissionConfig
@@ -31,6 +32,7 @@ from youbot_hil.mocap.client import NatNetClient
 from youbot_hil.mocap.client_config import BodyMapping, ClientConfig
 from youbot_hil.mocap.estimator import PoseEstimator
 from youbot_hil.mocap.transform import MocapTransform, Quat, Vec3, quat_from_yaw
+from youbot_hil.sim_backend.direct import DirectTransport
 from youbot_hil.sim_backend.faults import FaultConfig
 from youbot_hil.sim_backend.mocap_server import PoseSource, SimBody, SimMocapConfig
 from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
@@ -139,26 +141,47 @@ class RobotRig:
     arm: Arm
     base: Base
     backend: str = "can-virtual"
-    """How the driver reaches the simulated firmware (``can-virtual``: CAN frames on a
-    python-can virtual bus)."""
+    """How the driver reaches the simulated firmware (see :data:`BACKENDS`)."""
 
 
-def robot_rig(scenario: Scenario, robot: RobotSpec, seed: int, now: float = 0.0) -> RobotRig:
-    """The robot's SimulatedYoubot on ``virtual:<unique>`` and an Arm + Base on it."""
+BACKENDS = ("auto", "direct", "can-virtual")
+"""How the driver reaches the simulated firmware in lockstep: ``direct`` (the process image
+straight into the firmware, sim_backend.direct), ``can-virtual`` (CAN frames on a python-can
+virtual bus), ``auto`` (direct unless the scenario has per-frame CAN faults)."""
+
+
+def robot_rig(
+    scenario: Scenario, robot: RobotSpec, seed: int, now: float = 0.0, backend: str = "auto"
+) -> RobotRig:
+    """The robot's SimulatedYoubot and an Arm + Base reaching it through ``backend``."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend {backend!r}: one of {', '.join(BACKENDS)}")
+    faults = can_faults(scenario)
+    if backend == "auto":
+        backend = "can-virtual" if faults.per_frame else "direct"
+    if backend == "direct" and faults.per_frame:
+        raise ConfigError(
+            f"scenario {scenario.name!r} drops, delays or garbles CAN frames: that needs the "
+            "can-virtual backend (the direct one carries no frames)"
+        )
     url = f"virtual:youbot-demo-{robot.name}-{uuid.uuid4().hex[:8]}"
     x, y, yaw = robot.base_pose
     sim = SimulatedYoubot(
         open_bus(url),
         arm_angles=robot.arm,
         base_pose=Pose2D(x, y, yaw),
-        faults=can_faults(scenario),
+        faults=faults,
         seed=seed,
         now=now,
         owns_bus=True,
     )
-    arm = Arm(CanTransport(open_bus(url)))
-    base = Base(CanTransport(open_bus(url)), config=BASE_CONFIG)
-    return RobotRig(robot, url, sim, arm, base)
+    if backend == "direct":
+        arm = Arm(DirectTransport(sim))
+        base = Base(DirectTransport(sim), config=BASE_CONFIG)
+    else:
+        arm = Arm(CanTransport(open_bus(url)))
+        base = Base(CanTransport(open_bus(url)), config=BASE_CONFIG)
+    return RobotRig(robot, url, sim, arm, base, backend)
 
 
 def mocap_client(

@@ -48,7 +48,6 @@ from youbot_hil.driver.ethercat.mailbox import (
     firmware_request,
     infer_module,
     read_layout,
-    status_name,
 )
 from youbot_hil.driver.ethercat.recovery import recover_pass
 from youbot_hil.driver.ethercat.soem import (
@@ -72,7 +71,7 @@ from youbot_hil.driver.tmcl import (
     get_param,
     set_param,
 )
-from youbot_hil.driver.transport import Transport
+from youbot_hil.driver.transport import Transport, check_reply
 
 log = logging.getLogger("youbot_hil.driver.ethercat")
 
@@ -440,10 +439,7 @@ class EthercatTransport(Transport):
         except FrameError as exc:
             self.stats.decode_errors += 1
             raise MailboxError(f"node {node}: bad TMCL reply {raw[:8].hex()}: {exc}") from exc
-        if not reply.ok:
-            status = status_name(reply.status)
-            raise MailboxError(f"node {node}: TMCL command {request.command} type "
-                               f"{request.type} refused with status {status}")  # fmt: skip
+        check_reply(node, request, reply)
         if _is_clear_timeout(request, module) and self._link is LinkState.UP:
             self._armed.add(node)
         return reply
