@@ -200,5 +200,5 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--skip", type=cli_args.real(0.0, 60.0, unit="s"), default=1.0,
                    help="simulated start-up left out of the figures [s] (default 1)")  # fmt: skip
     p.add_argument("--backend", choices=("all", *BACKENDS), default="all",
-                   help="how the driver reaches the simulated firmware (default: each one)")  # fmt: skip
+                   help="how the driver reaches the firmware (default: each one)")  # fmt: skip
     p.set_defaults(func=_main)
