@@ -136,6 +136,7 @@ class MotorDevice:
         self._predicted_at = [math.nan] * n  # time of that estimate [s]
         self._status: dict[int, JointStatus] = {}
         self._status_time: dict[int, float] = {}
+        self._joint_state: JointStates | None = None  # built on first use after a status
         self._missed = dict.fromkeys(self.nodes, 0)
         self._over = dict.fromkeys(self.nodes, 0)
         self._serial = self._seen_serial = 0
@@ -170,7 +171,13 @@ class MotorDevice:
 
     @property
     def joint_state(self) -> JointStates:
-        """Measured positions [rad], velocities [rad/s], currents [A], torques [Nm]."""
+        """Measured positions [rad], velocities [rad/s], currents [A], torques [Nm] (one
+        immutable snapshot per accepted status set: built once, shared by every reader)."""
+        if self._joint_state is None:
+            self._joint_state = self._build_joint_state()
+        return self._joint_state
+
+    def _build_joint_state(self) -> JointStates:
         rows = [self._axis_state(i) for i in range(len(self.specs))]
         stamps = [self._status_time.get(n, math.nan) for n in self.nodes]
         return JointStates(
@@ -519,6 +526,7 @@ class MotorDevice:
                 del fresh[node]
                 continue
             self._status[node], self._status_time[node] = status, now
+            self._joint_state = None
             self._predicted[i], self._predicted_at[i] = spec.ticks_to_angle(status.position), now
             self._missed[node] = 0
         self._check_nodes(fresh)
