@@ -4,11 +4,21 @@ The control loop asks for the pose at its own rate. Between MoCap fixes the pose
 rides on odometry, whose uncertainty grows with distance and time. A MoCap fix
 arrives late (it was exposed ``latency`` ago), so it is moved forward by the
 odometry travelled since its capture time (kept in a short history), then fused
-with a per-axis Kalman gain. Fixes that jump further than the gate are rejected
-as outliers (after ``relock_after`` rejections in a row the estimator re-locks on
-MoCap: the odometry was wrong, not the cameras). When no fix has been accepted
-for ``timeout`` the estimator faults (MocapTimeout) and stays faulted until
-:meth:`PoseEstimator.reset` is called with fresh MoCap again.
+with a per-axis Kalman gain.
+
+Every fix is gated against that odometry prediction (docs/mocap-trust.md). The gate is
+``gate`` standard deviations of the innovation, whose variance is the estimator's own
+covariance + the MoCap noise + (max speed x capture-time uncertainty)^2, never below
+``outlier_xy`` / ``outlier_yaw``. A fix outside the gate is not fused (a counted outlier).
+Outliers without an accepted fix in between for ``inconsistent_after`` [s] of capture time
+latch the MOCAP_INCONSISTENT fault (:class:`~youbot_hil.common.errors.MocapInconsistent`):
+the estimator never re-locks on a MoCap stream that disagrees with odometry, so a spoofed
+offset cannot take the estimate over. A spoof that stays inside the gate and drags the
+estimate slowly is bounded by the pull check: the MoCap corrections summed over the last
+``pull_window`` [s] may not exceed the gate of the odometry error accumulated over that
+window, else the same fault. When no fix has been accepted for ``timeout`` the estimator
+faults (MocapTimeout). Both faults latch until :meth:`PoseEstimator.reset` is called with
+fresh, consistent MoCap again.
 
 Inputs are plain typed values (no driver import): :class:`OdometryIncrement` and
 :class:`~youbot_hil.mocap.client.PlanarFix`.
@@ -22,7 +32,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from youbot_hil.common.clock import Clock
-from youbot_hil.common.errors import ConfigError, MocapTimeout
+from youbot_hil.common.errors import ConfigError, MocapInconsistent, MocapTimeout
 from youbot_hil.mocap.client import PlanarFix
 from youbot_hil.mocap.transform import wrap_angle
 
@@ -53,9 +63,15 @@ class EstimatorConfig:
         odom_sigma_per_m: odometry position error std per metre travelled [m/m].
         odom_yaw_sigma_per_rad: odometry yaw error std per radian turned [rad/rad].
         drift_xy / drift_yaw: std growth of a resting base [m/sqrt(s)] / [rad/sqrt(s)].
-        gate: outlier gate in standard deviations of the innovation.
-        outlier_xy / outlier_yaw: innovations below these are never outliers [m] / [rad].
-        relock_after: consecutive rejected fixes after which MoCap is trusted again.
+        gate: pose gate in standard deviations of the innovation.
+        outlier_xy / outlier_yaw: the gate is never smaller than these [m] / [rad].
+        max_speed / max_yaw_rate: fastest base motion [m/s] / [rad/s]; with
+            ``latency_uncertainty`` they size the gate's capture-time term.
+        latency_uncertainty: error of a fix's capture time (latency jitter) [s].
+        inconsistent_after: outliers in a row spanning this much capture time (and at
+            least ``inconsistent_min_fixes`` of them) latch MOCAP_INCONSISTENT [s].
+        inconsistent_min_fixes: fewest outliers in a row that may latch it.
+        pull_window: window of the pull check (summed MoCap corrections) [s].
         dead_reckoning_after: time since the last accepted fix arrived from which the
             estimate counts as dead reckoning [s].
         velocity_time_constant: low-pass time constant of the odometry velocity [s].
@@ -71,9 +87,14 @@ class EstimatorConfig:
     drift_xy: float = 0.005
     drift_yaw: float = 0.01
     gate: float = 6.0
-    outlier_xy: float = 0.05
-    outlier_yaw: float = 0.15
-    relock_after: int = 10
+    outlier_xy: float = 0.03
+    outlier_yaw: float = 0.06
+    max_speed: float = 0.5
+    max_yaw_rate: float = 1.0
+    latency_uncertainty: float = 0.005
+    inconsistent_after: float = 0.1
+    inconsistent_min_fixes: int = 3
+    pull_window: float = 1.0
     dead_reckoning_after: float = 0.03
     max_extrapolation: float = 0.1
     velocity_time_constant: float = 0.03
@@ -82,8 +103,35 @@ class EstimatorConfig:
         for name, value in vars(self).items():
             if isinstance(value, bool) or not math.isfinite(value) or value < 0:
                 raise ConfigError(f"estimator: {name}={value!r} must be finite and >= 0")
-        if self.timeout <= 0 or self.history <= 0 or self.relock_after < 1:
-            raise ConfigError("estimator: timeout, history must be > 0 and relock_after >= 1")
+        if self.timeout <= 0 or self.history <= 0 or self.pull_window <= 0:
+            raise ConfigError("estimator: timeout, history and pull_window must be > 0")
+        if self.gate <= 0 or self.inconsistent_min_fixes < 1:
+            raise ConfigError("estimator: gate must be > 0 and inconsistent_min_fixes >= 1")
+
+    def gate_xy(self, var_xy: float) -> float:
+        """Position gate [m] for an estimator position variance ``var_xy`` [m^2]."""
+        lag = self.max_speed * self.latency_uncertainty
+        return max(self.outlier_xy, self.gate * math.sqrt(var_xy + self.mocap_sigma_xy**2 + lag**2))
+
+    def gate_yaw(self, var_yaw: float) -> float:
+        """Heading gate [rad] for an estimator heading variance ``var_yaw`` [rad^2]."""
+        lag = self.max_yaw_rate * self.latency_uncertainty
+        return max(
+            self.outlier_yaw, self.gate * math.sqrt(var_yaw + self.mocap_sigma_yaw**2 + lag**2)
+        )
+
+    def pull_bound(self, distance: float, turn: float, span: float) -> tuple[float, float]:
+        """Largest summed MoCap correction (position [m], heading [rad]) consistent with the
+        odometry error of ``distance`` [m] travelled and ``turn`` [rad] turned in ``span`` [s]."""
+        var_xy = (self.odom_sigma_per_m * distance) ** 2 + self.drift_xy**2 * span
+        var_yaw = (self.odom_yaw_sigma_per_rad * turn) ** 2 + self.drift_yaw**2 * span
+        lag_xy = self.max_speed * self.latency_uncertainty
+        lag_yaw = self.max_yaw_rate * self.latency_uncertainty
+        # the estimate's error at both ends of the window (two MoCap variances) + odometry
+        return (
+            self.gate * math.sqrt(var_xy + 2 * self.mocap_sigma_xy**2 + lag_xy**2),
+            self.gate * math.sqrt(var_yaw + 2 * self.mocap_sigma_yaw**2 + lag_yaw**2),
+        )
 
 
 @dataclass(frozen=True)
@@ -119,13 +167,16 @@ class BaseEstimate:
 
 @dataclass
 class EstimatorStats:
-    """Counters: fixes accepted, rejected as outliers, too old / out of order, re-locks."""
+    """Counters: fixes accepted, rejected as outliers (outside the gate), too old / out of
+    order, invalid inputs, MOCAP_INCONSISTENT latches; the largest innovation seen as a
+    fraction of its gate (``max_gate_ratio``: < 1 for every accepted fix)."""
 
     accepted: int = 0
     outliers: int = 0
     too_old: int = 0
     invalid: int = 0
-    relocks: int = 0
+    inconsistent: int = 0
+    max_gate_ratio: float = 0.0
 
 
 def compose(a: Pose2, d: Pose2) -> Pose2:
@@ -160,6 +211,15 @@ class PoseEstimator:
         self._last_fix: float | None = None
         self._last_accept_at = -math.inf
         self._rejects_in_row = 0
+        self._reject_since: float | None = None  # capture time of the first outlier in a row
+        self._inconsistent = False  # the latched fault is MOCAP_INCONSISTENT
+        self._relock = False  # reset() after an inconsistency: the next fix locks
+        self._last_seen: float | None = None  # capture time of the newest fix, fused or not
+        self._travel = 0.0  # odometry distance [m] and turn [rad] since start
+        self._turned = 0.0
+        # corrections fused: (capture time, dx, dy, dyaw, travel, turned), and their sums
+        self._pulls: deque[tuple[float, float, float, float, float, float]] = deque()
+        self._pull_sum = [0.0, 0.0, 0.0]
 
     @property
     def initialized(self) -> bool:
@@ -180,6 +240,8 @@ class PoseEstimator:
         step = compose(half, (inc.dx, inc.dy, inc.dyaw / 2.0))  # mid-point heading
         dt = 0.0 if self._odom_time is None else inc.time - self._odom_time
         self._odom = compose(self._odom, step)
+        self._travel += math.hypot(inc.dx, inc.dy)
+        self._turned += abs(inc.dyaw)
         if self._pose is not None:
             self._pose = compose(self._pose, step)
             self._grow(math.hypot(inc.dx, inc.dy), abs(inc.dyaw), dt)
@@ -235,7 +297,9 @@ class PoseEstimator:
             return False
         moved = between(then, self._odom)
         predicted = compose((fix.x, fix.y, fix.yaw), moved)
-        if self._pose is None:
+        self._last_seen = fix.time
+        if self._pose is None or self._relock:
+            self._relock = False
             return self._lock(predicted, fix.time)
         return self._fuse(predicted, fix.time)
 
@@ -252,27 +316,72 @@ class PoseEstimator:
         ix, iy = predicted[0] - pose[0], predicted[1] - pose[1]
         iyaw = wrap_angle(predicted[2] - pose[2])
         r_xy, r_yaw = cfg.mocap_sigma_xy**2, cfg.mocap_sigma_yaw**2
-        gate_xy = max(cfg.outlier_xy, cfg.gate * math.sqrt(self._var_xy + r_xy))
-        gate_yaw = max(cfg.outlier_yaw, cfg.gate * math.sqrt(self._var_yaw + r_yaw))
-        if math.hypot(ix, iy) > gate_xy or abs(iyaw) > gate_yaw:
-            self.stats.outliers += 1
-            self._rejects_in_row += 1
-            if self._rejects_in_row < cfg.relock_after:
-                return False
-            self.stats.relocks += 1
-            return self._lock(predicted, t)
+        gate_xy, gate_yaw = cfg.gate_xy(self._var_xy), cfg.gate_yaw(self._var_yaw)
+        ratio = max(math.hypot(ix, iy) / gate_xy, abs(iyaw) / gate_yaw)
+        self.stats.max_gate_ratio = max(self.stats.max_gate_ratio, ratio)
+        if ratio > 1.0:
+            self._outlier(t, math.hypot(ix, iy), iyaw, gate_xy, gate_yaw)
+            return False
         k_xy = self._var_xy / (self._var_xy + r_xy)
         k_yaw = self._var_yaw / (self._var_yaw + r_yaw)
-        self._pose = (pose[0] + k_xy * ix, pose[1] + k_xy * iy, wrap_angle(pose[2] + k_yaw * iyaw))
+        correction = (k_xy * ix, k_xy * iy, k_yaw * iyaw)
+        self._pose = (pose[0] + correction[0], pose[1] + correction[1],
+                      wrap_angle(pose[2] + correction[2]))  # fmt: skip
         self._var_xy *= 1.0 - k_xy
         self._var_yaw *= 1.0 - k_yaw
         self._accepted(t)
+        self._check_pull(t, correction)
         return True
+
+    def _outlier(self, t: float, dxy: float, dyaw: float, gate_xy: float, gate_yaw: float) -> None:
+        """One fix outside the gate: counted; persistent ones latch MOCAP_INCONSISTENT."""
+        cfg = self.config
+        self.stats.outliers += 1
+        self._rejects_in_row += 1
+        if self._reject_since is None:
+            self._reject_since = t
+        span = t - self._reject_since
+        if self._rejects_in_row >= cfg.inconsistent_min_fixes and span >= cfg.inconsistent_after:
+            self._latch_inconsistent(
+                f"MOCAP_INCONSISTENT: {self._rejects_in_row} MoCap fixes in a row over "
+                f"{span:.3f} s disagree with odometry (last {dxy:.3f} m / {dyaw:.3f} rad, "
+                f"gate {gate_xy:.3f} m / {gate_yaw:.3f} rad)"
+            )
+
+    def _check_pull(self, t: float, correction: Pose2) -> None:
+        """The pull check: MoCap corrections summed over ``pull_window`` within the bound of
+        the odometry error accumulated over the same window."""
+        pulls, total = self._pulls, self._pull_sum
+        pulls.append((t, *correction, self._travel, self._turned))
+        for i in range(3):
+            total[i] += correction[i]
+        while len(pulls) > 1 and pulls[0][0] < t - self.config.pull_window:
+            old = pulls.popleft()
+            for i in range(3):
+                total[i] -= old[i + 1]
+        first = pulls[0]
+        bound_xy, bound_yaw = self.config.pull_bound(
+            self._travel - first[4], self._turned - first[5], t - first[0]
+        )
+        pulled_xy, pulled_yaw = math.hypot(total[0], total[1]), abs(total[2])
+        if pulled_xy > bound_xy or pulled_yaw > bound_yaw:
+            self._latch_inconsistent(
+                f"MOCAP_INCONSISTENT: MoCap pulled the estimate {pulled_xy:.3f} m / "
+                f"{pulled_yaw:.3f} rad against odometry in {t - first[0]:.3f} s "
+                f"(bound {bound_xy:.3f} m / {bound_yaw:.3f} rad)"
+            )
+
+    def _latch_inconsistent(self, reason: str) -> None:
+        if self.fault is None:
+            self.fault = f"estimator: {reason}; reset() after MoCap agrees again"
+            self._inconsistent = True
+            self.stats.inconsistent += 1
 
     def _accepted(self, t: float) -> None:
         self._last_fix = t
         self._last_accept_at = self.clock.now()
         self._rejects_in_row = 0
+        self._reject_since = None
         self.stats.accepted += 1
 
     # --- output ----------------------------------------------------------------------
@@ -280,7 +389,8 @@ class PoseEstimator:
     def estimate(self, now: float | None = None) -> BaseEstimate:
         """The pose at ``now`` [s] (default: the clock's now), extrapolated from the last
         odometry. Raises MocapTimeout before the first fix, after ``timeout`` without an
-        accepted fix, and (latched) until :meth:`reset`."""
+        accepted fix, and (latched) until :meth:`reset`; raises MocapInconsistent (latched)
+        once the pose gate tripped."""
         now = self.clock.now() if now is None else now
         age = self._check(now)
         pose = self._pose if self._pose is not None else (0.0, 0.0, 0.0)
@@ -307,12 +417,28 @@ class PoseEstimator:
                 f"(timeout {self.config.timeout} s); reset() after MoCap returns"
             )
         if self.fault is not None:
-            raise MocapTimeout(self.fault)
+            raise MocapInconsistent(self.fault) if self._inconsistent else MocapTimeout(self.fault)
         return age
 
+    @property
+    def inconsistent(self) -> bool:
+        """True while the MOCAP_INCONSISTENT fault is latched."""
+        return self.fault is not None and self._inconsistent
+
     def reset(self, now: float | None = None) -> None:
-        """Clear a latched fault; raises MocapTimeout if MoCap is still not fresh."""
+        """Clear a latched fault; raises MocapTimeout if MoCap is still not fresh, and
+        MocapInconsistent while fixes still fall outside the gate.
+
+        After an inconsistency, the next fix re-locks the pose (the operator has checked
+        the robot and the MoCap rigid body before re-enabling)."""
         now = self.clock.now() if now is None else now
-        if self._last_fix is None or now - self._last_fix > self.config.timeout:
+        last = self._last_seen if self._inconsistent else self._last_fix
+        if last is None or now - last > self.config.timeout:
             raise MocapTimeout("estimator: cannot reset, MoCap is still not fresh")
+        if self._inconsistent:
+            self._relock = True  # the next fix locks again
+            self._pulls.clear()
+            self._pull_sum = [0.0, 0.0, 0.0]
+        self._rejects_in_row, self._reject_since = 0, None
         self.fault = None
+        self._inconsistent = False

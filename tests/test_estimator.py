@@ -10,7 +10,7 @@ from typing import NamedTuple
 import pytest
 
 from youbot_hil.common.clock import VirtualClock
-from youbot_hil.common.errors import ConfigError, MocapTimeout
+from youbot_hil.common.errors import ConfigError, MocapInconsistent, MocapTimeout
 from youbot_hil.mocap.client import NatNetClient, PlanarFix
 from youbot_hil.mocap.client_config import BodyMapping, ClientConfig
 from youbot_hil.mocap.estimator import (
@@ -204,13 +204,51 @@ def test_outlier_jumps_are_rejected() -> None:
     assert max(t.error_xy for t in ticks[100:]) < 0.006
 
 
-def test_relocks_when_mocap_consistently_disagrees() -> None:
-    rig = Rig(config=EstimatorConfig(relock_after=5))
+def test_persistent_disagreement_latches_mocap_inconsistent_and_never_relocks() -> None:
+    rig = Rig()
     drive(rig, 1.0, (0.0, 0.0, 0.0))
-    rig.teleport((0.3, 0.0, 0.0))
-    drive(rig, 0.5, (0.0, 0.0, 0.0))
-    assert rig.estimator.stats.relocks == 1 and rig.estimator.stats.outliers == 5
+    rig.teleport((0.3, 0.0, 0.0))  # the base was pushed: odometry and MoCap disagree
+    with pytest.raises(MocapInconsistent, match="MOCAP_INCONSISTENT: .* fixes in a row"):
+        drive(rig, 0.5, (0.0, 0.0, 0.0))
+    # 0.1 s of outliers at 120 Hz (+ the 30 ms latency) latched it; no fix was fused since
+    assert rig.estimator.inconsistent and rig.estimator.stats.inconsistent == 1
+    assert 12 <= rig.estimator.stats.outliers <= 14
+    with pytest.raises(MocapInconsistent):
+        rig.estimator.estimate()
+    rig.estimator.reset()  # the operator checked the robot: the next fix locks again
+    drive(rig, 0.1, (0.0, 0.0, 0.0))
     assert rig.error(rig.estimator.estimate())[0] < 0.006
+
+
+def test_gate_size_follows_the_noise_model() -> None:
+    cfg = EstimatorConfig(outlier_xy=0.0, outlier_yaw=0.0)
+    lag = cfg.max_speed * cfg.latency_uncertainty
+    assert cfg.gate_xy(0.0) == pytest.approx(6.0 * math.hypot(cfg.mocap_sigma_xy, lag))
+    assert cfg.gate_xy(0.01**2) > cfg.gate_xy(0.0)
+    assert EstimatorConfig().gate_xy(0.0) == 0.03  # the floor
+    assert EstimatorConfig().gate_xy(0.0) < 0.15 / 4  # a 0.15 m spoof is far outside
+
+
+def test_a_slow_drag_inside_the_gate_is_caught_by_the_pull_check() -> None:
+    rig = Rig(odom_scale=1.0)
+    drive(rig, 1.0, (0.0, 0.0, 0.0))
+    start = rig.clock.now()
+    # MoCap drifts 6 cm/s sideways (0.5 mm a frame, well inside the gate), the base stands
+    # still: the bound of a resting base is 6 sigma of 1 s of drift (0.005 m/sqrt(s)) and
+    # twice the MoCap noise, 0.038 m in 1 s
+    drag_speed = 0.06
+
+    def dragged(t: float) -> dict[int, tuple[Vec3, Quat]]:
+        x, y, yaw = rig.truth_at(t)
+        y += drag_speed * max(t - start, 0.0)
+        position, orientation = rig.transform.inverse_apply((x, y, 0.1), quat_from_yaw(yaw))
+        return {1: (position, orientation)}
+
+    rig.server.pose_source = dragged
+    with pytest.raises(MocapInconsistent, match="pulled the estimate"):
+        drive(rig, 3.0, (0.0, 0.0, 0.0))
+    assert rig.estimator.stats.outliers == 0  # never outside the per-fix gate
+    assert rig.clock.now() - start < 1.5
 
 
 def test_bad_inputs_are_ignored() -> None:
@@ -243,4 +281,4 @@ def test_config_validation() -> None:
     with pytest.raises(ConfigError, match="timeout"):
         EstimatorConfig(timeout=-1.0)
     with pytest.raises(ConfigError):
-        EstimatorConfig(relock_after=0)
+        EstimatorConfig(inconsistent_min_fixes=0)

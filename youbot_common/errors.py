@@ -77,6 +77,11 @@ class MocapTimeout(MocapError):
     """MoCap data stopped arriving or went stale for longer than allowed."""
 
 
+class MocapInconsistent(MocapError):
+    """MoCap poses persistently disagree with the odometry prediction (a spoof, a swapped
+    rigid body, or a base that was pushed): the pose gate latched (MOCAP_INCONSISTENT)."""
+
+
 # --- control layer ----------------------------------------------------------------
 class ControlError(YoubotHilError):
     """Errors of the control layer (model, tasks, solvers, agent, coordinator)."""
