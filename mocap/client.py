@@ -8,6 +8,16 @@ Every datagram goes through :meth:`NatNetClient.handle_datagram`, which is also
 the in-process entry for lockstep runs (feed it the simulated server's packets,
 no sockets needed). Malformed datagrams are counted and logged, never raised:
 a bad packet must not stop the loop; the staleness check stops the robot.
+
+Trust (docs/mocap-trust.md): datagrams from any address but the configured server are
+dropped and counted (``wrong_source``); a SERVERINFO that changes the stream version is
+taken only as the answer to our own NAT_CONNECT, else refused and a resync (a new
+NAT_CONNECT to the configured server) is sent; frame numbers that jump further than
+``MAX_FRAME_JUMP`` ahead (or restart) are adopted only after ``RESYNC_FRAMES`` frames
+continue them while the current numbering has gone silent, so one forged frame cannot
+make the real stream "old"; model definitions are decoded only when asked for; every
+count of a packet is bounded before decoding (``natnet.wire.MAX_ITEMS``, ``MAX_NAME``);
+decode time is counted; bad-input log lines are rate-limited to one summary a second.
 """
 
 from __future__ import annotations
@@ -42,6 +52,18 @@ log = logging.getLogger(__name__)
 RECV_BUFFER = 65536
 #: A frame number this far behind the last one means Motive restarted, not a reorder.
 RESTART_GAP = 1000
+#: Largest step ahead of the frame number taken at once (2 s at 120 Hz: a dropout).
+MAX_FRAME_JUMP = 240
+#: Frames continuing a new numbering (and none of the old one meanwhile) before it is taken.
+RESYNC_FRAMES = 3
+#: Undecodable datagrams in a row from the server after which we resync (NAT_CONNECT).
+RESYNC_AFTER_ERRORS = 10
+#: Least time between two resync NAT_CONNECTs, and how long one is awaited [s].
+RESYNC_PERIOD = 1.0
+#: Bad-input log lines: one summary per this period [s].
+LOG_PERIOD = 1.0
+#: Most time one :meth:`NatNetClient.poll` spends draining its sockets [s].
+POLL_BUDGET = 0.002
 #: Latency EWMA weight of each new frame.
 LATENCY_ALPHA = 0.1
 
@@ -110,8 +132,59 @@ class ClientStats:
     invalid_poses: int = 0
     out_of_order: int = 0
     missed_frames: int = 0
+    #: datagrams from an address other than the configured server (dropped)
+    wrong_source: int = 0
+    #: SERVERINFO changing the stream version without our NAT_CONNECT (refused)
+    version_changes_refused: int = 0
+    #: frames whose number jumped (held back; dropped unless a new numbering is taken)
+    frame_jumps: int = 0
+    #: new frame numberings taken (Motive restarted) and NAT_CONNECTs sent to resync
+    renumbered: int = 0
+    resyncs: int = 0
+    #: model definitions nobody asked for (not decoded)
+    unsolicited_modeldef: int = 0
+    #: time spent decoding datagrams [s]: total and the largest single one
+    decode_seconds: float = 0.0
+    decode_seconds_max: float = 0.0
+    #: polls cut short by POLL_BUDGET (datagrams left for the next poll)
+    poll_budget_cuts: int = 0
     last_error: str = ""
     per_robot: dict[str, int] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, object]:
+        """JSON-ready counters."""
+        return {k: (dict(v) if isinstance(v, dict) else v) for k, v in vars(self).items()}
+
+
+class BadInputLog:
+    """One WARNING for the first bad input, then at most one summary per ``period`` [s]
+    (counts per reason since the last line) on ``clock``; the counters stay exact."""
+
+    def __init__(self, clock: Clock, period: float = LOG_PERIOD) -> None:
+        self.clock = clock
+        self.period = period
+        self.lines = 0
+        self._last_line = -math.inf
+        self._pending: dict[str, int] = {}
+        self._example = ""
+
+    def bad(self, reason: str, detail: str) -> None:
+        """Note one bad datagram (``reason``: a short key; ``detail``: the message)."""
+        self._pending[reason] = self._pending.get(reason, 0) + 1
+        self._example = detail
+        self.flush()
+
+    def flush(self) -> None:
+        """Write the summary line if one is due."""
+        now = self.clock.now()
+        if not self._pending or now - self._last_line < self.period:
+            return
+        counts = ", ".join(f"{k} {v}" for k, v in sorted(self._pending.items()))
+        log.warning("mocap: dropped datagrams (%s) in the last %.1f s; last: %s",
+                    counts, self.period, self._example)  # fmt: skip
+        self.lines += 1
+        self._last_line = now
+        self._pending.clear()
 
 
 class NatNetClient:
@@ -137,6 +210,12 @@ class NatNetClient:
         self._command_sock: socket.socket | None = None
         self._data_sock: socket.socket | None = None
         self._last_keepalive = -math.inf
+        self.bad_input = BadInputLog(clock)
+        self._candidate: int | None = None  # a new frame numbering, not yet taken
+        self._candidate_run = 0
+        self._errors_in_row = 0
+        self._connect_sent = -math.inf  # when our last NAT_CONNECT left [s]
+        self._modeldef_asked = False  # request_model_definitions() awaits an answer
         #: Called with (frame, received_at) for every in-order frame, mapped or not.
         self.frame_listeners: list[Callable[[FrameOfData, float], None]] = []
         for body in config.bodies:
@@ -193,11 +272,27 @@ class NatNetClient:
             raise MocapError("mocap: client is not open")
         self._command_sock.sendto(packet, (self.config.server_address, self.config.command_port))
 
+    def _send_connect(self) -> None:
+        self._connect_sent = self.clock.now()
+        self._send(encode_connect(ConnectRequest()))
+
+    def resync(self) -> None:
+        """Ask the configured server for its SERVERINFO again (at most once per
+        RESYNC_PERIOD); its answer may change the stream version. Never raises."""
+        now = self.clock.now()
+        if now - self._connect_sent < RESYNC_PERIOD:
+            return
+        self.stats.resyncs += 1
+        self._connect_sent = now
+        if self._command_sock is not None:
+            with contextlib.suppress(OSError):
+                self._send(encode_connect(ConnectRequest()))
+
     def connect(self, timeout: float = 2.0) -> ServerInfo:
         """Open, send NAT_CONNECT and wait for server info (and model defs if names are
         mapped); raises MocapTimeout if the server does not answer within ``timeout`` [s]."""
         self.open()
-        self._send(encode_connect(ConnectRequest()))
+        self._send_connect()
         self._wait(lambda: self.server_info is not None, timeout, "server info")
         if self._pending_names:
             self.request_model_definitions(timeout)
@@ -206,6 +301,7 @@ class NatNetClient:
     def request_model_definitions(self, timeout: float = 2.0) -> ModelDefinitions:
         """Ask for NAT_MODELDEF and wait for it; resolves rigid body names to ids."""
         self.model_definitions = None
+        self._modeldef_asked = True
         self._send(encode_empty(MessageId.REQUEST_MODELDEF))
         self._wait(lambda: self.model_definitions is not None, timeout, "model definitions")
         defs = self._received_model_definitions()
@@ -240,23 +336,29 @@ class NatNetClient:
         self._keepalive()
         poses: list[RigidBodyPose] = []
         ready, _, _ = select.select(socks, [], [], max(timeout, 0.0))
+        end = time.perf_counter() + POLL_BUDGET
         while ready:
             for sock in ready:
-                poses += self._drain(sock)
+                poses += self._drain(sock, end)
+            if time.perf_counter() >= end:
+                self.stats.poll_budget_cuts += 1
+                break
             ready, _, _ = select.select(socks, [], [], 0.0)
+        self.bad_input.flush()
         return poses
 
-    def _drain(self, sock: socket.socket) -> list[RigidBodyPose]:
+    def _drain(self, sock: socket.socket, end: float) -> list[RigidBodyPose]:
         poses: list[RigidBodyPose] = []
-        while True:
+        while time.perf_counter() < end:
             try:
-                data = sock.recv(RECV_BUFFER)
+                data, source = sock.recvfrom(RECV_BUFFER)
             except (BlockingIOError, InterruptedError):
                 return poses
             except OSError as exc:  # e.g. ICMP port unreachable on unicast
                 self._count_error(f"socket: {exc}")
                 return poses
-            poses += self.handle_datagram(data, self.clock.now())
+            poses += self.handle_datagram(data, self.clock.now(), (str(source[0]), source[1]))
+        return poses
 
     def _keepalive(self) -> None:
         if not self.config.unicast or self.server_info is None:
@@ -268,18 +370,36 @@ class NatNetClient:
 
     # --- datagrams -------------------------------------------------------------------
 
-    def handle_datagram(self, data: bytes, received_at: float) -> list[RigidBodyPose]:
-        """Decode one datagram received at ``received_at`` [s]; returns new valid poses."""
+    def handle_datagram(
+        self, data: bytes, received_at: float, source: tuple[str, int] | None = None
+    ) -> list[RigidBodyPose]:
+        """Decode one datagram received at ``received_at`` [s] from ``source`` (host, port;
+        None: in-process, trusted); returns new valid poses."""
         self.stats.datagrams += 1
+        if source is not None and not self._from_server(source):
+            self.stats.wrong_source += 1
+            self.bad_input.bad("wrong source", f"from {source[0]}:{source[1]}")
+            return []
         is_frame = len(data) >= 2 and data[0] == MessageId.FRAMEOFDATA and data[1] == 0
         if is_frame and self.version is None:
             self.stats.dropped_before_server_info += 1
             return []
+        is_modeldef = len(data) >= 2 and data[0] == MessageId.MODELDEF and data[1] == 0
+        if is_modeldef and not (self._modeldef_asked or self._pending_names):
+            self.stats.unsolicited_modeldef += 1
+            self.bad_input.bad("unsolicited model definitions", f"{len(data)} bytes")
+            return []
+        start = time.perf_counter()
         try:
             message = decode_packet(data, self.version or Version(4, 1))
         except NatNetDecodeError as exc:
             self._count_error(str(exc))
             return []
+        finally:
+            spent = time.perf_counter() - start
+            self.stats.decode_seconds += spent
+            self.stats.decode_seconds_max = max(self.stats.decode_seconds_max, spent)
+        self._errors_in_row = 0
         if isinstance(message, FrameOfData):
             return self._handle_frame(message, received_at)
         if isinstance(message, ServerInfo):
@@ -288,12 +408,34 @@ class NatNetClient:
             self._set_model_definitions(message)
         return []
 
+    def _from_server(self, source: tuple[str, int]) -> bool:
+        """True for the configured server's address (and, unicast, its command or data
+        port; multicast frames leave Motive from an unspecified port)."""
+        if source[0] != self.config.server_address:
+            return False
+        ports = (self.config.command_port, self.config.data_port)
+        return not self.config.unicast or source[1] in ports
+
     def _count_error(self, message: str) -> None:
         self.stats.decode_errors += 1
         self.stats.last_error = message
-        log.warning("mocap: dropped datagram: %s", message)
+        self.bad_input.bad("malformed", message)
+        self._errors_in_row += 1
+        if self._errors_in_row >= RESYNC_AFTER_ERRORS:
+            self._errors_in_row = 0
+            self.resync()  # e.g. a wrong stream version got in: ask the server again
 
     def _set_server_info(self, info: ServerInfo) -> None:
+        current = self.server_info
+        asked = self.clock.now() - self._connect_sent <= RESYNC_PERIOD
+        if current is not None and info.natnet_version != self.version and not asked:
+            self.stats.version_changes_refused += 1
+            self.bad_input.bad(
+                "version change refused",
+                f"SERVERINFO NatNet {info.natnet_version} while streaming {self.version}",
+            )
+            self.resync()  # the real server answers with its real version
+            return
         self.server_info = info
         self.version = info.natnet_version
         log.info("mocap: %s %s streams NatNet %s", info.application_name,
@@ -301,6 +443,7 @@ class NatNetClient:
 
     def _set_model_definitions(self, defs: ModelDefinitions) -> None:
         self.model_definitions = defs
+        self._modeldef_asked = False
         for name, body_id in defs.rigid_body_ids().items():
             mapping = self._pending_names.pop(name, None)
             if mapping is not None:
@@ -331,12 +474,35 @@ class NatNetClient:
 
     def _frame_in_order(self, number: int) -> bool:
         last = self._last_frame
-        if last is not None and number <= last and last - number < RESTART_GAP:
+        if last is None or 0 < number - last <= MAX_FRAME_JUMP:
+            if last is not None and number > last + 1:
+                self.stats.missed_frames += number - last - 1
+            self._last_frame = number
+            self._candidate, self._candidate_run = None, 0
+            return True
+        if number <= last and last - number < RESTART_GAP:
             self.stats.out_of_order += 1
             return False
-        if last is not None and number > last + 1:
-            self.stats.missed_frames += number - last - 1
+        return self._renumber(number)
+
+    def _renumber(self, number: int) -> bool:
+        """A frame number far ahead or far behind: a Motive restart, or a forged frame.
+        Taken after RESYNC_FRAMES frames continue it with the old numbering silent."""
+        self.stats.frame_jumps += 1
+        candidate = self._candidate
+        if candidate is not None and 0 < number - candidate <= RESYNC_FRAMES:
+            self._candidate_run += 1
+        else:
+            self._candidate_run = 1
+        self._candidate = number
+        if self._candidate_run < RESYNC_FRAMES:
+            self.bad_input.bad("frame number jump", f"frame {number} after {self._last_frame}")
+            return False
+        self.stats.renumbered += 1
+        log.warning("mocap: frame numbers continue at %d (were at %s): Motive restarted",
+                    number, self._last_frame)  # fmt: skip
         self._last_frame = number
+        self._candidate, self._candidate_run = None, 0
         return True
 
     def _latency(self, frame: FrameOfData) -> float:

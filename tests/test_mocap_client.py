@@ -144,7 +144,11 @@ def test_bad_datagrams_reorders_and_gaps_are_counted_not_raised() -> None:
     assert client.handle_datagram(frame(5016, (math.nan, 0.0, 0.0, 1.0)), 1.0) == []
     assert client.handle_datagram(frame(5017, (0.0, 0.0, 0.0, 2.0)), 1.0) == []
     assert client.stats.invalid_poses == 2
-    assert len(client.handle_datagram(frame(3), 1.0)) == 1  # far behind: Motive restarted
+    # far behind (Motive restarted): the new numbering is taken after RESYNC_FRAMES frames
+    assert client.handle_datagram(frame(3), 1.0) == []
+    assert client.handle_datagram(frame(4), 1.0) == []
+    assert len(client.handle_datagram(frame(5), 1.0)) == 1
+    assert client.stats.frame_jumps == 3 and client.stats.renumbered == 1
 
 
 @settings(max_examples=200, deadline=None)

@@ -24,6 +24,14 @@ VEC3 = struct.Struct("<3f")
 QUAT = struct.Struct("<4f")
 BYTES4 = struct.Struct("<4B")
 
+#: Most items (every count of a packet summed: marker sets, markers, rigid bodies, names ...)
+#: one packet may declare. A full 64 KB Motive frame of labeled markers holds ~2500; a
+#: model definition of a few dozen assets a few hundred names. Counts beyond this are
+#: refused before a single item is decoded (docs/mocap-trust.md: bounded decoding cost).
+MAX_ITEMS = 4096
+#: Longest name (without its NUL) read from a packet: MAX_NAMELENGTH of the NatNet SDK.
+MAX_NAME = 256
+
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
@@ -35,11 +43,20 @@ class NatNetEncodeError(NatNetDecodeError):
 class Reader:
     """Sequential reader over one packet payload; ``what`` names the packet in errors."""
 
-    def __init__(self, data: bytes | memoryview, what: str, offset: int = 0) -> None:
+    def __init__(
+        self,
+        data: bytes | memoryview,
+        what: str,
+        offset: int = 0,
+        budget: list[int] | None = None,
+    ) -> None:
         self._data = memoryview(data)
         self._base = offset
         self.pos = 0
         self.what = what
+        #: items (markers, bodies, names ...) all counts of this packet may still declare;
+        #: shared with sub-readers, so one packet's total is bounded before it is decoded.
+        self._budget = budget if budget is not None else [MAX_ITEMS]
 
     @property
     def remaining(self) -> int:
@@ -117,12 +134,21 @@ class Reader:
                 f"{field} {value} needs at least {value * min_item_size} bytes, "
                 f"{self.remaining} left"
             )
+        if value > self._budget[0]:
+            raise self.fail(
+                f"{field} {value} exceeds what a Motive stream carries "
+                f"(at most {MAX_ITEMS} items per packet)"
+            )
+        self._budget[0] -= value
         return value
 
     def cstring(self, field: str) -> str:
-        """A NUL-terminated UTF-8 string."""
-        end = bytes(self._data[self.pos :]).find(b"\0")
+        """A NUL-terminated UTF-8 string of at most MAX_NAME bytes (the NatNet SDK's
+        MAX_NAMELENGTH); only that much is searched, so a name costs O(MAX_NAME)."""
+        end = bytes(self._data[self.pos : self.pos + MAX_NAME + 1]).find(b"\0")
         if end < 0:
+            if self.remaining > MAX_NAME:
+                raise self.fail(f"{field} is longer than {MAX_NAME} bytes")
             raise self.fail(f"truncated reading {field}: no NUL terminator")
         raw = bytes(self._data[self.pos : self.pos + end])
         text = _decode_utf8(raw, self, field)
@@ -151,7 +177,8 @@ class Reader:
     def sub(self, size: int, field: str) -> Reader:
         """A reader over the next ``size`` bytes (consumed here)."""
         self.need(size, field)
-        child = Reader(self._data[self.pos : self.pos + size], self.what, self._base + self.pos)
+        view = self._data[self.pos : self.pos + size]
+        child = Reader(view, self.what, self._base + self.pos, self._budget)
         self.pos += size
         return child
 
