@@ -56,6 +56,9 @@ RESTART_GAP = 1000
 MAX_FRAME_JUMP = 240
 #: Frames continuing a new numbering (and none of the old one meanwhile) before it is taken.
 RESYNC_FRAMES = 3
+#: ... and the old numbering must have been silent this long [s] (a Motive restart takes
+#: seconds; a forger interleaving with the live stream never gets its numbering taken).
+RESYNC_SILENCE = 0.05
 #: Undecodable datagrams in a row from the server after which we resync (NAT_CONNECT).
 RESYNC_AFTER_ERRORS = 10
 #: Least time between two resync NAT_CONNECTs, and how long one is awaited [s].
@@ -211,6 +214,7 @@ class NatNetClient:
         self._data_sock: socket.socket | None = None
         self._last_keepalive = -math.inf
         self.bad_input = BadInputLog(clock)
+        self._last_frame_at = -math.inf  # when the last in-order frame arrived [s]
         self._candidate: int | None = None  # a new frame numbering, not yet taken
         self._candidate_run = 0
         self._errors_in_row = 0
@@ -450,8 +454,9 @@ class NatNetClient:
                 self._by_id[body_id] = mapping.robot
 
     def _handle_frame(self, frame: FrameOfData, received_at: float) -> list[RigidBodyPose]:
-        if not self._frame_in_order(frame.frame_number):
+        if not self._frame_in_order(frame.frame_number, received_at):
             return []
+        self._last_frame_at = received_at
         self.stats.frames += 1
         latency = self._latency(frame)
         for listener in self.frame_listeners:
@@ -472,7 +477,7 @@ class NatNetClient:
                 poses.append(pose)
         return poses
 
-    def _frame_in_order(self, number: int) -> bool:
+    def _frame_in_order(self, number: int, received_at: float) -> bool:
         last = self._last_frame
         if last is None or 0 < number - last <= MAX_FRAME_JUMP:
             if last is not None and number > last + 1:
@@ -483,9 +488,9 @@ class NatNetClient:
         if number <= last and last - number < RESTART_GAP:
             self.stats.out_of_order += 1
             return False
-        return self._renumber(number)
+        return self._renumber(number, received_at)
 
-    def _renumber(self, number: int) -> bool:
+    def _renumber(self, number: int, received_at: float) -> bool:
         """A frame number far ahead or far behind: a Motive restart, or a forged frame.
         Taken after RESYNC_FRAMES frames continue it with the old numbering silent."""
         self.stats.frame_jumps += 1
@@ -495,7 +500,8 @@ class NatNetClient:
         else:
             self._candidate_run = 1
         self._candidate = number
-        if self._candidate_run < RESYNC_FRAMES:
+        silent = received_at - self._last_frame_at >= RESYNC_SILENCE
+        if self._candidate_run < RESYNC_FRAMES or not silent:
             self.bad_input.bad("frame number jump", f"frame {number} after {self._last_frame}")
             return False
         self.stats.renumbered += 1

@@ -145,9 +145,10 @@ def test_bad_datagrams_reorders_and_gaps_are_counted_not_raised() -> None:
     assert client.handle_datagram(frame(5017, (0.0, 0.0, 0.0, 2.0)), 1.0) == []
     assert client.stats.invalid_poses == 2
     # far behind (Motive restarted): the new numbering is taken after RESYNC_FRAMES frames
-    assert client.handle_datagram(frame(3), 1.0) == []
-    assert client.handle_datagram(frame(4), 1.0) == []
-    assert len(client.handle_datagram(frame(5), 1.0)) == 1
+    # and the old numbering silent (RESYNC_SILENCE)
+    assert client.handle_datagram(frame(3), 2.0) == []
+    assert client.handle_datagram(frame(4), 2.0) == []
+    assert len(client.handle_datagram(frame(5), 2.0)) == 1
     assert client.stats.frame_jumps == 3 and client.stats.renumbered == 1
 
 

@@ -54,7 +54,13 @@ import numpy as np
 import pinocchio as pin
 
 from youbot_hil.common.clock import Clock
-from youbot_hil.common.errors import ConfigError, DriverError, MocapTimeout, YoubotHilError
+from youbot_hil.common.errors import (
+    ConfigError,
+    DriverError,
+    MocapInconsistent,
+    MocapTimeout,
+    YoubotHilError,
+)
 from youbot_hil.control.agent.realtime import GcControl
 from youbot_hil.control.agent.timing import LoopTimer
 from youbot_hil.control.agent.vehicle_arm import ControllerLimits, Solver, VehicleArmController
@@ -101,6 +107,7 @@ class AgentFault(enum.IntEnum):
     STARTUP = 7
     OPERATOR = 8
     COORDINATOR_STOP = 9  # not a fault: the group was stopped
+    MOCAP_INCONSISTENT = 10  # MoCap poses persistently outside the odometry gate
 
 
 @dataclass(frozen=True)
@@ -440,6 +447,8 @@ class Agent:
             twist = self.base.twist
             qdot = self.ctrl.tpik2(q, np.array([twist.vx, twist.vy, twist.wz]), now, x_tilde)
             self.arm.set_joint_velocities(qdot.tolist())
+        except MocapInconsistent as exc:
+            self._fault(now, AgentFault.MOCAP_INCONSISTENT, str(exc))
         except MocapTimeout as exc:
             self._fault(now, AgentFault.LOST_MOCAP, str(exc))
         except YoubotHilError as exc:
@@ -497,6 +506,8 @@ class Agent:
                 self.sample.base_command = r.base_twist
             else:
                 self.base.set_twist(0.0, 0.0, 0.0)
+        except MocapInconsistent as exc:
+            self._fault(now, AgentFault.MOCAP_INCONSISTENT, str(exc))
         except MocapTimeout as exc:
             self._fault(now, AgentFault.LOST_MOCAP, str(exc))
         except YoubotHilError as exc:

@@ -43,6 +43,7 @@ from youbot_hil.control.cooperation.mission import (
     desired_velocity,
     goal_reached,
     mean_pose,
+    pose_disagreement,
 )
 from youbot_hil.control.link.keys import NodeKeys, Role
 from youbot_hil.control.link.session import DEFAULT_FRESHNESS_S, Session
@@ -94,6 +95,13 @@ class FaultRecord:
     reason: str
 
 
+#: The grasp tolerance: the largest change of the two tool frames' relative pose the grasp
+#: absorbs, position [m] and rotation [rad] (the seed run holds its grasp error to it:
+#: tests/test_demo.py). The coordinator's cross-check refuses estimates further apart.
+GRASP_TOLERANCE_M = 0.03
+GRASP_TOLERANCE_RAD = 0.05
+
+
 @dataclass(frozen=True)
 class AgentEndpoint:
     """An agent of the group: its id (its packets' sender id) and, optionally, its address.
@@ -117,7 +125,11 @@ class CoordinatorConfig:
         base_rate_hz: tick rate [Hz].
         report_timeout_ticks: an agent is lost when silent for more than this many ticks.
         freshness_window_s: largest accepted age of an agent's packet, on our clock [s].
-        max_pose_spread_m: largest disagreement of the object pose estimates [m].
+        max_pose_spread_m / max_pose_spread_rad: largest disagreement between any two
+            agents' object pose estimates, position [m] / rotation angle [rad]. Defaults:
+            the grasp tolerance (GRASP_TOLERANCE_M / _RAD, docs/mocap-trust.md): two estimates
+            of one rigid object further apart than the grasp absorbs mean one robot drives
+            its gripper that far away from the object.
         mu_0: floor of the cooperation weights (eq. 12).
         auto_start: begin TRANSPORT as soon as every agent reports READY.
         stop_repeats: stop commands sent before ``run`` returns (lost packets).
@@ -130,7 +142,8 @@ class CoordinatorConfig:
     base_rate_hz: float = 50.0
     report_timeout_ticks: float = 1.5
     freshness_window_s: float = DEFAULT_FRESHNESS_S
-    max_pose_spread_m: float = 0.1
+    max_pose_spread_m: float = GRASP_TOLERANCE_M
+    max_pose_spread_rad: float = GRASP_TOLERANCE_RAD
     mu_0: float = MU_0
     auto_start: bool = True
     stop_repeats: int = 5
@@ -147,8 +160,11 @@ class CoordinatorConfig:
             raise ConfigError("report_timeout_ticks must be >= 1 (one tick of slack)")
         if not 0 < self.freshness_window_s <= 10:
             raise ConfigError(f"freshness_window_s {self.freshness_window_s} must be in (0, 10]")
-        if not (self.max_pose_spread_m > 0 and self.mu_0 > 0 and self.stop_repeats >= 1):
-            raise ConfigError("max_pose_spread_m and mu_0 must be > 0, stop_repeats >= 1")
+        spreads = (self.max_pose_spread_m, self.max_pose_spread_rad)
+        if not (min(spreads) > 0 and self.mu_0 > 0 and self.stop_repeats >= 1):
+            raise ConfigError(
+                "max_pose_spread_m, max_pose_spread_rad and mu_0 must be > 0, stop_repeats >= 1"
+            )
 
     @property
     def period_s(self) -> float:
@@ -382,11 +398,16 @@ class Coordinator:
     ) -> tuple[FloatArray, FloatArray, dict[int, float]]:
         zero = np.zeros(6)
         mission = self.config.mission
-        p, q, spread = mean_pose(
-            [r.object_position for r in reports], [r.object_quaternion for r in reports]
-        )
-        if spread > self.config.max_pose_spread_m:
-            why = f"object pose estimates disagree by {spread:.3f} m"
+        positions = [r.object_position for r in reports]
+        quaternions = [r.object_quaternion for r in reports]
+        p, q, _ = mean_pose(positions, quaternions)
+        apart_m, apart_rad = pose_disagreement(positions, quaternions)
+        cfg = self.config
+        if apart_m > cfg.max_pose_spread_m or apart_rad > cfg.max_pose_spread_rad:
+            why = (
+                f"object pose estimates disagree by {apart_m:.3f} m / {apart_rad:.3f} rad "
+                f"(limits {cfg.max_pose_spread_m} m / {cfg.max_pose_spread_rad} rad)"
+            )
             self._fault(now, None, FaultCode.POSE_DISAGREEMENT, why)
             return zero, zero, {}
         if goal_reached(p, q, mission):

@@ -11,7 +11,8 @@ Format (paths relative to the config file)::
     base_rate_hz = 50.0           # optional
     report_timeout_ticks = 1.5    # optional: lost after this many silent ticks
     freshness_window_s = 0.25     # optional: largest accepted age of a report [s]
-    max_pose_spread_m = 0.1       # optional
+    max_pose_spread_m = 0.03      # optional: agents' object positions apart [m]
+    max_pose_spread_rad = 0.05    # optional: agents' object orientations apart [rad]
     mu_0 = 0.001                  # optional
     auto_start = true             # optional
     max_ticks = 0                 # optional: stop after this many ticks (0: no limit)
@@ -48,6 +49,7 @@ _COORDINATOR_KEYS = {
     "report_timeout_ticks": float,
     "freshness_window_s": float,
     "max_pose_spread_m": float,
+    "max_pose_spread_rad": float,
     "mu_0": float,
     "auto_start": bool,
     "max_ticks": int,
@@ -67,6 +69,7 @@ _PASSED_THROUGH = (
     "report_timeout_ticks",
     "freshness_window_s",
     "max_pose_spread_m",
+    "max_pose_spread_rad",
     "mu_0",
     "auto_start",
 )

@@ -136,3 +136,25 @@ def mean_pose(
     p = np.mean(ps, axis=0)
     spread = float(np.max(np.linalg.norm(ps - p, axis=1)))
     return p, q / norm, spread
+
+
+def pose_disagreement(
+    positions: Sequence[ArrayLike], quaternions: Sequence[ArrayLike]
+) -> tuple[float, float]:
+    """The largest pairwise disagreement of the agents' object pose estimates: distance
+    between two position estimates [m] and rotation angle between two orientation
+    estimates [rad] (sign of each quaternion ignored)."""
+    ps = np.array([np.asarray(p, dtype=np.float64) for p in positions])
+    qs = np.array([np.asarray(q, dtype=np.float64) for q in quaternions])
+    if ps.ndim != 2 or ps.shape[1] != 3 or qs.shape != (len(ps), 4) or len(ps) == 0:
+        raise CommandError(f"pose estimates of shapes {ps.shape}, {qs.shape}")
+    if not (np.all(np.isfinite(ps)) and np.all(np.isfinite(qs))):
+        raise CommandError("NaN or inf in the object pose estimates")
+    norms = np.linalg.norm(qs, axis=1)
+    if np.any(norms < 1e-6):
+        raise CommandError("an object orientation estimate is not a rotation")
+    qs = qs / norms[:, None]
+    distance = float(np.max(np.linalg.norm(ps[:, None, :] - ps[None, :, :], axis=2)))
+    dots = np.clip(np.abs(qs @ qs.T), 0.0, 1.0)
+    angle = float(2.0 * np.arccos(np.min(dots)))
+    return distance, angle

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import select
 import socket
+import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Protocol
@@ -22,6 +23,15 @@ log = logging.getLogger(__name__)
 Address = tuple[str, int]
 MAX_DATAGRAM = 65535
 DEFAULT_BATCH = 256
+#: Receive buffer asked for with SO_RCVBUF [bytes] (docs/link-protocol.md, "Floods"): one
+#: base tick (20 ms) of 30,000 junk datagrams/s is 600 datagrams, ~0.6 MB of kernel
+#: memory at ~1 KB of accounting each; 4 MiB holds several ticks. Linux grants at most
+#: net.core.rmem_max (set it to >= 4194304 on the hosts); ``rcvbuf_bytes`` reports it.
+RECV_BUFFER_BYTES = 4 * 1024 * 1024
+#: Most datagrams one UDP drain takes (a bound; the socket is normally emptied first).
+MAX_DRAIN = 100_000
+#: Most time one UDP drain spends receiving [s]; the rest waits for the next tick.
+DRAIN_BUDGET_S = 0.004
 
 
 @dataclass
@@ -34,6 +44,10 @@ class TransportStats:
     recv_errors: int = 0
     undeliverable: int = 0  # loopback: no endpoint at the destination address
     overflow: int = 0  # loopback: the destination queue was full
+    drains: int = 0  # recv() calls
+    drain_max: int = 0  # most datagrams one recv() took
+    budget_cuts: int = 0  # recv() calls stopped by the time budget (socket not empty)
+    rcvbuf_bytes: int = 0  # SO_RCVBUF the kernel granted (UDP)
 
 
 class Transport(Protocol):
@@ -73,19 +87,39 @@ def parse_address(text: str, default_host: str = "127.0.0.1") -> Address:
 
 
 class UdpTransport:
-    """A non-blocking UDP socket bound to ``bind`` (default 127.0.0.1, ephemeral port)."""
+    """A non-blocking UDP socket bound to ``bind`` (default 127.0.0.1, ephemeral port).
 
-    def __init__(self, bind: Address = ("127.0.0.1", 0), max_batch: int = DEFAULT_BATCH) -> None:
+    Args:
+        bind: local (host, port).
+        max_batch: most datagrams one :meth:`recv` returns.
+        rcvbuf_bytes: SO_RCVBUF asked for [bytes] (the kernel may grant less).
+        budget_s: most time one :meth:`recv` spends [s].
+    """
+
+    def __init__(
+        self,
+        bind: Address = ("127.0.0.1", 0),
+        max_batch: int = MAX_DRAIN,
+        rcvbuf_bytes: int = RECV_BUFFER_BYTES,
+        budget_s: float = DRAIN_BUDGET_S,
+    ) -> None:
         family = socket.AF_INET6 if ":" in bind[0] else socket.AF_INET
         self._sock = socket.socket(family, socket.SOCK_DGRAM)
         try:
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
             self._sock.bind(bind)
         except OSError as exc:
             self._sock.close()
             raise ConfigError(f"cannot bind UDP {bind[0]}:{bind[1]}: {exc.strerror}") from exc
         self._sock.setblocking(False)
         self._max_batch = max_batch
+        self._budget_s = budget_s
         self.stats = TransportStats()
+        # Linux reports twice the value it books (its own overhead included)
+        self.stats.rcvbuf_bytes = self._sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        if self.stats.rcvbuf_bytes < rcvbuf_bytes:
+            log.warning("UDP %s: receive buffer %d bytes, asked %d (raise net.core.rmem_max)",
+                        bind, self.stats.rcvbuf_bytes, rcvbuf_bytes)  # fmt: skip
 
     @property
     def address(self) -> Address:
@@ -103,9 +137,13 @@ class UdpTransport:
             log.debug("send to %s failed: %s", addr, exc)
 
     def recv(self) -> list[tuple[bytes, Address]]:
-        """Drain the socket (up to ``max_batch`` datagrams)."""
+        """Drain the socket: until it is empty, ``max_batch`` datagrams or the time budget."""
         out: list[tuple[bytes, Address]] = []
+        end = time.perf_counter() + self._budget_s
         while len(out) < self._max_batch:
+            if len(out) % 64 == 63 and time.perf_counter() >= end:
+                self.stats.budget_cuts += 1
+                break
             try:
                 data, addr = self._sock.recvfrom(MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
@@ -119,6 +157,8 @@ class UdpTransport:
                 break
             out.append((data, (str(addr[0]), int(addr[1]))))
         self.stats.received += len(out)
+        self.stats.drains += 1
+        self.stats.drain_max = max(self.stats.drain_max, len(out))
         return out
 
     def wait(self, timeout_s: float) -> bool:

@@ -9,6 +9,7 @@ coordinator's configuration.
 
 from __future__ import annotations
 
+import dataclasses
 import uuid
 from dataclasses import dataclass
 
@@ -29,7 +30,7 @@ from youbot_hil.driver.devices import BASE_CONFIG, Arm, Base
 from youbot_hil.driver.mecanum import Pose2D
 from youbot_hil.mocap.client import NatNetClient
 from youbot_hil.mocap.client_config import BodyMapping, ClientConfig
-from youbot_hil.mocap.estimator import PoseEstimator
+from youbot_hil.mocap.estimator import EstimatorConfig, PoseEstimator
 from youbot_hil.mocap.transform import MocapTransform, Quat, Vec3, quat_from_yaw
 from youbot_hil.sim_backend.faults import FaultConfig
 from youbot_hil.sim_backend.mocap_server import PoseSource, SimBody, SimMocapConfig
@@ -174,9 +175,18 @@ def mocap_client(
     return NatNetClient(config, clock)
 
 
-def estimator(clock: Clock) -> PoseEstimator:
-    """The base pose estimator (default tuning)."""
-    return PoseEstimator(clock)
+def estimator(clock: Clock, scenario: Scenario | None = None) -> PoseEstimator:
+    """The base pose estimator: default tuning, its MoCap noise (hence its pose gate) no
+    smaller than the scenario's."""
+    if scenario is None:
+        return PoseEstimator(clock)
+    n, base = scenario.noise, EstimatorConfig()
+    config = dataclasses.replace(
+        base,
+        mocap_sigma_xy=max(base.mocap_sigma_xy, n.mocap_position_m),
+        mocap_sigma_yaw=max(base.mocap_sigma_yaw, n.mocap_orientation_rad),
+    )
+    return PoseEstimator(clock, config)
 
 
 def mocap_bodies(scenario: Scenario) -> list[SimBody]:
