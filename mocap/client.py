@@ -340,11 +340,11 @@ class NatNetClient:
         self._keepalive()
         poses: list[RigidBodyPose] = []
         ready, _, _ = select.select(socks, [], [], max(timeout, 0.0))
-        end = time.perf_counter() + POLL_BUDGET
+        end = time.thread_time() + POLL_BUDGET  # CPU time: preemption is not spent
         while ready:
             for sock in ready:
                 poses += self._drain(sock, end)
-            if time.perf_counter() >= end:
+            if time.thread_time() >= end:
                 self.stats.poll_budget_cuts += 1
                 break
             ready, _, _ = select.select(socks, [], [], 0.0)
@@ -353,7 +353,7 @@ class NatNetClient:
 
     def _drain(self, sock: socket.socket, end: float) -> list[RigidBodyPose]:
         poses: list[RigidBodyPose] = []
-        while time.perf_counter() < end:
+        while time.thread_time() < end:
             try:
                 data, source = sock.recvfrom(RECV_BUFFER)
             except (BlockingIOError, InterruptedError):

@@ -440,3 +440,42 @@ def test_coordinator_process_over_udp(tmp_path: Path) -> None:
     for agent in agents:
         transport = [c for c in agent.commands if c.action is Action.TRANSPORT]
         np.testing.assert_allclose(transport[0].velocity, DESIRED, atol=1e-12)
+
+
+def test_group_keeps_moving_under_a_junk_flood_on_real_udp_sockets() -> None:
+    """30,000 junk datagrams per second of (virtual) time at the coordinator and at agent 1:
+    600 per 20 ms base tick to each, on 127.0.0.1 from another socket, ahead of the real
+    packets. Nothing faults, every tick's report and command gets through, the junk is
+    counted. Counts only: no wall-clock timing is asserted."""
+    clock = VirtualClock(100.0)
+    end = UdpTransport(("127.0.0.1", 0))
+    ends = [UdpTransport(("127.0.0.1", 0)) for _ in range(2)]
+    junk_end = UdpTransport(("127.0.0.1", 0))
+    per_tick, ticks = 600, 100
+    junk = [bytes([0x59, 0x48, 2, 2]) + os.urandom(60 + k % 400) for k in range(per_tick)]
+    try:
+        cfg = CoordinatorConfig(agents=tuple(AgentEndpoint(i + 1) for i in range(2)),
+                                mission=MISSION)  # fmt: skip
+        coordinator = Coordinator(cfg, COORD_KEYS, end, clock)
+        agents = [FakeAgent(t, i + 1, clock) for i, t in enumerate(ends)]
+        for k in range(ticks):
+            for data in junk:  # the flood, ahead of this tick's real packets
+                junk_end.send(data, end.address)
+                junk_end.send(data, ends[0].address)
+            for agent in agents:
+                agent.report(k, to=end.address)
+            command = coordinator.step()
+            for agent in agents:
+                agent.receive()
+            clock.advance(0.02)
+            assert not coordinator.stopped, (coordinator.stop_cause, end.stats, coordinator.stats)
+        assert command.action is Action.TRANSPORT
+        for agent in agents:
+            assert len(agent.commands) >= ticks - 1 and agent.commands[-1] == command
+        assert coordinator.stats.accepted == 2 * ticks - 2  # all but the handshake
+        assert end.stats.received == ticks * (per_tick + 2)  # every junk datagram drained
+        assert ends[0].stats.received >= ticks * per_tick
+        assert end.stats.rcvbuf_bytes >= 2 * 1024 * 1024
+    finally:
+        for t in (end, *ends, junk_end):
+            t.close()

@@ -30,7 +30,7 @@ DEFAULT_BATCH = 256
 RECV_BUFFER_BYTES = 4 * 1024 * 1024
 #: Most datagrams one UDP drain takes (a bound; the socket is normally emptied first).
 MAX_DRAIN = 100_000
-#: Most time one UDP drain spends receiving [s]; the rest waits for the next tick.
+#: Most CPU time one UDP drain spends receiving [s]; the rest waits for the next tick.
 DRAIN_BUDGET_S = 0.004
 
 
@@ -139,9 +139,9 @@ class UdpTransport:
     def recv(self) -> list[tuple[bytes, Address]]:
         """Drain the socket: until it is empty, ``max_batch`` datagrams or the time budget."""
         out: list[tuple[bytes, Address]] = []
-        end = time.perf_counter() + self._budget_s
+        end = time.thread_time() + self._budget_s  # CPU time: preemption is not spent
         while len(out) < self._max_batch:
-            if len(out) % 64 == 63 and time.perf_counter() >= end:
+            if len(out) % 64 == 63 and time.thread_time() >= end:
                 self.stats.budget_cuts += 1
                 break
             try:
