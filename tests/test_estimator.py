@@ -208,7 +208,7 @@ def test_persistent_disagreement_latches_mocap_inconsistent_and_never_relocks() 
     rig = Rig()
     drive(rig, 1.0, (0.0, 0.0, 0.0))
     rig.teleport((0.3, 0.0, 0.0))  # the base was pushed: odometry and MoCap disagree
-    with pytest.raises(MocapInconsistent, match="MOCAP_INCONSISTENT: .* fixes in a row"):
+    with pytest.raises(MocapInconsistent, match=r"MOCAP_INCONSISTENT: .* fixes in a row"):
         drive(rig, 0.5, (0.0, 0.0, 0.0))
     # 0.1 s of outliers at 120 Hz (+ the 30 ms latency) latched it; no fix was fused since
     assert rig.estimator.inconsistent and rig.estimator.stats.inconsistent == 1

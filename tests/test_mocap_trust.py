@@ -31,7 +31,10 @@ from youbot_hil.tools.demo.scenario import default_scenario_path, load_scenario
 SERVER = ("127.0.0.1", 1510)
 
 
-def info(version: Version = Version(4, 1)) -> bytes:
+V41 = Version(4, 1)
+
+
+def info(version: Version = V41) -> bytes:
     return encode_server_info(ServerInfo("Motive", Version(3, 1), version))
 
 

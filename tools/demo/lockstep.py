@@ -192,7 +192,13 @@ class LockstepDemo:
         )
         client = world.mocap_client(robot, self.clock)
         agent = Agent(
-            params, rig.arm, rig.base, client, world.estimator(self.clock, self.scenario), link, self.clock
+            params,
+            rig.arm,
+            rig.base,
+            client,
+            world.estimator(self.clock, self.scenario),
+            link,
+            self.clock,
         )
         return Member(robot.name, rig, agent)
 
