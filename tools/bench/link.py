@@ -10,6 +10,7 @@ pass/fail; median and p99 of ``--repeat`` batches, per datagram [us].
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import hmac
 import importlib
@@ -23,7 +24,14 @@ import numpy as np
 from youbot_hil.common.clock import VirtualClock
 from youbot_hil.control.link.keys import generate_group
 from youbot_hil.control.link.session import Session
-from youbot_hil.control.link.wire import Action, AgentReport, AgentStatus, CoordinatorCommand
+from youbot_hil.control.link.udp import UdpTransport
+from youbot_hil.control.link.wire import (
+    Action,
+    AgentReport,
+    AgentStatus,
+    CoordinatorCommand,
+    PacketError,
+)
 from youbot_hil.tools.bench.stats import write_json
 from youbot_hil.tools.cli import args as cli_args
 
@@ -79,7 +87,43 @@ def link_costs(n: int = 2000, repeat: int = 15) -> dict[str, Any]:
         "session_open": _per_item_us(session_open, n, repeat),
     }
     out["ed25519_verify"] = _ed25519(body, n, repeat)
+    out.update(_junk_costs(coord, body, n, repeat))
     return out
+
+
+def _junk_costs(coord: Session, body: bytes, n: int, repeat: int) -> dict[str, Any]:
+    """Cost of refusing junk per datagram [us]: random bytes (refused at the header), a
+    forged report (valid header, bad tag: refused after HMAC), and the whole UDP path
+    (sendto + drain + refusal) on 127.0.0.1."""
+    rng = np.random.default_rng(0)
+    garbage = [bytes(rng.integers(0, 256, 472, dtype=np.uint8)) for _ in range(64)]
+    forged = body + bytes(16)
+    junk = iter(garbage * (n * repeat // 64 + 2))
+
+    def refuse(data: bytes) -> None:
+        with contextlib.suppress(PacketError):
+            coord.open(data)
+
+    rx, tx = UdpTransport(("127.0.0.1", 0)), UdpTransport(("127.0.0.1", 0))
+    burst = garbage * 7  # 448 datagrams: 0.75 base tick of a 30,000/s flood
+
+    def udp_path() -> None:
+        for data in burst:
+            tx.send(data, rx.address)
+        for data, _addr in rx.recv():
+            refuse(data)
+
+    try:
+        path = _per_item_us(udp_path, max(n // len(burst), 1), repeat)
+    finally:
+        rx.close()
+        tx.close()
+    scale = 1.0 / len(burst)
+    return {
+        "junk_reject_random": _per_item_us(lambda: refuse(next(junk)), n, repeat),
+        "junk_reject_bad_tag": _per_item_us(lambda: refuse(forged), n, repeat),
+        "junk_udp_send_drain_reject": {k: v * scale for k, v in path.items()},
+    }
 
 
 def _ed25519(body: bytes, n: int, repeat: int) -> dict[str, float] | str:
@@ -101,10 +145,12 @@ def run(args: argparse.Namespace) -> int:
     """Print the figures (and write JSON)."""
     figures = link_costs(args.n, args.repeat)
     print(f"datagram (agent report): {figures['datagram_bytes']} bytes")
-    for name in ("hmac_sha256_verify", "session_open", "ed25519_verify"):
+    names = ("hmac_sha256_verify", "session_open", "ed25519_verify", "junk_reject_random",
+             "junk_reject_bad_tag", "junk_udp_send_drain_reject")  # fmt: skip
+    for name in names:
         v = figures[name]
         shown = v if isinstance(v, str) else f"{v['median_us']:.2f} us (p99 {v['p99_us']:.2f})"
-        print(f"{name:20s} {shown}")
+        print(f"{name:26s} {shown}")
     if args.json is not None:
         write_json(args.json, figures)
     return 0
