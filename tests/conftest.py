@@ -54,3 +54,53 @@ def exit_code(argv: list[str]) -> int:
         return main(argv)
     except SystemExit as exc:
         return int(exc.code or 0)
+
+
+class StallWatch:
+    """How long this process went without running Python code, measured by a thread that
+    asks to wake every ``period`` seconds: ``worst`` is the longest gap [s] between two
+    wake-ups. A wall-clock test uses it to tell a machine stall (which must trip the
+    configured timeouts: the robot stops, correctly) from a defect."""
+
+    def __init__(self, period: float = 0.005) -> None:
+        import threading
+        import time
+
+        self.worst = 0.0
+        self._stop = threading.Event()
+
+        def watch() -> None:
+            last = time.monotonic()
+            while not self._stop.wait(period):
+                now = time.monotonic()
+                self.worst = max(self.worst, now - last - period)
+                last = now
+
+        self._thread = threading.Thread(target=watch, name="stall-watch", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=1.0)
+
+
+@pytest.fixture
+def stalls() -> Iterator[StallWatch]:
+    """A :class:`StallWatch` running for the test."""
+    watch = StallWatch()
+    yield watch
+    watch.close()
+
+
+TIMING_BUDGET_S = 0.016
+"""A stall shorter than this cannot have tripped a timeout: the shortest is the node
+watchdog's 5 cycles of 4 ms (20 ms), less the one cycle a status may already be late."""
+TIMING_WORDS = ("TIMEOUT", "silent", "watchdog")
+"""How the driver names a timing stop (controller timeout flag, node silent, application
+watchdog)."""
+
+
+def assert_timing_stop(stalls: StallWatch, what: object) -> None:
+    """A stop on the wall clock is right only as a timing stop after a measured stall."""
+    assert stalls.worst > TIMING_BUDGET_S, (stalls.worst, what)
+    assert any(w in str(what) for w in TIMING_WORDS), what

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import pytest
+from conftest import StallWatch, assert_timing_stop
 
-from youbot_hil.common.errors import CommandError
+from youbot_hil.common.errors import CommandError, DeviceFault
 from youbot_hil.tools.cli.hardware import open_hardware
 from youbot_hil.tools.cli.home import home
 from youbot_hil.tools.cli.main import build_parser
@@ -21,14 +22,22 @@ def test_manual_homing_makes_the_current_position_zero() -> None:
     assert arm.joint_state.positions == pytest.approx([0.0] * 5, abs=1e-9)
 
 
-def test_drive_to_stop_homes_without_a_fault() -> None:
+def test_drive_to_stop_homes_without_a_fault(stalls: StallWatch) -> None:
     """The CLI path on the wall clock. That every joint ends exactly in its stop is
-    asserted deterministically in lockstep by tests/test_driver_sim.py."""
+    asserted deterministically in lockstep by tests/test_driver_sim.py.
+
+    A loaded machine may stall this process beyond the controllers' 100 ms timeout (or the
+    node watchdog); the arm must then stop on that timing fault, which is what it is for. So
+    a fault is accepted only as a timing fault after a measured stall beyond that timeout."""
     argv = ["home", "--bus", "virtual:home-dts", "--with-sim", "--drive-to-stop", "--i-am-watching"]
     args = build_parser().parse_args(argv)
     with open_hardware(args) as hw:
         assert hw.sim is not None
-        arm = home(hw, drive_to_stop=True)
+        try:
+            arm = home(hw, drive_to_stop=True)
+        except DeviceFault as exc:
+            assert_timing_stop(stalls, exc)
+            return
     assert arm.homed and arm.fault is None  # the stall's OVER_CURRENT flag is expected
     assert arm.joint_state.positions == pytest.approx([0.0] * 5, abs=3e-3)
 

@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 
 import pytest
-from conftest import exit_code
+from conftest import StallWatch, assert_timing_stop, exit_code
 
+from youbot_hil.common.errors import DeviceFault
 from youbot_hil.driver.devices import DeviceState
 from youbot_hil.tools.cli.hardware import open_hardware
 from youbot_hil.tools.cli.jog import jog
@@ -17,18 +18,22 @@ def _args(*argv: str) -> argparse.Namespace:
     return build_parser().parse_args(["jog", *argv])
 
 
-def test_joint_jog_moves_only_that_joint_and_stops() -> None:
+def test_joint_jog_moves_only_that_joint_and_stops(stalls: StallWatch) -> None:
     args = _args(
         "--bus", "virtual:jog-joint", "--with-sim", "joint", "2", "0.3", "--duration", "0.5"
     )
     with open_hardware(args) as hw:
         assert hw.sim is not None
         before = hw.sim.joint_angles()
-        dev = jog(hw, args)
+        try:
+            dev = jog(hw, args)
+        except DeviceFault as exc:  # a stall beyond a timeout on a loaded machine: a stop
+            assert_timing_stop(stalls, exc)
+        else:
+            assert dev.state is DeviceState.CONNECTED
+            assert dev.fault is None
+            assert max(abs(v) for v in hw.sim.joint_velocities()) < 1e-6
         after = hw.sim.joint_angles()
-        assert dev.state is DeviceState.CONNECTED
-        assert dev.fault is None
-        assert max(abs(v) for v in hw.sim.joint_velocities()) < 1e-6
     moved = [a - b for a, b in zip(after, before, strict=True)]
     # 0.3 rad/s for 0.5 s plus the ramps (1.5 rad/s^2): ~0.15 rad; a loaded machine may
     # trip the 50 ms application watchdog early (a safe, shorter move), never a longer one.
@@ -36,10 +41,14 @@ def test_joint_jog_moves_only_that_joint_and_stops() -> None:
     assert all(abs(m) < 1e-9 for i, m in enumerate(moved) if i != 1)
 
 
-def test_base_jog_drives_forward(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["jog", "--bus", "virtual:jog-base", "--with-sim", "base", "0.2", "0", "0",
-                 "--duration", "0.5"]) == 0  # fmt: skip
-    out = capsys.readouterr().out
+def test_base_jog_drives_forward(capsys: pytest.CaptureFixture[str], stalls: StallWatch) -> None:
+    code = main(["jog", "--bus", "virtual:jog-base", "--with-sim", "base", "0.2", "0", "0",
+                 "--duration", "0.5"])  # fmt: skip
+    out, err = capsys.readouterr()
+    if code == 3:  # a stall beyond a timeout on a loaded machine: a safety stop
+        assert_timing_stop(stalls, err)
+    else:
+        assert code == 0
     assert "base after stop" in out
     x = float(out.split("odometry: x ")[1].split()[0])
     assert 0.02 < x < 0.12  # 0.2 m/s for 0.5 s (less on a loaded machine), never more
