@@ -280,6 +280,21 @@ def test_disagreeing_object_poses_stop() -> None:
     assert coordinator.faults[0].code is FaultCode.POSE_DISAGREEMENT
 
 
+def test_a_silent_agents_frozen_estimate_is_not_a_disagreement() -> None:
+    """Agent 2 goes silent while agent 1's object estimate moves on: the stop is LOST_AGENT
+    after the report timeout, never POSE_DISAGREEMENT from comparing a stale estimate."""
+    clock, coordinator, agents = lockstep(2, report_timeout_ticks=10.0)
+    tick(clock, coordinator, agents)
+    for k in range(1, 12):  # 11 ticks: agent 1 moves 0.1 m in all, agent 2 says nothing
+        agents[0].report(k, position=START + np.array([0.01 * k, 0.0, 0.0]))
+        command = coordinator.step()
+        for agent in agents:
+            agent.receive()
+        clock.advance(coordinator.config.period_s)
+    assert command.stop
+    assert [f.code for f in coordinator.faults] == [FaultCode.LOST_AGENT]
+
+
 # --- security ----------------------------------------------------------------------------------
 def test_attacks_have_no_effect_on_commands_and_are_counted() -> None:
     runs = []

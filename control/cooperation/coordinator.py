@@ -100,6 +100,10 @@ class FaultRecord:
 #: tests/test_demo.py). The coordinator's cross-check refuses estimates further apart.
 GRASP_TOLERANCE_M = 0.03
 GRASP_TOLERANCE_RAD = 0.05
+PAIR_WINDOW_TICKS = 1.5
+"""The cross-check compares only estimates received within this many base periods of each
+other (the same tick, with jitter): at the transport's top speed a 30 ms difference in age
+moves the object by a few millimetres, well inside the tolerance."""
 
 
 @dataclass(frozen=True)
@@ -378,6 +382,20 @@ class Coordinator:
         full = len(reports) == len(self.agents) and all(r is not None for r in reports)
         return [r for r in reports if r is not None] if full else None
 
+    def _disagreement(self, now: float) -> tuple[float, float]:
+        """The cross-check's largest pairwise distance [m] and angle [rad] between the object
+        estimates of the agents that reported within the last PAIR_WINDOW_TICKS base
+        periods: estimates of (nearly) the same instant. A report older than that (an agent
+        that went late or silent) is left to the report watchdog: its frozen estimate
+        compared with a moving one would measure the motion, not a disagreement."""
+        window = PAIR_WINDOW_TICKS / self.config.base_rate_hz
+        recent = [a.report for a in self.agents.values()
+                  if a.report is not None and now - a.report_stamp_s <= window]  # fmt: skip
+        if len(recent) < 2:
+            return 0.0, 0.0
+        return pose_disagreement([r.object_position for r in recent],
+                                 [r.object_quaternion for r in recent])  # fmt: skip
+
     def _mission(self, now: float) -> tuple[FloatArray, FloatArray, dict[int, float]]:
         zero = np.zeros(6)
         reports = self._fresh_reports(now)
@@ -401,7 +419,7 @@ class Coordinator:
         positions = [r.object_position for r in reports]
         quaternions = [r.object_quaternion for r in reports]
         p, q, _ = mean_pose(positions, quaternions)
-        apart_m, apart_rad = pose_disagreement(positions, quaternions)
+        apart_m, apart_rad = self._disagreement(now)
         cfg = self.config
         if apart_m > cfg.max_pose_spread_m or apart_rad > cfg.max_pose_spread_rad:
             why = (

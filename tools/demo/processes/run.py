@@ -130,6 +130,11 @@ class ProcessDemo:
         telemetry: the Rerun/PNG outputs (None: no telemetry).
         max_consecutive_misses: each agent's deadline budget (arm ticks late in a row
             before a DEADLINE fault); the default allows for processes sharing the CPUs.
+        rt_priority: SCHED_FIFO priority given to the coordinator, the MoCap server and the
+            agents once they are all up (as on the robots, where the agent runs SCHED_FIFO:
+            deploy/, docs/onboard-install.md), so that other load on the machine cannot
+            starve their loops; 0: leave the scheduler alone; None (default): 10 where this
+            process may use SCHED_FIFO, else 0. What was applied is in ``run.realtime``.
     """
 
     def __init__(
@@ -140,8 +145,12 @@ class ProcessDemo:
         workdir: Path | None = None,
         telemetry: TelemetryOutputs | None = None,
         max_consecutive_misses: int = MAX_CONSECUTIVE_MISSES,
+        rt_priority: int | None = None,
     ) -> None:
         self.scenario = scenario
+        self.rt_priority = default_rt_priority() if rt_priority is None else rt_priority
+        self.realtime: dict[str, Any] = {"priority": self.rt_priority, "applied": [],
+                                         "refused": {}}  # fmt: skip
         self.max_consecutive_misses = max_consecutive_misses
         self.seed = seed
         self.layout = world.layout(scenario)
@@ -359,6 +368,7 @@ class ProcessDemo:
             if w.t0 is None:
                 if self._all_ready(agents):
                     w.t0 = now
+                    self._go_realtime()
                     if self.tel is not None:
                         self.tel.start(now)
                 elif now - wall0 > STARTUP_TIMEOUT_S:
@@ -378,6 +388,19 @@ class ProcessDemo:
                 w.end = "timeout"
                 break
             self.progress.update(t, self._distance(), self._fault_count())
+
+    def _go_realtime(self) -> None:
+        """SCHED_FIFO for every child (its main thread: the loop), after their start-up."""
+        if self.rt_priority <= 0:
+            return
+        for name, child in self.children.items():
+            try:
+                os.sched_setscheduler(child.proc.pid, os.SCHED_FIFO,
+                                      os.sched_param(self.rt_priority))  # fmt: skip
+            except OSError as exc:
+                self.realtime["refused"][name] = str(exc)
+            else:
+                self.realtime["applied"].append(name)
 
     def _take_status(self) -> None:
         ready, _, _ = select.select([self._status], [], [], 0.05)
@@ -505,6 +528,7 @@ class ProcessDemo:
             injected=w.injected,
             run={
                 "mode": "processes",
+                "realtime": self.realtime,
                 "scenario": self.scenario.name,
                 "seed": self.seed,
                 "agents": len(names),
@@ -581,6 +605,21 @@ def _coordinator_faults(
             "agent": ids.get(agent, agent) if agent is not None else None, "reason": f["reason"],
         })  # fmt: skip
     return out
+
+
+def default_rt_priority() -> int:
+    """10 when this process may use SCHED_FIFO (root, CAP_SYS_NICE, an rtprio limit), else 0.
+
+    Tried on this process and undone at once: the parent itself never runs SCHED_FIFO."""
+    if not hasattr(os, "sched_setscheduler"):
+        return 0
+    try:
+        before = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+        os.sched_setscheduler(0, before[0], before[1])
+    except OSError:
+        return 0
+    return 10
 
 
 def run_processes(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any]:
