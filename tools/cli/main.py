@@ -60,6 +60,10 @@ COMMANDS: tuple[Command, ...] = (
     Command("agent", "youbot_hil.tools.cli.agent:configure", "run one robot's onboard agent"),
     Command("demo", "youbot_hil.tools.cli.demo:configure",
             "the seed experiment: two youBots carry one object"),
+    Command("calibrate", "youbot_hil.tools.cli.calibrate:configure",
+            "measure and write calibration values (grasp: the tool -> object offset)"),
+    Command("rehearse", "youbot_hil.tools.cli.rehearse:configure",
+            "the documented deployment in network namespaces, each host on its own clock"),
 )  # fmt: skip
 BENCH: tuple[Command, ...] = (
     Command("driver", "youbot_hil.tools.bench.driver:configure",

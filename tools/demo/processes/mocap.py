@@ -6,8 +6,10 @@ bodies' ground truth arrives on a second UDP socket from the agent processes
 (youbot_hil.tools.demo.truth: "the cameras see the robot"). Prints one line ``mocap command
 HOST:PORT truth HOST:PORT`` once serving, then runs until SIGTERM/SIGINT or its parent dies.
 
-Spec (JSON): ``bodies`` [{id, name, x, y, yaw}], ``config`` (SimMocapConfig fields),
-``command_port``, ``truth_port``.
+Spec (JSON): ``bodies`` [{id, name, x, y, yaw} or {id, name, pose: world x, y, z, qx, qy, qz, qw}], ``config`` (SimMocapConfig fields),
+``command_port``, ``truth_port``; optionally ``host`` (the address both sockets bind,
+default 127.0.0.1), ``multicast_group`` and ``data_port`` (frames go to that group out of
+``host``'s interface instead of unicast to each client; ``youbot-hil rehearse``).
 """
 
 from __future__ import annotations
@@ -73,19 +75,28 @@ def serve(spec: dict[str, Any]) -> int:
     clock = WallClock()
     bodies = []
     for b in spec["bodies"]:
-        p, q = world.body_pose(b["x"], b["y"], b["yaw"])
+        if "pose" in b:  # a full world pose (x, y, z, qx, qy, qz, qw) [m], e.g. the object
+            v = [float(x) for x in b["pose"]]
+            p, q = world.MOCAP_TRANSFORM.inverse_apply((v[0], v[1], v[2]), (v[3], v[4], v[5], v[6]))
+        else:
+            p, q = world.body_pose(b["x"], b["y"], b["yaw"])
         bodies.append(SimBody(int(b["id"]), str(b["name"]), p, q))
-    inbox = TruthInbox("127.0.0.1", int(spec.get("truth_port", 0)))
+    address = str(spec.get("host", "127.0.0.1"))
+    inbox = TruthInbox(address, int(spec.get("truth_port", 0)))
     server = SimMocapServer(
         bodies, clock, SimMocapConfig(**spec.get("config", {})), pose_source=inbox.source
     )
-    sock = SimMocapSocketServer(server, "127.0.0.1", int(spec.get("command_port", 0)), 0)
+    group = spec.get("multicast_group")
+    sock = SimMocapSocketServer(
+        server, address, int(spec.get("command_port", 0)), int(spec.get("data_port", 0)),
+        multicast_group=None if group is None else str(group),
+    )
     stop: list[int] = []
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda signum, _f: stop.append(signum))
     parent = os.getppid()
     host, port = sock.command_address
-    print(f"mocap command {host}:{port} truth 127.0.0.1:{inbox.sock.getsockname()[1]}", flush=True)
+    print(f"mocap command {host}:{port} truth {address}:{inbox.sock.getsockname()[1]}", flush=True)
     period = 1.0 / server.config.rate_hz
     try:
         while not stop and os.getppid() == parent:

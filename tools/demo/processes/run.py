@@ -160,6 +160,9 @@ class ProcessDemo:
         self._status.bind(("127.0.0.1", 0))
         self._status.setblocking(False)
         self.wall_s = 0.0
+        # child name -> its monotonic clock minus ours [s] (rehearse: own clock per host);
+        # used only here, to put the logs of every process on one time axis afterwards
+        self.clock_offsets: dict[str, float] = {}
         names = [r.name for r in scenario.robots]
         use = telemetry is not None and telemetry.enabled
         self.tel = RunTelemetry(telemetry, self.dir, names) if use and telemetry else None
@@ -171,12 +174,20 @@ class ProcessDemo:
         # preexec_fn only calls prctl; the parent starts no threads of its own
         with out.open("wb") as fo, err.open("wb") as fe:
             proc = subprocess.Popen(
-                [sys.executable, *argv], stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
+                self._command(name, argv), stdout=fo, stderr=fe, stdin=subprocess.DEVNULL,
                 env=env, start_new_session=True, preexec_fn=_set_pdeathsig,  # noqa: PLW1509
             )  # fmt: skip
         child = Child(name, proc, out, err)
         self.children[name] = child
         return child
+
+    def _command(self, _name: str, argv: list[str]) -> list[str]:
+        """The command line of child ``_name`` running ``python argv``."""
+        return [sys.executable, *argv]
+
+    def _offset(self, name: str) -> float:
+        """Child ``name``'s clock minus the parent's [s]."""
+        return self.clock_offsets.get(name, 0.0)
 
     def _wait_line(self, child: Child, prefix: str, timeout_s: float = STARTUP_TIMEOUT_S) -> str:
         deadline = time.monotonic() + timeout_s
@@ -478,20 +489,23 @@ class ProcessDemo:
             s = _read_json(self.dir / f"summary-{name}.json")
             if s is None:
                 s = _missing_summary(name)
-            summaries[name] = shift_times(s, t0)
+            summaries[name] = shift_times(s, t0 + self._offset(name))
         for name, (when, why) in w.crashed.items():
             faults.append(
                 {"source": name, "time_s": when - t0, "code": "PROCESS_EXIT", "reason": why}
             )
         samples = {n: load_samples(self.dir / f"samples-{n}.jsonl") for n in names}
+        for n in names:  # onto the parent's clock
+            samples[n].t -= self._offset(n)
         stops = {n: _abs(summaries[n].get("stop_time_s"), t0) for n in names}
         obstacles = [(np.asarray(o.center, dtype=float), o.radius) for o in self.layout.obstacles]
         metrics = truth_metrics(names, [self.models[n] for n in names], obstacles, samples, stops)
         metrics.standstill_s = {n: _rel(v, t0) for n, v in metrics.standstill_s.items()}
         avoiding = self.scenario.avoiding_agent or names[0]
         avoid_id = self.scenario.robot(avoiding).agent_id
-        ticks = coord["ticks"] if coord else []
-        cf = _coordinator_faults(coord, ids, t0, w.ended_by_parent)
+        c_off = self._offset("coordinator")
+        ticks = [{**r, "t": float(r["t"]) - c_off} for r in coord["ticks"]] if coord else []
+        cf = _coordinator_faults(coord, ids, t0 + c_off, w.ended_by_parent)
         telemetry = self._finish_telemetry()
         return build_results(
             goal_reached=bool(coord and coord["finished"]),

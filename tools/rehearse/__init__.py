@@ -1,0 +1,1 @@
+"""``youbot-hil rehearse``: the documented deployment rehearsed in network and time namespaces."""

@@ -1,0 +1,117 @@
+"""The deployment that ``youbot-hil rehearse`` builds: hosts, their commands and their files.
+
+This is the one table of the rehearsal. Every host, the clock offset it runs on, the files
+of the deployment folder it reads and the commands it runs (in order; each one's ``ready``
+line or its exit says it is done) come from :func:`deployment`. The runner
+(tools/rehearse/run.py) only materialises the files and starts the commands; the JSON's
+``hosts`` is this table as it ran. When deploy/ and its machine-readable procedure give the
+commands, this function reads them instead of the literals below.
+
+Ports are the documented ones (each host has its own network namespace, so they never
+collide): the coordinator listens on 47100, each agent on 47101, Motive's NatNet command/data ports are
+1510/1511 with frames on the multicast group 239.255.42.99 (on the rehearsal bridge only).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from youbot_hil.common.errors import ConfigError
+from youbot_hil.tools.demo.scenario import Scenario
+
+COORDINATOR_PORT = 47100  # docs: [agent] coordinator = "HOST:47100"
+AGENT_PORT = 47101  # docs: [agent] listen = "0.0.0.0:47101" (here: the host's LAN address)
+TRUTH_PORT = 47200  # the simulated cameras: simulator truth -> simulated Motive (no real twin)
+OBJECT_RIGID_BODY_ID = 100  # Motive rigid body "object" ([group] object_rigid_body_id)
+CALIBRATION_SAMPLES = 50  # MoCap frames averaged by `calibrate grasp` in the rehearsal
+
+
+@dataclass(frozen=True)
+class Step:
+    """One command on one host.
+
+    Attributes:
+        child: the process's name in logs and results.
+        argv: ``python`` arguments; ``{dir}`` is the deployment folder.
+        files: the deployment folder's files this command reads.
+        ready: the stdout line prefix that says the process is up; "" for a command that
+            runs to completion (it must exit 0), or for an agent (it reports READY).
+        one_shot: the command runs to completion before the next step starts.
+        phase: steps start phase by phase (0 services, 1 calibration, 2 agents), in host
+            order within a phase.
+    """
+
+    child: str
+    argv: tuple[str, ...]
+    files: tuple[str, ...]
+    ready: str = ""
+    one_shot: bool = False
+    phase: int = 0
+
+    def command(self, folder: str) -> list[str]:
+        """``argv`` with the deployment folder filled in."""
+        return [a.replace("{dir}", folder) for a in self.argv]
+
+
+@dataclass(frozen=True)
+class HostPlan:
+    """One computer of the deployment.
+
+    Attributes:
+        name: host name ("coordinator", "motive", "robot-a", ...).
+        role: "coordinator", "mocap" or "robot".
+        robot: the robot's name (robot hosts), else None.
+        clock_offset_s: its monotonic (and boot) clock minus the machine's [s].
+        steps: its commands, in order.
+    """
+
+    name: str
+    role: str
+    robot: str | None
+    clock_offset_s: float
+    steps: tuple[Step, ...]
+
+
+def clock_offsets(n: int, skew_s: float) -> list[float]:
+    """Host k of n runs ``skew_s * (k + 1) / n`` ahead of the machine, rounded to whole
+    seconds (what ``unshare --monotonic`` takes) [s]: every host on its own clock, the last
+    one ``skew_s`` off (negative: behind)."""
+    if n < 1:
+        raise ConfigError("a deployment needs at least one host")
+    return [float(round(skew_s * (k + 1) / n)) for k in range(n)]
+
+
+def deployment(scenario: Scenario, skew_s: float) -> list[HostPlan]:
+    """The hosts of ``scenario``'s deployment: coordinator, Motive, one per robot."""
+    n = 2 + len(scenario.robots)
+    offsets = clock_offsets(n, skew_s)
+    tools = ("-m", "youbot_hil.tools")
+    hosts = [
+        HostPlan("coordinator", "coordinator", None, offsets[0], (
+            Step("coordinator", (*tools, "coordinator", "--config", "{dir}/coordinator.toml",
+                                 "--summary", "{dir}/coordinator.json"),
+                 ("coordinator.toml", "coordinator.key"), ready="listening on"),
+        )),
+        HostPlan("motive", "mocap", None, offsets[1], (
+            Step("mocap", ("-m", "youbot_hil.tools.demo.processes.mocap", "--spec",
+                           "{dir}/mocap.json"), ("mocap.json",), ready="mocap command"),
+        )),
+    ]  # fmt: skip
+    for k, robot in enumerate(scenario.robots):
+        toml = f"robot-{robot.name}.toml"
+        calibrate = Step(
+            f"calibrate-{robot.name}",
+            (*tools, "calibrate", "grasp", "--config", f"{{dir}}/{toml}", "--object-id",
+             str(OBJECT_RIGID_BODY_ID), "--samples", str(CALIBRATION_SAMPLES),
+             "--joints", ",".join(f"{v!r}" for v in robot.arm), "--write"),
+            (toml,), one_shot=True, phase=1,
+        )  # fmt: skip
+        agent = Step(
+            robot.name,
+            ("-m", "youbot_hil.tools.demo.processes.agent", "--config", f"{{dir}}/{toml}",
+             "--spec", f"{{dir}}/sim-{robot.name}.json"),
+            (toml, f"robot_{robot.name}.key", f"sim-{robot.name}.json"), phase=2,
+        )  # fmt: skip
+        hosts.append(HostPlan(f"robot-{robot.name}", "robot", robot.name, offsets[2 + k],
+                              (calibrate, agent)))  # fmt: skip
+    return hosts

@@ -1,0 +1,236 @@
+"""``youbot-hil rehearse``: the documented deployment on this machine, out of namespaces.
+
+Built on the process demo (tools/demo/processes/run.py: its configs, results merging, truth
+channel and clean-up) with three differences:
+
+- each host of the plan (tools/rehearse/plan.py: coordinator, Motive, one per robot) is a
+  network namespace on a private bridge (tools/rehearse/netns.py), and each of its commands
+  runs there under ``unshare --time`` on the host's own monotonic clock;
+- the addresses are the hosts' LAN addresses and the documented ports; MoCap frames go out
+  as NatNet multicast on the bridge (never on a real interface);
+- before its agent starts, each robot host runs ``youbot-hil calibrate grasp`` (the object
+  held, MoCap tracking its base and the object's rigid body), which writes ``tool_offset``
+  into the robot's TOML: the agents use no hand-computed offset.
+
+Every namespace and process made here is removed at the end, on Ctrl-C, on SIGTERM and on a
+failure; namespaces left by a rehearsal whose process died are removed at the next start.
+Results are the demo's keys plus ``hosts`` (name, netns, address, clock offset [s],
+commands run) and ``calibration`` (the tool offsets each robot host wrote).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from youbot_hil.common.toml import read_toml
+from youbot_hil.tools.demo import world
+from youbot_hil.tools.demo.processes.run import (
+    COORDINATOR_TIMEOUT_S,
+    MOCAP_TIMEOUT_S,
+    STARTUP_TIMEOUT_S,
+    ProcessDemo,
+    ProcessDemoError,
+)
+from youbot_hil.tools.demo.scenario import Scenario
+from youbot_hil.tools.rehearse import netns
+from youbot_hil.tools.rehearse.plan import (
+    AGENT_PORT,
+    COORDINATOR_PORT,
+    OBJECT_RIGID_BODY_ID,
+    TRUTH_PORT,
+    HostPlan,
+    deployment,
+)
+
+CALIBRATION_TIMEOUT_S = 60.0  # `calibrate grasp` on one host finishes within this [s]
+MULTICAST_GROUP = "239.255.42.99"  # Motive's default data group (bridge only)
+
+
+class Rehearsal(ProcessDemo):
+    """One rehearsal of ``scenario`` (see the module docstring).
+
+    Args:
+        scenario: the scenario; seed: the simulators' and MoCap's noise.
+        skew_s: the clock skew [s] spread over the hosts (plan.clock_offsets).
+        lan: the namespaces (opened by the caller; closed by the caller).
+        progress, workdir: as ProcessDemo.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        lan: netns.Lan,
+        skew_s: float = 0.0,
+        seed: int = 0,
+        progress: Any = None,
+        workdir: Path | None = None,
+    ) -> None:
+        super().__init__(scenario, seed=seed, progress=progress, workdir=workdir)
+        self._verbose = progress is not None
+        self.lan = lan
+        self.plan: list[HostPlan] = deployment(scenario, skew_s)
+        self.hosts = {h.name: lan.add_host(h.name, h.clock_offset_s) for h in self.plan}
+        self._status.close()
+        self._status = lan.udp_socket()
+        self.ran: dict[str, list[list[str]]] = {h.name: [] for h in self.plan}
+        self.calibration: dict[str, list[float]] = {}
+        for h in self.plan:
+            for step in h.steps:
+                self.clock_offsets[step.child] = h.clock_offset_s
+        self._host_of = {s.child: h.name for h in self.plan for s in h.steps}
+
+    def _address(self, role: str) -> str:
+        return next(self.hosts[h.name].address for h in self.plan if h.role == role)
+
+    # --- commands ----------------------------------------------------------------------
+    def _command(self, name: str, argv: list[str]) -> list[str]:
+        host = self.hosts[self._host_of[name]]
+        self.ran[host.name].append(["python3", *argv])
+        return self.lan.command(host, [sys.executable, *argv])
+
+    # --- the deployment folder -----------------------------------------------------------
+    def _coordinator_toml(self) -> Path:
+        path = super()._coordinator_toml()
+        text = path.read_text(encoding="utf-8")
+        text = text.replace('listen = "127.0.0.1"', f'listen = "{self._address("coordinator")}"')
+        text = text.replace("port = 0", f"port = {COORDINATOR_PORT}")
+        path.write_text(text, encoding="utf-8")
+        return path
+
+    def _robot_toml(self, robot: Any, coordinator_port: int, mocap_port: int) -> Path:
+        """The robot's TOML as a user edits it: addresses, key, rigid body id; no
+        tool_offset yet (``calibrate grasp`` writes it)."""
+        del coordinator_port, mocap_port
+        path = super()._robot_toml(robot, COORDINATOR_PORT, 1510)
+        own = self.hosts[f"robot-{robot.name}"].address
+        out = []
+        for line in path.read_text(encoding="utf-8").splitlines():
+            if line.startswith("tool_offset"):
+                continue
+            line = line.replace("127.0.0.1:", f"{self._address('coordinator')}:")
+            if line.startswith("coordinator ="):
+                line += f'\nlisten = "{own}:{AGENT_PORT}"'
+            if line.startswith("server_address"):
+                line = f'server_address = "{self._address("mocap")}"'
+            elif line == "unicast = true":
+                line = f'local_address = "{own}"\nmulticast_group = "{MULTICAST_GROUP}"'
+            out.append(line)
+        path.write_text("\n".join(out) + "\n", encoding="utf-8")
+        return path
+
+    def _mocap_spec(self) -> Path:
+        path = super()._mocap_spec()
+        spec = json.loads(path.read_text(encoding="utf-8"))
+        obj = [float(v) for v in self.layout.object_start_xyzquat()]
+        spec["bodies"].append({"id": OBJECT_RIGID_BODY_ID, "name": "object", "pose": obj})
+        spec.update(host=self._address("mocap"), command_port=1510, data_port=1511,
+                    truth_port=TRUTH_PORT, multicast_group=MULTICAST_GROUP)  # fmt: skip
+        path.write_text(json.dumps(spec), encoding="utf-8")
+        return path
+
+    # --- start-up ----------------------------------------------------------------------
+    def start(self) -> None:
+        """Keys, files and every host's commands, in the plan's order."""
+        from youbot_hil.control.link.keys import generate_group, write_group
+
+        write_group(self.dir, generate_group([(r.name, r.agent_id) for r in self.scenario.robots]))
+        self._coordinator_toml()
+        self._mocap_spec()
+        truth = (self._address("mocap"), TRUTH_PORT)
+        for i, robot in enumerate(self.scenario.robots):
+            self._robot_toml(robot, COORDINATOR_PORT, 1510)
+            self._robot_spec(i, robot, truth)
+        folder = str(self.dir)
+        steps = [(s.phase, k, host, s) for k, host in enumerate(self.plan) for s in host.steps]
+        for _, _, host, step in sorted(steps, key=lambda e: (e[0], e[1])):
+            if True:
+                child = self._spawn(step.child, step.command(folder))
+                if step.ready:
+                    self._wait_line(child, step.ready)
+                elif step.one_shot:
+                    self._wait_exit(child, CALIBRATION_TIMEOUT_S)
+                    if host.robot is not None:
+                        self._read_calibration(host.robot)
+                    del self.children[step.child]
+
+    def _wait_exit(self, child: Any, timeout_s: float) -> None:
+        try:
+            rc = child.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            child.proc.kill()
+            child.proc.wait()
+            raise ProcessDemoError(f"{child.name}: not done within {timeout_s} s") from None
+        if rc != 0:
+            raise ProcessDemoError(child.failure("(it must exit 0)"))
+        if self._verbose:
+            text = child.out.read_text(encoding="utf-8", errors="replace").strip()
+            print(f"{child.name}: {text}", file=sys.stderr)
+
+    def _read_calibration(self, robot: str) -> None:
+        doc = read_toml(self.dir / f"robot-{robot}.toml")
+        self.calibration[robot] = [float(v) for v in doc["agent"]["tool_offset"]]
+
+    def results(self) -> dict[str, Any]:
+        """The demo's results plus ``hosts`` and ``calibration``."""
+        out = super().results()
+        out["run"]["mode"] = "rehearse"
+        out["hosts"] = [
+            {"name": h.name, "role": h.role, "netns": self.hosts[h.name].netns,
+             "address": self.hosts[h.name].address, "clock_offset_s": h.clock_offset_s,
+             "commands": self.ran[h.name]}
+            for h in self.plan
+        ]  # fmt: skip
+        out["calibration"] = {
+            name: {"tool_offset": off,
+                   "reference": list(world.agent_params(self.scenario, self.layout,
+                                                        self.scenario.robot(name)).tool_offset)}
+            for name, off in self.calibration.items()
+        }  # fmt: skip
+        return out
+
+
+def run_rehearsal(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any]:
+    """``rehearse``: namespaces, run, always clean up, return the results.
+
+    Raises NotPermittedError before anything is made when namespaces are not permitted."""
+    netns.check_permitted()
+    netns.remove_stale()
+    lan = netns.Lan()
+    demo: Rehearsal | None = None
+
+    def on_term(_signum: int, _frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, on_term)
+    ok = False
+    try:
+        lan.open()
+        demo = Rehearsal(scenario, lan, skew_s=args.clock_skew, seed=args.seed,
+                         progress=None if args.quiet else sys.stderr,
+                         workdir=getattr(args, "workdir", None))  # fmt: skip
+        started = time.monotonic()
+        demo.start()
+        demo.run(args.duration)
+        demo.wall_s = time.monotonic() - started
+        results = demo.results()
+        ok = not results["run"]["process_failures"]
+        return results
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if demo is not None:
+            demo.close(ok)
+            if not ok:
+                print(f"rehearse: logs kept in {demo.dir}", file=sys.stderr)
+        lan.close()
+
+
+__all__ = ["COORDINATOR_TIMEOUT_S", "MOCAP_TIMEOUT_S", "STARTUP_TIMEOUT_S", "Rehearsal",
+           "run_rehearsal"]  # fmt: skip
