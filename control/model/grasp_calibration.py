@@ -159,12 +159,17 @@ def check_bounds(c: GraspCalibration) -> None:
         bad.append(f"an arm joint moved {c.joint_motion_rad:.4f} rad "
                    f"(bound {MAX_JOINT_MOTION_RAD} rad)")  # fmt: skip
     if c.base_motion_m > MAX_BASE_MOTION_M or c.base_motion_rad > MAX_BASE_MOTION_RAD:
-        bad.append(f"the base moved {c.base_motion_m * 1e3:.1f} mm / {c.base_motion_rad:.4f} rad "
-                   f"(bounds {MAX_BASE_MOTION_M * 1e3:.0f} mm / {MAX_BASE_MOTION_RAD} rad)")
+        bad.append(
+            f"the base moved {c.base_motion_m * 1e3:.1f} mm / {c.base_motion_rad:.4f} rad "
+            f"(bounds {MAX_BASE_MOTION_M * 1e3:.0f} mm / {MAX_BASE_MOTION_RAD} rad)"
+        )
     if c.spread_m > MAX_SPREAD_M or c.spread_rad > MAX_SPREAD_RAD:
         bad.append(f"the samples' offsets spread {c.spread_m * 1e3:.1f} mm / "
                    f"{c.spread_rad:.4f} rad (bounds {MAX_SPREAD_M * 1e3:.0f} mm / "
                    f"{MAX_SPREAD_RAD} rad)")  # fmt: skip
     if bad:
-        raise CalibrationError("grasp calibration refused: " + "; ".join(bad) +
-                               " - hold the robot still, check the grasp and the rigid bodies")
+        raise CalibrationError(
+            "grasp calibration refused: "
+            + "; ".join(bad)
+            + " - hold the robot still, check the grasp and the rigid bodies"
+        )

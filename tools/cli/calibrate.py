@@ -18,13 +18,15 @@ Without ``--write`` the lines are printed.
 from __future__ import annotations
 
 import argparse
+import math
 import re
 import sys
 import time
-import tomllib
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from youbot_hil.common.errors import ConfigError, YoubotHilError
 from youbot_hil.tools.cli import args as cli_args
@@ -43,19 +45,33 @@ class PreserveError(YoubotHilError):
 def configure(p: argparse.ArgumentParser) -> None:
     """``calibrate`` and its targets."""
     sub = p.add_subparsers(dest="target", metavar="TARGET", required=True)
-    g = sub.add_parser("grasp", help="the tool -> object offset (tool_offset) of one robot",
-                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    g = sub.add_parser(
+        "grasp",
+        help="the tool -> object offset (tool_offset) of one robot",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     g.add_argument("--config", type=Path, required=True, help="the robot's TOML file")
     which = g.add_mutually_exclusive_group(required=True)
-    which.add_argument("--object-id", type=cli_args.integer(1, 2**31 - 1),
-                       help="the object's Motive rigid body id")
-    which.add_argument("--group", type=Path,
-                       help="group TOML whose [group] object_rigid_body_id names the object")
+    which.add_argument(
+        "--object-id", type=cli_args.integer(1, 2**31 - 1), help="the object's Motive rigid body id"
+    )
+    which.add_argument(
+        "--group", type=Path, help="group TOML whose [group] object_rigid_body_id names the object"
+    )
     g.add_argument("--joints", required=True, help="arm angles q1,..,q5 [rad] (driver convention)")
-    g.add_argument("--samples", type=cli_args.integer(1, 100_000), default=100,
-                   help="MoCap frames to average (default 100)")
-    g.add_argument("--timeout", type=cli_args.real(0.0, 3600.0, lo_open=True, unit="s"),
-                   default=20.0, help="give up after this long [s] (default 20)")
+    g.add_argument(
+        "--samples",
+        type=cli_args.integer(1, 100_000),
+        default=100,
+        help="MoCap frames to average (default 100)",
+    )
+    g.add_argument(
+        "--timeout",
+        type=cli_args.real(0.0, 3600.0, lo_open=True, unit="s"),
+        default=20.0,
+        help="give up after this long [s] (default 20)",
+    )
     g.add_argument("--write", action="store_true", help="write tool_offset into --config")
     g.set_defaults(func=run_grasp)  # fmt: skip
 
@@ -65,7 +81,7 @@ def _joints(text: str) -> tuple[float, ...]:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
         raise ConfigError(f"--joints {text!r}: five numbers separated by commas") from None
-    if len(values) != 5 or not all(v == v and abs(v) < 10.0 for v in values):
+    if len(values) != 5 or not all(math.isfinite(v) and abs(v) < 10.0 for v in values):
         raise ConfigError(f"--joints {text!r}: five finite angles [rad] needed")
     return values
 
@@ -107,7 +123,9 @@ def run_grasp(args: argparse.Namespace) -> int:
     return status.OK
 
 
-def collect(cfg: Any, object_id: int, arm: tuple[float, ...], n: int, timeout_s: float) -> list[Any]:
+def collect(
+    cfg: Any, object_id: int, arm: tuple[float, ...], n: int, timeout_s: float
+) -> list[Any]:
     """``n`` frames with both the robot's base and the object tracked [MoCap, world frame]."""
     import pinocchio as pin
 
@@ -130,8 +148,10 @@ def collect(cfg: Any, object_id: int, arm: tuple[float, ...], n: int, timeout_s:
         shown = -1
         while len(out) < n:
             if time.monotonic() > deadline:
-                raise ConfigError(f"calibrate: {len(out)} of {n} frames with both the base and "
-                                  f"rigid body {object_id} tracked within {timeout_s} s")  # fmt: skip
+                raise ConfigError(
+                    f"calibrate: {len(out)} of {n} frames with both the base and "
+                    f"rigid body {object_id} tracked within {timeout_s} s"
+                )
             for pose in client.poll(0.05):
                 seen = pending.setdefault(pose.frame_number, {})
                 seen[pose.robot] = pose
@@ -176,7 +196,7 @@ def set_tool_offset(text: str, values: list[float]) -> str:
         m = _KEY.match(body)
         if m is None:
             raise PreserveError(f"line {i + 1}: tool_offset is not a one-line array")
-        lines[i] = m.group(1) + new + m.group(3) + lines[i][len(body):]
+        lines[i] = m.group(1) + new + m.group(3) + lines[i][len(body) :]
     else:
         eol = "\r\n" if lines[start].endswith("\r\n") else "\n"
         if not lines[start].endswith(("\n", "\r")):
@@ -192,7 +212,7 @@ def _check_same(old: str, new: str, values: list[float]) -> None:
     try:
         a, b = tomllib.loads(old), tomllib.loads(new)
     except tomllib.TOMLDecodeError as exc:
-        raise PreserveError(f"the file is not valid TOML before or after the edit: {exc}") from None
+        raise PreserveError(f"not valid TOML before or after the edit: {exc}") from None
     agent_a = a.get("agent")
     if not isinstance(agent_a, dict):
         raise PreserveError("[agent] is not a table")

@@ -32,8 +32,12 @@ def configure(p: argparse.ArgumentParser) -> None:
         help="spread the hosts' monotonic clocks up to S seconds apart (negative: behind)",
     )  # fmt: skip
     p.add_argument("--json", type=Path, default=None, help="write the results here")
-    p.add_argument("--workdir", type=Path, default=None,
-                   help="the deployment folder (default: a temporary one, kept on failure)")
+    p.add_argument(
+        "--workdir",
+        type=Path,
+        default=None,
+        help="the deployment folder (default: a temporary one, kept on failure)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
 

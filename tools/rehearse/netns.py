@@ -13,6 +13,7 @@ routes, so no packet (multicast included) can reach a real network.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import re
@@ -199,14 +200,10 @@ def _delete(ns: str) -> None:
     except NamespaceError:
         pids = []
     for pid in pids:
-        try:
+        with contextlib.suppress(OSError, ValueError):
             os.kill(int(pid), signal.SIGKILL)
-        except (OSError, ValueError):
-            pass
-    try:
+    with contextlib.suppress(NamespaceError):
         _ip("netns", "del", ns)
-    except NamespaceError:
-        pass
 
 
 def remove_stale() -> list[str]:

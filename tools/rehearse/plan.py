@@ -8,8 +8,9 @@ line or its exit says it is done) come from :func:`deployment`. The runner
 commands, this function reads them instead of the literals below.
 
 Ports are the documented ones (each host has its own network namespace, so they never
-collide): the coordinator listens on 47100, each agent on 47101, Motive's NatNet command/data ports are
-1510/1511 with frames on the multicast group 239.255.42.99 (on the rehearsal bridge only).
+collide): the coordinator listens on 47100, each agent on 47101, Motive's NatNet
+command/data ports are 1510/1511 with frames on the multicast group 239.255.42.99 (on the
+rehearsal bridge only).
 """
 
 from __future__ import annotations

@@ -28,14 +28,12 @@ import sys
 import time
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import Any, TextIO
 
 from youbot_hil.common.toml import read_toml
 from youbot_hil.tools.demo import world
 from youbot_hil.tools.demo.processes.run import (
-    COORDINATOR_TIMEOUT_S,
-    MOCAP_TIMEOUT_S,
-    STARTUP_TIMEOUT_S,
+    MAX_CONSECUTIVE_MISSES,
     ProcessDemo,
     ProcessDemoError,
 )
@@ -61,7 +59,8 @@ class Rehearsal(ProcessDemo):
         scenario: the scenario; seed: the simulators' and MoCap's noise.
         skew_s: the clock skew [s] spread over the hosts (plan.clock_offsets).
         lan: the namespaces (opened by the caller; closed by the caller).
-        progress, workdir: as ProcessDemo.
+        progress, workdir, max_consecutive_misses: as ProcessDemo (the process demo's
+            deadline budget by default).
     """
 
     def __init__(
@@ -70,10 +69,12 @@ class Rehearsal(ProcessDemo):
         lan: netns.Lan,
         skew_s: float = 0.0,
         seed: int = 0,
-        progress: Any = None,
+        progress: TextIO | None = None,
         workdir: Path | None = None,
+        max_consecutive_misses: int = MAX_CONSECUTIVE_MISSES,
     ) -> None:
-        super().__init__(scenario, seed=seed, progress=progress, workdir=workdir)
+        super().__init__(scenario, seed=seed, progress=progress, workdir=workdir,
+                         max_consecutive_misses=max_consecutive_misses)  # fmt: skip
         self._verbose = progress is not None
         self.lan = lan
         self.plan: list[HostPlan] = deployment(scenario, skew_s)
@@ -112,10 +113,10 @@ class Rehearsal(ProcessDemo):
         path = super()._robot_toml(robot, COORDINATOR_PORT, 1510)
         own = self.hosts[f"robot-{robot.name}"].address
         out = []
-        for line in path.read_text(encoding="utf-8").splitlines():
-            if line.startswith("tool_offset"):
+        for text in path.read_text(encoding="utf-8").splitlines():
+            if text.startswith("tool_offset"):
                 continue
-            line = line.replace("127.0.0.1:", f"{self._address('coordinator')}:")
+            line = text.replace("127.0.0.1:", f"{self._address('coordinator')}:")
             if line.startswith("coordinator ="):
                 line += f'\nlisten = "{own}:{AGENT_PORT}"'
             if line.startswith("server_address"):
@@ -151,15 +152,14 @@ class Rehearsal(ProcessDemo):
         folder = str(self.dir)
         steps = [(s.phase, k, host, s) for k, host in enumerate(self.plan) for s in host.steps]
         for _, _, host, step in sorted(steps, key=lambda e: (e[0], e[1])):
-            if True:
-                child = self._spawn(step.child, step.command(folder))
-                if step.ready:
-                    self._wait_line(child, step.ready)
-                elif step.one_shot:
-                    self._wait_exit(child, CALIBRATION_TIMEOUT_S)
-                    if host.robot is not None:
-                        self._read_calibration(host.robot)
-                    del self.children[step.child]
+            child = self._spawn(step.child, step.command(folder))
+            if step.ready:
+                self._wait_line(child, step.ready)
+            elif step.one_shot:
+                self._wait_exit(child, CALIBRATION_TIMEOUT_S)
+                if host.robot is not None:
+                    self._read_calibration(host.robot)
+                del self.children[step.child]  # done: not watched as a crash
 
     def _wait_exit(self, child: Any, timeout_s: float) -> None:
         try:
@@ -230,7 +230,3 @@ def run_rehearsal(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any
             if not ok:
                 print(f"rehearse: logs kept in {demo.dir}", file=sys.stderr)
         lan.close()
-
-
-__all__ = ["COORDINATOR_TIMEOUT_S", "MOCAP_TIMEOUT_S", "STARTUP_TIMEOUT_S", "Rehearsal",
-           "run_rehearsal"]  # fmt: skip

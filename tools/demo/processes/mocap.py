@@ -6,7 +6,8 @@ bodies' ground truth arrives on a second UDP socket from the agent processes
 (youbot_hil.tools.demo.truth: "the cameras see the robot"). Prints one line ``mocap command
 HOST:PORT truth HOST:PORT`` once serving, then runs until SIGTERM/SIGINT or its parent dies.
 
-Spec (JSON): ``bodies`` [{id, name, x, y, yaw} or {id, name, pose: world x, y, z, qx, qy, qz, qw}], ``config`` (SimMocapConfig fields),
+Spec (JSON): ``bodies`` [{id, name, x, y, yaw} or {id, name, pose: world x, y, z, qx, qy,
+qz, qw}], ``config`` (SimMocapConfig fields),
 ``command_port``, ``truth_port``; optionally ``host`` (the address both sockets bind,
 default 127.0.0.1), ``multicast_group`` and ``data_port`` (frames go to that group out of
 ``host``'s interface instead of unicast to each client; ``youbot-hil rehearse``).
@@ -88,7 +89,10 @@ def serve(spec: dict[str, Any]) -> int:
     )
     group = spec.get("multicast_group")
     sock = SimMocapSocketServer(
-        server, address, int(spec.get("command_port", 0)), int(spec.get("data_port", 0)),
+        server,
+        address,
+        int(spec.get("command_port", 0)),
+        int(spec.get("data_port", 0)),
         multicast_group=None if group is None else str(group),
     )
     stop: list[int] = []
