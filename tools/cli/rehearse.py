@@ -47,8 +47,10 @@ def run(args: argparse.Namespace) -> int:
     from youbot_hil.control import jit
     from youbot_hil.tools.demo.results import print_table, write_json
     from youbot_hil.tools.demo.scenario import load_scenario
+    from youbot_hil.tools.rehearse.netns import check_permitted
     from youbot_hil.tools.rehearse.run import run_rehearsal
 
+    check_permitted()  # before anything slow: no namespaces, no rehearsal (exit 2)
     scenario = load_scenario(args.scenario)
     if not args.quiet:
         print("rehearse: loading the control kernels (compiling them once if not cached)",

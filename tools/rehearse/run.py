@@ -14,8 +14,8 @@ channel and clean-up) with three differences:
 
 Every namespace and process made here is removed at the end, on Ctrl-C, on SIGTERM and on a
 failure; namespaces left by a rehearsal whose process died are removed at the next start.
-Results are the demo's keys plus ``hosts`` (name, netns, address, clock offset [s],
-commands run) and ``calibration`` (the tool offsets each robot host wrote).
+Results are the demo's keys plus ``hosts`` (name, role, netns, address, clock offset [s],
+the commands run there and the ``ip netns exec ... unshare --time ...`` prefix they ran under) and ``calibration`` (the tool offsets each robot host wrote).
 """
 
 from __future__ import annotations
@@ -185,7 +185,8 @@ class Rehearsal(ProcessDemo):
         out["hosts"] = [
             {"name": h.name, "role": h.role, "netns": self.hosts[h.name].netns,
              "address": self.hosts[h.name].address, "clock_offset_s": h.clock_offset_s,
-             "commands": self.ran[h.name]}
+             "commands": self.ran[h.name],
+             "runs_under": self.lan.command(self.hosts[h.name], [])}
             for h in self.plan
         ]  # fmt: skip
         out["calibration"] = {

@@ -1,0 +1,131 @@
+"""``youbot-hil rehearse``: the deployment in network and time namespaces on this machine.
+
+The end-to-end run needs root (network and time namespaces); elsewhere it is skipped with
+the reason check_permitted gives. The plan and the refusal run everywhere.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from youbot_hil.tools.cli.main import main
+from youbot_hil.tools.demo.scenario import load_scenario
+from youbot_hil.tools.rehearse import netns
+from youbot_hil.tools.rehearse.plan import clock_offsets, deployment
+from youbot_hil.tools.rehearse.run import Rehearsal
+
+SKEW_S = 3600.0
+
+
+def _permitted() -> str | None:
+    try:
+        netns.check_permitted()
+    except netns.NotPermittedError as exc:
+        return str(exc)
+    return None
+
+
+def test_plan_puts_every_host_on_its_own_clock() -> None:
+    hosts = deployment(load_scenario(), SKEW_S)
+    assert [h.role for h in hosts] == ["coordinator", "mocap", "robot", "robot"]
+    offsets = [h.clock_offset_s for h in hosts]
+    assert len(set(offsets)) == len(offsets) and offsets[-1] == SKEW_S
+    assert clock_offsets(4, -600.0) == [-150.0, -300.0, -450.0, -600.0]
+    robot = hosts[2]
+    assert [s.child for s in robot.steps] == ["calibrate-a", "a"]
+    assert robot.steps[0].one_shot and "--write" in robot.steps[0].argv
+    assert all("{dir}" not in a for s in robot.steps for a in s.command("/d"))
+    assert "robot_a.key" in robot.steps[1].files and "robot_b.key" not in robot.steps[1].files
+
+
+def test_without_namespaces_it_says_so_and_exits_2(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    assert main(["rehearse", "--quiet"]) == 2
+    assert "needs root" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def rehearsal(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path, str]:
+    reason = _permitted()
+    if reason is not None:
+        pytest.skip(f"namespaces not permitted here: {reason}")
+    folder = tmp_path_factory.mktemp("deployment")
+    lan = netns.Lan()
+    demo: Rehearsal | None = None
+    try:
+        lan.open()
+        # five processes share two cores with pytest: test_demo_processes' deadline budget
+        demo = Rehearsal(
+            dataclasses.replace(load_scenario(), duration_s=6.0),
+            lan,
+            skew_s=SKEW_S,
+            seed=1,
+            workdir=folder,
+            max_consecutive_misses=100,
+        )
+        demo.start()
+        demo.run()
+        results = demo.results()
+    finally:
+        if demo is not None:
+            demo.close()
+        lan.close()
+    return results, folder, lan.prefix
+
+
+def test_rehearsal_runs_the_deployment_without_faults(
+    rehearsal: tuple[dict[str, Any], Path, str],
+) -> None:
+    results, _, _ = rehearsal
+    assert results["run"]["mode"] == "rehearse"
+    assert results["run"]["end"] == "duration"
+    assert results["faults"] == []
+    assert results["final_object_error_m"] < 2.5 - 0.3  # started 2.5 m from the goal
+    assert results["max_grasp_error_m"] < 0.05  # the process demo's bound
+    for name in ("a", "b"):
+        assert results["mocap"][name]["fixes"] > 0  # NatNet multicast over the bridge
+        assert results["wire"][name]["accepted"] > 0  # the signed link across hosts
+
+
+def test_hosts_have_their_own_namespace_address_and_clock(
+    rehearsal: tuple[dict[str, Any], Path, str],
+) -> None:
+    results, folder, _ = rehearsal
+    hosts = results["hosts"]
+    assert len(hosts) >= 4
+    assert len({h["netns"] for h in hosts}) == len(hosts)
+    assert len({h["address"] for h in hosts}) == len(hosts)
+    assert len({h["clock_offset_s"] for h in hosts}) == len(hosts)
+    assert all(h["commands"] for h in hosts)
+    # the agent's own clock really is offset: its raw samples are ~offset ahead of ours
+    robot_a = next(h for h in hosts if h["name"] == "robot-a")
+    first = json.loads((folder / "samples-a.jsonl").read_text().splitlines()[0])
+    ahead = first["t"] - time.monotonic()
+    assert robot_a["clock_offset_s"] - 600.0 < ahead < robot_a["clock_offset_s"]
+
+
+def test_agents_use_the_calibrated_offset(rehearsal: tuple[dict[str, Any], Path, str]) -> None:
+    results, folder, _ = rehearsal
+    for name in ("a", "b"):
+        cal = results["calibration"][name]
+        err = [abs(x - y) for x, y in zip(cal["tool_offset"], cal["reference"], strict=True)]
+        assert max(err[:3]) < 0.002  # [m], MoCap noise averaged over 50 frames
+        text = (folder / f"robot-{name}.toml").read_text()
+        assert "# youbot-hil calibrate grasp" in text
+
+
+def test_everything_made_is_removed(rehearsal: tuple[dict[str, Any], Path, str]) -> None:
+    _, folder, prefix = rehearsal
+    listing = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    assert prefix not in listing
+    assert not list(folder.glob("*.key"))  # no key material left behind
