@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
+import tomllib
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
