@@ -63,7 +63,7 @@ coords = st.floats(-5.0, 5.0, allow_nan=False)
         st.floats(-5.0, -0.1),
         st.floats(0.1, 3.4),
         st.floats(0.2, 5.6),
-    ),  # fmt: skip
+    ),
     base=st.tuples(coords, coords, angles),
     t=st.tuples(*[st.floats(-0.5, 0.5, allow_nan=False)] * 3),
     axis=st.tuples(*[st.floats(-1.0, 1.0, allow_nan=False)] * 3),

@@ -126,6 +126,6 @@ def test_agents_use_the_calibrated_offset(rehearsal: tuple[dict[str, Any], Path,
 
 def test_everything_made_is_removed(rehearsal: tuple[dict[str, Any], Path, str]) -> None:
     _, folder, prefix = rehearsal
-    listing = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
-    assert prefix not in listing
+    listing = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True)
+    assert prefix not in listing.stdout
     assert not list(folder.glob("*.key"))  # no key material left behind
