@@ -15,7 +15,8 @@ channel and clean-up) with three differences:
 Every namespace and process made here is removed at the end, on Ctrl-C, on SIGTERM and on a
 failure; namespaces left by a rehearsal whose process died are removed at the next start.
 Results are the demo's keys plus ``hosts`` (name, role, netns, address, clock offset [s],
-the commands run there and the ``ip netns exec ... unshare --time ...`` prefix they ran under) and ``calibration`` (the tool offsets each robot host wrote).
+the commands run there and the ``ip netns exec ... unshare --time ...`` prefix they ran
+under) and ``calibration`` (the tool offset each robot host wrote, beside the scenario's).
 """
 
 from __future__ import annotations
