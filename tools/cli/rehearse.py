@@ -31,6 +31,11 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--clock-skew", type=cli_args.real(-1e6, 1e6, unit="s"), default=0.0, metavar="S",
         help="spread the hosts' monotonic clocks up to S seconds apart (negative: behind)",
     )  # fmt: skip
+    p.add_argument(
+        "--max-misses", type=cli_args.integer(1, 10_000), default=None, metavar="N",
+        help="each agent's deadline budget, arm ticks late in a row (default: the process "
+             "demo's; raise it on a loaded machine)",
+    )  # fmt: skip
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     p.add_argument(
         "--workdir",

@@ -215,9 +215,11 @@ def run_rehearsal(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any
     ok = False
     try:
         lan.open()
+        misses = getattr(args, "max_misses", None) or MAX_CONSECUTIVE_MISSES
         demo = Rehearsal(scenario, lan, skew_s=args.clock_skew, seed=args.seed,
                          progress=None if args.quiet else sys.stderr,
-                         workdir=getattr(args, "workdir", None))  # fmt: skip
+                         workdir=getattr(args, "workdir", None),
+                         max_consecutive_misses=misses)  # fmt: skip
         started = time.monotonic()
         demo.start()
         demo.run(args.duration)
