@@ -66,6 +66,7 @@ from youbot_hil.control.model.youbot import YoubotModel
 from youbot_hil.control.solvers.hqp import HqpSolver
 from youbot_hil.control.solvers.icat import IcatSolver
 from youbot_hil.control.tasks import Hemisphere
+from youbot_hil.control.tasks.carried import ObjectShape
 from youbot_hil.control.tasks.stack import DefaultStack, default_stack
 from youbot_hil.driver.devices import Arm, Base, DeviceState
 from youbot_hil.driver.mecanum import Pose2D
@@ -131,6 +132,8 @@ class AgentParams:
         tool_offset: the object frame relative to the gripper's tool frame:
             (x, y, z [m], qx, qy, qz, qw).
         obstacles: hemispheres (world) for the obstacle task.
+        object_shape: the carried object's shape in the object (tool) frame; with obstacles
+            it gets avoidance rows (tasks/carried.py). None: the object is not protected.
         solver: "icat" or "qp".
         admissible_band: (lo, hi) of the sharpening of H's eigenvalues.
         transition_time_s: action transition time of the stack [s].
@@ -153,6 +156,7 @@ class AgentParams:
     max_consecutive_misses: int = 3
     tool_offset: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
     obstacles: tuple[Hemisphere, ...] = ()
+    object_shape: ObjectShape | None = None
     solver: str = "icat"
     admissible_band: tuple[float, float] = (0.05, 0.95)
     transition_time_s: float = 1.0
@@ -221,7 +225,10 @@ def build_controller(params: AgentParams) -> tuple[VehicleArmController, Default
     """The agent's model (tool frame = object frame), default stack and controller."""
     model = YoubotModel(tool_offset=params.tool_offset_se3())
     stack = default_stack(
-        model, obstacles=params.obstacles, transition_time=params.transition_time_s
+        model,
+        obstacles=params.obstacles,
+        transition_time=params.transition_time_s,
+        carried=params.object_shape,
     )
     solver: Solver
     arm_solver: Solver
@@ -281,6 +288,10 @@ class Agent:
         self._admissible: FloatArray = np.eye(6)
         self._reference: pin.SE3 | None = None
         self._x_command: FloatArray | None = None
+        self.residual_max = 0.0
+        """Largest residual of the cooperative task in TPIK2 [m/s, rad/s in one norm]."""
+        self.residual_sum = 0.0
+        self.residual_count = 0
 
     # --- lifecycle -------------------------------------------------------------------------
     def prepare(self) -> None:
@@ -439,6 +450,10 @@ class Agent:
                 raise MocapTimeout("no arm state")
             twist = self.base.twist
             qdot = self.ctrl.tpik2(q, np.array([twist.vx, twist.vy, twist.wz]), now, x_tilde)
+            res = self.ctrl.last_residual
+            self.residual_max = max(self.residual_max, res)
+            self.residual_sum += res
+            self.residual_count += 1
             self.arm.set_joint_velocities(qdot.tolist())
         except MocapTimeout as exc:
             self._fault(now, AgentFault.LOST_MOCAP, str(exc))
@@ -549,11 +564,14 @@ class Agent:
         s.cooperative = ZERO6.copy() if self._x_command is None else self._x_command.copy()
         s.admissible_rank = float(np.trace(h))
         self._admissible = h
-        obs = self.stack.obstacles
-        if obs is not None:
+        s.avoidance_activation, s.avoidance_rate = 0.0, 0.0
+        for obs in (self.stack.obstacles, self.stack.object_obstacles):
+            if obs is None:
+                continue
             row = int(np.argmax(obs.a_int))
-            s.avoidance_activation = float(obs.a_int[row])
-            s.avoidance_rate = float(obs.xdot[row]) if s.avoidance_activation > 0 else 0.0
+            if float(obs.a_int[row]) > s.avoidance_activation:
+                s.avoidance_activation = float(obs.a_int[row])
+                s.avoidance_rate = float(obs.xdot[row])
 
     # --- report ----------------------------------------------------------------------------
     def _status(self) -> AgentStatus:

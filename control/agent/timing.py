@@ -12,8 +12,11 @@ each tick :class:`LoopTimer` records:
   release counts as one miss).
 
 ``consecutive_misses`` counts misses in a row; the agent faults when it exceeds its budget.
-``overruns`` counts steps whose CPU time exceeded the period (informative in lockstep, where
-the virtual clock never lets a deadline pass).
+``overruns`` counts steps whose step time (perf_counter) exceeded the period;
+``cpu_overruns`` and the ``cpu_step_*`` figures use the CPU time the tick's thread really
+consumed (``time.thread_time``: preemption by other processes is not counted). In lockstep the
+virtual clock never lets a deadline pass, so ``misses`` is 0 by construction there and these
+two are the honest figures to hold against the period.
 """
 
 from __future__ import annotations
@@ -44,6 +47,10 @@ class LoopStats:
     step_max_s: float
     jitter_mean_s: float
     jitter_max_s: float
+    cpu_overruns: int = 0
+    cpu_step_mean_s: float = 0.0
+    cpu_step_p99_s: float = 0.0
+    cpu_step_max_s: float = 0.0
 
     @property
     def miss_ratio(self) -> float:
@@ -67,6 +74,10 @@ class LoopStats:
             "step_max_us": 1e6 * self.step_max_s,
             "jitter_mean_us": 1e6 * self.jitter_mean_s,
             "jitter_max_us": 1e6 * self.jitter_max_s,
+            "cpu_overruns": self.cpu_overruns,
+            "cpu_step_mean_us": 1e6 * self.cpu_step_mean_s,
+            "cpu_step_p99_us": 1e6 * self.cpu_step_p99_s,
+            "cpu_step_max_us": 1e6 * self.cpu_step_max_s,
         }
 
 
@@ -97,6 +108,11 @@ class LoopTimer:
         self._jitter_max = 0.0
         self._deadline = 0.0
         self._t0 = 0.0
+        self._c0 = 0.0
+        self.cpu_overruns = 0
+        self._cpu: deque[float] = deque(maxlen=WINDOW)
+        self._cpu_sum = 0.0
+        self._cpu_max = 0.0
 
     def begin(self, deadline: float, now: float) -> None:
         """A tick released at ``deadline`` [s] starts at ``now`` [s] (loop clock)."""
@@ -105,10 +121,16 @@ class LoopTimer:
         self._jitter_sum += late
         self._jitter_max = max(self._jitter_max, late)
         self._t0 = time.perf_counter()
+        self._c0 = time.thread_time()
 
     def end(self, now: float) -> bool:
         """The tick ends at ``now`` [s] (loop clock); returns True when it missed."""
         step = time.perf_counter() - self._t0
+        cpu = time.thread_time() - self._c0
+        self._cpu.append(cpu)
+        self._cpu_sum += cpu
+        self._cpu_max = max(self._cpu_max, cpu)
+        self.cpu_overruns += int(cpu > self.period_s)
         self.last_step_s = step
         self.ticks += 1
         self._steps.append(step)
@@ -138,8 +160,6 @@ class LoopTimer:
 
     def stats(self) -> LoopStats:
         """The summary so far."""
-        steps = sorted(self._steps)
-        p99 = steps[min(len(steps) - 1, int(0.99 * len(steps)))] if steps else 0.0
         n = max(self.ticks, 1)
         return LoopStats(
             self.name,
@@ -150,8 +170,17 @@ class LoopTimer:
             self.overruns,
             self.max_consecutive_misses,
             self._step_sum / n,
-            p99,
+            _p99(self._steps),
             self._step_max,
             self._jitter_sum / n,
             self._jitter_max,
+            self.cpu_overruns,
+            self._cpu_sum / n,
+            _p99(self._cpu),
+            self._cpu_max,
         )
+
+
+def _p99(values: deque[float]) -> float:
+    steps = sorted(values)
+    return steps[min(len(steps) - 1, int(0.99 * len(steps)))] if steps else 0.0

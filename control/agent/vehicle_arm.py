@@ -59,7 +59,7 @@ from youbot_hil.control.solvers import kernels
 from youbot_hil.control.solvers.icat import IcatConfig, IcatSolver
 from youbot_hil.control.tasks import BaseVelocityLimitTask, CooperativeVelocityTask, Task
 from youbot_hil.control.tasks.actions import ActionManager, Level, LevelStack
-from youbot_hil.control.tasks.velocity import VehicleVelocityTask
+from youbot_hil.control.tasks.velocity import DampingTask, VehicleVelocityTask
 
 YOUBOT_ICAT = IcatConfig(s_th=1e-3, lambda_=1e-4)
 """iCAT parameters for the youBot hierarchy: damping starts below s_th = 1e-3 in the squared
@@ -191,6 +191,20 @@ class VehicleArmController:
             for lv, sl in zip(st.levels, st.slices, strict=True)
         ]
         self.last_base_twist = np.zeros(BASE_DOF)
+        self.arm_prior = np.zeros(ARM_DOF)
+        """The arm part of the last cooperative TPIK1 solution [rad/s] (TPIK2's prior)."""
+        self._prior_valid = False
+        self.use_prior = True
+        """TPIK2 solves for the correction to ``arm_prior`` (see :meth:`tpik2`)."""
+        self.last_residual = 0.0
+        """||x_tilde - J_t y_dot|| of the last cooperative TPIK2 [m/s and rad/s, one norm]."""
+        self._damping_rows = [
+            sl
+            for lv, sl in zip(self._stack.levels, self._stack.slices, strict=True)
+            if any(isinstance(t, DampingTask) for t in lv.tasks)
+        ]
+        self._jt = np.zeros((6, N_DOF))
+        self._y2 = np.zeros(N_DOF)
 
     # --- bounds --------------------------------------------------------------------------
     def _bounds(self, base_extra: FloatArray | None) -> VelocityBounds:
@@ -242,6 +256,11 @@ class VehicleArmController:
         ydot = _checked(result.ydot, N_DOF, "TPIK1")
         base = ydot[BASE_SLICE].copy()
         self.last_base_twist[:] = base
+        if x_tilde is not None:
+            self.arm_prior[:] = ydot[ARM_SLICE]
+            self._prior_valid = True
+        elif not report:
+            self._prior_valid = False
         for task in self._base_limit_tasks:
             task.observe(base)
         out = Tpik1Result(base, ydot.copy(), levels=[lv.name for lv in levels])
@@ -267,6 +286,19 @@ class VehicleArmController:
         manifold is {y_dot : v = v_measured}, so every lower level k is solved over the arm
         columns alone, J_k,arm q_dot = x_dot_k - J_k,base v_measured (eq. 4 restricted to
         S_1). That is the same hierarchy with one level and three columns less.
+
+        With a cooperative ``x_tilde`` and a cooperative TPIK1 solution available, TPIK2
+        solves for the CORRECTION delta to TPIK1's arm part q_dot_1 (``arm_prior``):
+        every level's reference becomes x_dot_k - J_k,base v - J_k,arm q_dot_1, the bounds
+        are shifted by -q_dot_1, the final damping level asks delta = 0 (stay with TPIK1,
+        which already minimised the norm), and q_dot = q_dot_1 + delta. TPIK1 solves the
+        cooperative task over all 8 columns, so it is exact along the directions where the
+        arm alone is weak (the base takes them); TPIK2 then only corrects for the base
+        doing something else than TPIK1 asked (measured twist, one base period of motion),
+        and the singular-value damping of a near-singular arm acts on that small
+        correction instead of on the whole cooperative velocity. Where the correction is
+        infeasible (bounds, singular arm) it degrades as iCAT does: damped, then scaled.
+        ``last_residual`` is the cooperative task's residual ||x_tilde - J_t y_dot||.
         """
         self.vehicle.set_measured(base_twist)
         v = self.vehicle.xdot
@@ -278,11 +310,30 @@ class VehicleArmController:
             result, _ = self._solve(self.solver, self._ap2, v, False)
             return _checked(result.ydot, N_DOF, "TPIK2")[ARM_SLICE].copy()
         self._ap2[0] = 0.0  # the vehicle level is eliminated, not solved
-        result, _ = self._solve(self.arm_solver, self._ap2, v, True)
-        return _checked(result.ydot, ARM_DOF, "TPIK2").copy()
+        prior = (
+            self.arm_prior
+            if (x_tilde is not None and self._prior_valid and self.use_prior)
+            else None
+        )
+        result, _ = self._solve(self.arm_solver, self._ap2, v, True, prior)
+        qdot = _checked(result.ydot, ARM_DOF, "TPIK2").copy()
+        if prior is not None:
+            qdot += prior
+        if x_tilde is not None:
+            self.model.tool_jacobian_into(self._jt)
+            self._y2[ARM_SLICE] = qdot
+            self._y2[BASE_SLICE] = v
+            err = self._jt.dot(self._y2) - x_tilde
+            self.last_residual = math.sqrt(float(err.dot(err)))
+        return qdot
 
     def _solve(
-        self, solver: Solver, ap: FloatArray, v: FloatArray | None, reduced: bool
+        self,
+        solver: Solver,
+        ap: FloatArray,
+        v: FloatArray | None,
+        reduced: bool,
+        prior: FloatArray | None = None,
     ) -> tuple[SolveResult, list[TaskLevel]]:
         """Fill the stack at activations ``ap`` and solve it (the full 8 columns, or with
         ``reduced`` the arm columns with x_dot_k - J_k,base v); returns the result and the
@@ -294,6 +345,12 @@ class VehicleArmController:
             # that are not solved are never read)
             np.subtract(st.xdot, self._j_base.dot(v), out=self._xred)
             self._bounds(None)
+            if prior is not None:  # solve for the correction to the prior (see tpik2)
+                self._xred -= self._j_arm.dot(prior)
+                for sl in self._damping_rows:
+                    self._xred[sl] = 0.0
+                self._lower[ARM_SLICE] -= prior
+                self._upper[ARM_SLICE] -= prior
             bounds, views = self._arm_bounds, self._reduced
             J, xdot = self._j_arm, self._xred
         else:

@@ -16,6 +16,7 @@ import pinocchio as pin
 
 from youbot_hil.control.model.youbot import READY_POSE, YoubotModel
 from youbot_hil.control.tasks.actions import Action, ActionManager, Level
+from youbot_hil.control.tasks.carried import ObjectAvoidanceTask, ObjectShape
 from youbot_hil.control.tasks.limits import ArmShapeTask, JointLimitsTask
 from youbot_hil.control.tasks.manipulability import ManipulabilityTask
 from youbot_hil.control.tasks.obstacle import Hemisphere, ObstacleTask
@@ -30,6 +31,7 @@ class DefaultStack:
     joint_limits: JointLimitsTask
     base_limits: BaseVelocityLimitTask
     obstacles: ObstacleTask | None
+    object_obstacles: ObjectAvoidanceTask | None
     manipulability: ManipulabilityTask
     tool: ToolPoseTask
     shape: ArmShapeTask
@@ -44,6 +46,7 @@ def default_stack(
     obstacles: Sequence[Hemisphere] = (),
     initial: str = "reach",
     transition_time: float = 1.0,
+    carried: ObjectShape | None = None,
 ) -> DefaultStack:
     """Build the default tasks, levels and the ``idle`` / ``reach`` actions.
 
@@ -52,17 +55,20 @@ def default_stack(
         target: tool target (world); default the tool placement at the model's current q.
         obstacles: hemispheres; without any the obstacle level is left out.
         initial: the action active at start. transition_time: [s].
+        carried: the carried object's shape in the tool (object) frame: its avoidance rows
+            join the obstacle level (tasks/carried.py); None: no object rows.
     """
     joint_limits = JointLimitsTask(model.arm_lower, model.arm_upper)
     base_limits = BaseVelocityLimitTask()
     obs = ObstacleTask(obstacles) if obstacles else None
+    obj = ObjectAvoidanceTask(carried, obstacles) if obstacles and carried is not None else None
     manip = ManipulabilityTask()
     tool = ToolPoseTask(target if target is not None else model.tool_placement())
     shape = ArmShapeTask(np.array(READY_POSE))
     damping = DampingTask()
     levels = {"physical": Level("physical", [joint_limits, base_limits])}
     if obs is not None:
-        levels["obstacles"] = Level("obstacles", [obs])
+        levels["obstacles"] = Level("obstacles", [obs] if obj is None else [obs, obj])
     levels["manipulability"] = Level("manipulability", [manip])
     levels["tool"] = Level("tool", [tool])
     levels["shape"] = Level("shape", [shape])
@@ -71,5 +77,5 @@ def default_stack(
     idle = Action("idle", tuple(lv for k, lv in levels.items() if k != "tool"))
     manager = ActionManager([reach, idle], initial, transition_time)
     return DefaultStack(
-        joint_limits, base_limits, obs, manip, tool, shape, damping, levels, manager
+        joint_limits, base_limits, obs, obj, manip, tool, shape, damping, levels, manager
     )

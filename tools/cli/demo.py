@@ -13,9 +13,10 @@ merges the streams), results["telemetry"]["processes"] has each one's logged/dro
 Prints a results table; ``--json PATH`` writes them (tools/demo/results.py lists the keys);
 a Rerun recording is saved next to the JSON unless ``--rerun-save`` says otherwise.
 Exit code (tools/cli/status.py): 0 the goal reached without a fault, 1 the run ended (time
-limit) without reaching it, 3 a fault stopped the group, 130 Ctrl-C: the run stops where it is
-(process mode: the coordinator stops the agents and every process writes its part) and the
-partial results are printed and written to ``--json`` as usual, with ``run.end`` =
+limit) without reaching it, 3 a fault stopped the group, 4 a body or the carried object went
+into an obstacle (negative clearance; ``results["failure"]`` says where), 130 Ctrl-C: the
+run stops where it is (process mode: the coordinator stops the agents and every process
+writes its part) and the partial results are printed and written to ``--json`` as usual, with ``run.end`` =
 "interrupted".
 """
 
@@ -79,9 +80,12 @@ def run(args: argparse.Namespace) -> int:
 
 
 def exit_code(results: dict[str, Any]) -> int:
-    """130 interrupted, 3 a fault stopped the group, 1 the goal not reached, else 0."""
+    """130 interrupted, 4 a negative clearance, 3 a fault stopped the group, 1 the goal not
+    reached, else 0."""
     if results["run"].get("end") == "interrupted":
         return status.INTERRUPTED
+    if results.get("failure") is not None:
+        return status.COLLISION
     if results["faults"]:
         return status.FAULT
     return status.OK if results["goal_reached"] else status.GOAL_NOT_REACHED

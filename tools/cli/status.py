@@ -12,6 +12,9 @@ optional package. The message names what and where; nothing moved."""
 FAULT = 3
 """A safety fault stopped the robots (a device fault, a lost node, MoCap timeout); the
 record says which."""
+COLLISION = 4
+"""A run in which a robot body or the carried object went into an obstacle (a negative
+ground-truth clearance), whatever else happened; ``results["failure"]`` says where."""
 INTERRUPTED = 130
 """Interrupted (Ctrl-C / SIGINT): motors stopped, what was done is kept (partial results)."""
 
@@ -20,5 +23,6 @@ EPILOG = f"""exit codes:
   {GOAL_NOT_REACHED:<4} the run ended without reaching its goal
   {USAGE:<4} bad input or usage (the message says what and where)
   {FAULT:<4} a safety fault stopped the robots (the record says which)
+  {COLLISION:<4} a body or the carried object went into an obstacle (negative clearance)
   {INTERRUPTED:<4} interrupted (Ctrl-C): motors stopped, partial results kept"""
 """The exit-code table printed under every ``--help``."""

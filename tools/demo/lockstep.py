@@ -146,6 +146,7 @@ class LockstepDemo:
             [m.name for m in self.members],
             [YoubotModel(tool_offset=m.agent.params.tool_offset_se3()) for m in self.members],
             [(np.asarray(o.center, dtype=float), o.radius) for o in self.layout.obstacles],
+            self.layout.object_shape,
         )
         self.log = RunLog()
         self._faults = sorted(scenario.faults, key=lambda f: f.at_s)

@@ -2,11 +2,18 @@
 
 Keys (all present in every run; units in the names):
 
-goal_reached, final_object_error_m, min_clearance_m {agent: m}, max_grasp_error_m,
-max_grasp_error_rad, peak_avoidance_activation {agent: value},
-mean_weight_toward_avoiding_agent (None when the avoidance never activated),
-deadline_miss_ratio, faults [..], injected [..], stops {..}, limits {..}, timing {loop: ..},
-can {agent: counters}, wire {..}, mocap {agent: ..}, telemetry {..}, run {..}.
+goal_reached, failure (None, or {kind, reason}: a negative clearance is a failed run),
+final_object_error_m, min_clearance_m {agent: m}, min_body_clearance_m {agent: {joints,
+links, base}}, min_object_clearance_m (None: no obstacle), max_grasp_error_m /
+max_grasp_error_rad (gripper frames, every pair), grasp_error_pairs {"a-b": {m, rad}},
+max_object_frame_error_m / _rad (the tool frames at the object centre, relative to the
+first robot), cooperative_residual {agent: {max, mean} [m/s, rad/s combined norm]},
+peak_avoidance_activation {agent: value}, mean_weight_toward_avoiding_agent (None when the
+avoidance never activated), deadline_miss_ratio (on the loop clock: the virtual clock in
+lockstep), cpu_overrun_ratio (steps whose measured CPU time exceeded the period, per step),
+faults [..], injected [..], stops {..}, limits {..}, timing {loop: .. with cpu_overruns,
+cpu_step_p99_us}, can {agent: counters}, wire {..}, mocap {agent: ..}, telemetry {..},
+run {..}.
 """
 
 from __future__ import annotations
@@ -34,6 +41,10 @@ def agent_summary(agent: Agent, sim_stats: Mapping[str, int] | None = None) -> d
         "records": [r.as_dict() for r in agent.records],
         "timing": {t.name: t.stats().as_dict() for t in (agent.fast_timer, agent.slow_timer)},
         "can": can_counters(agent, sim_stats),
+        "cooperative_residual": {
+            "max": agent.residual_max,
+            "mean": agent.residual_sum / max(agent.residual_count, 1),
+        },
         "wire": {**agent.link.stats.as_dict(), "sent": agent.link.counters.sent},
         "mocap": {
             "fixes": agent.mocap_fixes,
@@ -67,16 +78,35 @@ def coordinator_faults(coordinator: Coordinator, names: Mapping[int, str]) -> li
     ]
 
 
-def timing(agents: Mapping[str, Mapping[str, Any]]) -> tuple[dict[str, Any], float]:
-    """Per-loop timing and the overall deadline miss ratio."""
+def timing(agents: Mapping[str, Mapping[str, Any]]) -> tuple[dict[str, Any], float, float]:
+    """Per-loop timing, the overall deadline miss ratio (loop clock) and the CPU overrun
+    ratio (measured step time > period, per step run)."""
     out: dict[str, Any] = {}
-    ticks = misses = 0
+    ticks = misses = steps = overruns = 0
     for summary in agents.values():
         for name, st in summary["timing"].items():
             out[name] = dict(st)
             ticks += int(st["ticks"]) + int(st["skipped"])
             misses += int(st["misses"])
-    return out, (misses / ticks if ticks else 0.0)
+            steps += int(st["ticks"])
+            overruns += int(st.get("cpu_overruns", st.get("overruns", 0)))
+    return out, (misses / ticks if ticks else 0.0), (overruns / steps if steps else 0.0)
+
+
+def failure(metrics: TruthMetrics) -> dict[str, str] | None:
+    """A failed run regardless of the goal: any negative clearance (a body or the carried
+    object inside an obstacle), with the reason."""
+    hits = [
+        f"{name} {kind} {1e3 * d:.1f} mm"
+        for name, kinds in metrics.min_body_clearance.items()
+        for kind, d in kinds.items()
+        if d < 0.0
+    ]
+    if metrics.min_object_clearance < 0.0:
+        hits.append(f"object {1e3 * metrics.min_object_clearance:.1f} mm")
+    if not hits:
+        return None
+    return {"kind": "collision", "reason": "negative clearance: " + ", ".join(hits)}
 
 
 def can_counters(agent: Agent, sim_stats: Mapping[str, int] | None) -> dict[str, Any]:
@@ -103,7 +133,7 @@ def build_results(
 ) -> dict[str, Any]:
     """Assemble the results dict (see the module docstring) from the agents' summaries
     (:func:`agent_summary`) and the coordinator's counters (``{**stats, "ticks": n}``)."""
-    loop_timing, miss_ratio = timing(agents)
+    loop_timing, miss_ratio, overrun_ratio = timing(agents)
     faults = list(coordinator_faults_list)
     for name, summary in agents.items():
         faults += agent_faults(name, summary)
@@ -124,14 +154,27 @@ def build_results(
         wire["coordinator"] = dict(coordinator)
     return {
         "goal_reached": bool(goal_reached),
+        "failure": failure(metrics),
         "final_object_error_m": error,
         "min_clearance_m": {k: _finite(v) for k, v in metrics.min_clearance.items()},
+        "min_body_clearance_m": {
+            name: {k: _finite(v) for k, v in kinds.items()}
+            for name, kinds in metrics.min_body_clearance.items()
+        },
+        "min_object_clearance_m": _finite(metrics.min_object_clearance),
         "max_grasp_error_m": metrics.max_grasp_m,
         "max_grasp_error_rad": metrics.max_grasp_rad,
+        "grasp_error_pairs": {k: {"m": v[0], "rad": v[1]} for k, v in metrics.grasp_pairs.items()},
+        "max_object_frame_error_m": metrics.max_object_frame_m,
+        "max_object_frame_error_rad": metrics.max_object_frame_rad,
+        "cooperative_residual": {
+            name: dict(summary.get("cooperative_residual", {})) for name, summary in agents.items()
+        },
         "peak_avoidance_activation": dict(peak_activation),
         "mean_weight_toward_avoiding_agent": mean_w,
         "avoiding_samples": len(weights_while_avoiding),
         "deadline_miss_ratio": miss_ratio,
+        "cpu_overrun_ratio": overrun_ratio,
         "faults": faults,
         "injected": injected,
         "stops": stops,
@@ -162,23 +205,42 @@ def _fmt(value: Any) -> str:
 
 def print_table(results: Mapping[str, Any], stream: TextIO) -> None:
     """The headline figures as a two-column table."""
+    fail = results.get("failure")
     rows = [
         ("goal reached", results["goal_reached"]),
+        ("failure", "none" if fail is None else f"{fail['kind']}: {fail['reason']}"),
         ("final object error [m]", results["final_object_error_m"]),
         ("min clearance [m]", results["min_clearance_m"]),
-        ("max grasp error [m]", results["max_grasp_error_m"]),
-        ("max grasp error [rad]", results["max_grasp_error_rad"]),
+        *[
+            (f"{name} clearance joints/links/base [m]", "/".join(_fmt(v) for v in k.values()))
+            for name, k in results.get("min_body_clearance_m", {}).items()
+        ],
+        ("min object clearance [m]", results.get("min_object_clearance_m")),
+        ("max gripper displacement [m]", results["max_grasp_error_m"]),
+        ("max gripper rotation [rad]", results["max_grasp_error_rad"]),
+        ("max object-frame error [m]", results.get("max_object_frame_error_m", 0.0)),
+        (
+            "max cooperative residual",
+            {k: v.get("max", 0.0) for k, v in results.get("cooperative_residual", {}).items()},
+        ),
         ("peak avoidance activation", results["peak_avoidance_activation"]),
         ("mean weight toward avoiding agent", results["mean_weight_toward_avoiding_agent"]),
-        ("deadline miss ratio", results["deadline_miss_ratio"]),
+        ("deadline miss ratio (loop clock)", results["deadline_miss_ratio"]),
+        ("CPU overrun ratio (step > period)", results.get("cpu_overrun_ratio", 0.0)),
         ("faults", len(results["faults"])),
         ("max |qdot| / limit", results["limits"]["max_joint_velocity_ratio"]),
         ("simulated time [s]", results["run"].get("sim_time_s")),
         ("wall time [s]", results["run"].get("wall_s")),
     ]
     for name, st in results["timing"].items():
+        cpu = st.get("cpu_step_p99_us", st["step_p99_us"])
         rows.append(
-            (f"{name} step mean/p99 [us]", f"{st['step_mean_us']:.0f} / {st['step_p99_us']:.0f}")
+            (
+                f"{name} step mean/p99, CPU p99 / period [us]",
+                f"{st['step_mean_us']:.0f} / {st['step_p99_us']:.0f}, {cpu:.0f} / "
+                f"{st['period_us']:.0f} ({st.get('cpu_overruns', st['overruns'])} CPU overruns, "
+                f"{st['misses']} clock misses)",
+            )
         )
     for name, can in results["can"].items():
         d = can["driver"]

@@ -19,6 +19,7 @@ from youbot_hil.common.toml import read_toml
 from youbot_hil.control.model.youbot import READY_POSE
 
 READY_ARM: tuple[float, ...] = tuple(READY_POSE)
+OBJECT_SHAPES = ("box", "capsule")
 FAULT_KINDS = ("kill_coordinator", "kill_agent", "stop_mocap", "nan_report")
 AGENT_SPACING_M = 0.9  # lateral spacing of robots added by with_agents()
 
@@ -109,6 +110,8 @@ class Scenario:
     faults: tuple[FaultSpec, ...]
     avoiding_agent: str | None = None
     source: str = "<scenario>"
+    object_shape: str = "box"
+    object_radius: float = 0.03
 
     def robot(self, name: str) -> RobotSpec:
         """The robot called ``name``; ConfigError when there is none."""
@@ -238,7 +241,10 @@ def parse_scenario(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenar
     if len(set(names)) != len(names) or len(set(ids)) != len(ids):
         raise ConfigError(f"{source}: robot names {names} and ids {ids} must be unique")
     obj = _table(doc, "object", source)
-    _keys(obj, {"position", "quaternion", "half_sizes"}, f"{source}: [object]")
+    _keys(obj, {"position", "quaternion", "half_sizes", "shape", "radius"}, f"{source}: [object]")
+    shape = obj.get("shape", "box")
+    if shape not in OBJECT_SHAPES:
+        raise ConfigError(f"{source}: [object].shape {shape!r}: one of {OBJECT_SHAPES}")
     obstacles_raw = doc.get("obstacle", [])
     faults_raw = doc.get("fault", [])
     if not isinstance(obstacles_raw, list) or not isinstance(faults_raw, list):
@@ -273,6 +279,8 @@ def parse_scenario(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenar
         faults=tuple(_fault(f, i, source, set(names)) for i, f in enumerate(faults_raw)),
         avoiding_agent=avoiding,
         source=source,
+        object_shape=str(shape),
+        object_radius=_num(obj.get("radius", 0.03), f"{source}: [object].radius", 1e-3, 1.0),
     )
 
 

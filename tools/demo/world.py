@@ -23,6 +23,7 @@ from youbot_hil.control.cooperation.mission import MissionConfig
 from youbot_hil.control.link.udp import Address
 from youbot_hil.control.model.youbot import YoubotModel
 from youbot_hil.control.tasks import Hemisphere
+from youbot_hil.control.tasks.carried import ObjectBox, ObjectCapsule, ObjectShape
 from youbot_hil.driver.bus import open_bus
 from youbot_hil.driver.can_transport import CanTransport
 from youbot_hil.driver.devices import BASE_CONFIG, Arm, Base
@@ -56,6 +57,7 @@ class Layout:
     goal: MissionConfig
     tool_offsets: dict[str, tuple[float, ...]]
     obstacles: tuple[Hemisphere, ...]
+    object_shape: ObjectShape
 
     def object_start_xyzquat(self) -> tuple[float, ...]:
         """The object start pose as (x, y, z, qx, qy, qz, qw)."""
@@ -96,7 +98,24 @@ def layout(scenario: Scenario) -> Layout:
         orientation_tolerance_rad=m.orientation_tolerance_rad,
     )
     obstacles = tuple(Hemisphere(o.center, o.radius) for o in scenario.obstacles)
-    return Layout(obj, mission, offsets, obstacles)
+    return Layout(obj, mission, offsets, obstacles, object_shape(scenario, obj, points))
+
+
+def object_shape(scenario: Scenario, obj: pin.SE3, grasp_points: list[FloatArray]) -> ObjectShape:
+    """The carried object's shape in the object frame: the scenario's box (half sizes), or
+    a capsule of the scenario's radius between the two grasp points farthest apart."""
+    if scenario.object_shape == "box":
+        h = scenario.object_half_sizes
+        return ObjectBox((h[0], h[1], h[2]))
+    local = [obj.actInv(np.asarray(p, dtype=float)) for p in grasp_points]
+    pairs = [(i, j) for i in range(len(local)) for j in range(i + 1, len(local))]
+    i, j = max(pairs, key=lambda ij: float(np.linalg.norm(local[ij[0]] - local[ij[1]])))
+    a, b = local[i], local[j]
+    return ObjectCapsule(
+        (float(a[0]), float(a[1]), float(a[2])),
+        (float(b[0]), float(b[1]), float(b[2])),
+        scenario.object_radius,
+    )
 
 
 def agent_params(scenario: Scenario, lay: Layout, robot: RobotSpec) -> AgentParams:
@@ -109,6 +128,7 @@ def agent_params(scenario: Scenario, lay: Layout, robot: RobotSpec) -> AgentPara
         coordinator_timeout_s=2.5 / scenario.base_rate_hz,
         tool_offset=lay.tool_offsets[robot.name],
         obstacles=lay.obstacles,
+        object_shape=lay.object_shape,
     )
 
 
