@@ -16,8 +16,8 @@ Exit code (tools/cli/status.py): 0 the goal reached without a fault, 1 the run e
 limit) without reaching it, 3 a fault stopped the group, 4 a body or the carried object went
 into an obstacle (negative clearance; ``results["failure"]`` says where), 130 Ctrl-C: the
 run stops where it is (process mode: the coordinator stops the agents and every process
-writes its part) and the partial results are printed and written to ``--json`` as usual, with ``run.end`` =
-"interrupted".
+writes its part) and the partial results are printed and written to ``--json`` as usual,
+with ``run.end`` = "interrupted".
 """
 
 from __future__ import annotations
