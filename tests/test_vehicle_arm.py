@@ -243,3 +243,26 @@ def test_bad_inputs() -> None:
     other = default_stack(m)
     with pytest.raises(ConfigError):
         VehicleArmController(m, other.manager, st_.tool, IcatSolver())
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    arm=st.lists(st.floats(-0.5, 0.5), min_size=5, max_size=5),
+    twist=st.lists(st.floats(-0.05, 0.05), min_size=6, max_size=6),
+)
+def test_tpik2_tracks_the_cooperative_velocity_where_tpik1_did(
+    arm: list[float], twist: list[float]
+) -> None:
+    """With the base doing what TPIK1 asked, TPIK2 (solving the correction to TPIK1's arm
+    part) leaves no more cooperative residual than TPIK1; the full re-solve is damped."""
+    ctrl, _, _ = make((0.0, 0.0, 0.0))
+    q = ctrl.model.neutral()
+    q[:5] += arm
+    x_tilde = np.array(twist)
+    r1 = ctrl.tpik1(q, 5.0, x_tilde=x_tilde)
+    res1 = float(np.linalg.norm(ctrl.model.tool_jacobian() @ r1.ydot - x_tilde))
+    ctrl.tpik2(q, r1.base_twist, 5.0, x_tilde)
+    assert ctrl.last_residual <= res1 + 1e-6
+    ctrl.use_prior = False
+    ctrl.tpik2(q, r1.base_twist, 5.0, x_tilde)
+    assert ctrl.last_residual >= -1e-12
