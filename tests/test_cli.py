@@ -39,7 +39,7 @@ def test_help_lists_every_command_and_the_exit_codes(capsys: pytest.CaptureFixtu
     flat = " ".join(out.split())  # argparse wraps long help lines
     for cmd in COMMANDS:
         assert cmd.name in out and cmd.help in flat
-    for code in (0, 1, 2, 3, 130):
+    for code in (0, 1, 2, 3, 4, 130):
         assert f"\n  {code:<4} " in out
 
 
