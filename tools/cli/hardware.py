@@ -1,4 +1,4 @@
-"""Open what ``--bus`` / ``--config`` name, optionally with a simulated youBot beside it.
+"""Open what ``--bus`` / ``--ethercat`` / ``--config`` name, optionally with a simulated youBot beside it.
 
 Shared by ``jog`` and ``bench driver``: the same code talks to a real robot or to the
 simulated one; ``--with-sim`` starts a :class:`SimulatedYoubot` in this process on the
@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import socket
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from youbot_hil.common.errors import ConfigError
+from youbot_hil.common.optional import require
 from youbot_hil.driver.bus import open_bus
 from youbot_hil.driver.can_transport import CanTransport
 from youbot_hil.driver.config import DriverConfig, load_driver_config, open_transport
@@ -27,7 +29,7 @@ SIM_NODE_TIMEOUT_CYCLES = 25
 
 
 def add_hardware_arguments(p: Any) -> None:
-    """``--bus``, ``--config`` and ``--with-sim`` on a subcommand parser."""
+    """``--bus``, ``--ethercat``, ``--config`` and ``--with-sim`` on a subcommand parser."""
     p.add_argument("--bus", help=f"python-can bus INTERFACE:CHANNEL (default {DEFAULT_BUS})")
     p.add_argument("--ethercat", metavar="IFACE", help="EtherCAT on this network interface")
     p.add_argument("--config", type=Path, help="robot TOML file; its [driver] table is used")
@@ -70,21 +72,42 @@ def driver_config(args: argparse.Namespace) -> DriverConfig:
     return DriverConfig(bus=args.bus or DEFAULT_BUS)
 
 
+def check_ethercat_interface(interface: str) -> None:
+    """Refuse an EtherCAT interface before any bus is opened: pysoem must be installed and
+    the network interface must exist. ConfigError naming what is missing (exit 2)."""
+    require("pysoem", f"EtherCAT on {interface!r}")
+    try:
+        socket.if_nametoindex(interface)
+    except OSError:
+        have = sorted(name for _, name in socket.if_nameindex())
+        raise ConfigError(
+            f"--ethercat {interface!r}: no such network interface on this machine "
+            f"(interfaces: {', '.join(have)}; `ip -br link` lists them, docs/bring-up.md)"
+        ) from None
+
+
 @contextlib.contextmanager
 def open_hardware(args: argparse.Namespace) -> Iterator[Hardware]:
-    """Open the transport of ``args`` (and the simulation); close both on exit."""
-    if args.config is not None and args.bus is not None:
-        raise ConfigError("give --bus or --config, not both")
-    cfg = (
-        load_driver_config(args.config)
-        if args.config
-        else DriverConfig(bus=args.bus or DEFAULT_BUS)
-    )
+    """Open the transport of ``args`` (and the simulation); close both on exit.
+
+    ``--ethercat IFACE`` (or a config whose transport is ``"ethercat"``) opens the EtherCAT
+    transport on that interface, never a virtual bus; a missing pysoem or interface is a
+    ConfigError before anything is opened.
+    """
+    cfg = driver_config(args)
+    if cfg.transport == "ethercat":
+        check_ethercat_interface(cfg.interface)
     if args.with_sim and cfg.transport != "can":
         raise ConfigError("--with-sim needs a CAN bus (the simulated youBot speaks CAN)")
-    sim_bus = open_bus(cfg.bus) if args.with_sim else None
-    sim = SimulatedYoubot(sim_bus, owns_bus=True) if sim_bus is not None else None
-    transport = CanTransport(open_bus(cfg.bus)) if cfg.transport == "can" else open_transport(cfg)
+    sim = SimulatedYoubot(open_bus(cfg.bus), owns_bus=True) if args.with_sim else None
+    try:
+        transport = (
+            CanTransport(open_bus(cfg.bus)) if cfg.transport == "can" else open_transport(cfg)
+        )
+    except BaseException:
+        if sim is not None:
+            sim.close()
+        raise
     where = cfg.bus if cfg.transport == "can" else f"ethercat:{cfg.interface}"
     try:
         if sim is not None:
