@@ -1,4 +1,4 @@
-"""Open what ``--bus`` / ``--ethercat`` / ``--config`` name, optionally with a simulated youBot beside it.
+"""Open what ``--bus`` / ``--ethercat`` / ``--config`` name, optionally with a simulated youBot.
 
 Shared by ``jog`` and ``bench driver``: the same code talks to a real robot or to the
 simulated one; ``--with-sim`` starts a :class:`SimulatedYoubot` in this process on the
