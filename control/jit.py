@@ -14,7 +14,10 @@ one a control tick uses.
 
 from __future__ import annotations
 
+import os
+import sys
 import time
+from typing import TextIO
 
 import numpy as np
 
@@ -25,7 +28,10 @@ from youbot_hil.control.tasks.obstacle import Hemisphere, ObstacleTask
 from youbot_hil.control.tasks.tool import ToolPoseTask
 from youbot_hil.control.tasks.velocity import BaseVelocityLimitTask
 
-__all__ = ["enabled", "warmup"]
+__all__ = ["cache_description", "enabled", "warmup"]
+
+EXPECTED_COMPILE = "about 20 s on a desktop core, 1 to 2 min on the youBot's Atom D510"
+"""What a cold start costs (docs/onboard-install.md); a warm cache loads in about 0.5 s."""
 
 
 def enabled() -> bool:
@@ -33,8 +39,27 @@ def enabled() -> bool:
     return kernels.JIT_ENABLED
 
 
-def warmup() -> dict[str, float]:
+def cache_description() -> str:
+    """Where the compiled kernels are cached, in words (one line)."""
+    if not kernels.JIT_ENABLED:
+        why = "YOUBOT_HIL_NO_JIT=1" if kernels._numba is not None else "numba missing"
+        return f"compiled kernels off ({why}): the numpy reference code runs"
+    if kernels.CACHE_PROBLEM is not None:
+        return f"compiled kernels NOT cached on disk: {kernels.CACHE_PROBLEM}"
+    paths = kernels.cache_paths()
+    where = os.path.dirname(paths[0]) if paths else "(unknown)"
+    state = "warm" if kernels.cache_is_warm() else "cold"
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    source = f"NUMBA_CACHE_DIR={env}" if env else "next to the installed package"
+    return f"compiled kernel cache {state}: {where} ({source})"
+
+
+def warmup(announce: TextIO | None = sys.stderr) -> dict[str, float]:
     """Compile (or load from the disk cache) every kernel signature the controller uses.
+
+    When the cache is cold (or there is no writable cache) the compile is announced first,
+    one line on ``announce`` (stderr by default; None: silent) with the expected time, so no
+    command pays it silently.
 
     Returns the wall time [s] per kernel group (``{"icat": ..., "tasks": ...}``); all zero
     when JIT is disabled.
@@ -42,6 +67,14 @@ def warmup() -> dict[str, float]:
     times: dict[str, float] = {"icat": 0.0, "tasks": 0.0}
     if not kernels.JIT_ENABLED:
         return times
+    if announce is not None and not kernels.cache_is_warm():
+        cached = "" if kernels.CACHE_PROBLEM is None else " (not cached: every start pays it)"
+        print(
+            f"youbot-hil: compiling the control kernels (numba), {EXPECTED_COMPILE}{cached}; "
+            f"`youbot-hil warmup` builds the cache at install time [{cache_description()}]",
+            file=announce,
+            flush=True,
+        )
     t0 = time.perf_counter()
     kernels.warm_icat()
     t1 = time.perf_counter()

@@ -11,7 +11,9 @@ replaces ~25 numpy calls. The eigendecompositions are LAPACK ``dsyevd`` in both 
 
 JIT is used when numba is importable and the environment variable ``YOUBOT_HIL_NO_JIT`` is not
 ``1``; otherwise :data:`JIT_ENABLED` is False and the callers use their numpy reference code.
-Compiled code is cached on disk (``cache=True``, next to this module in ``__pycache__``); the
+Compiled code is cached on disk (``cache=True``: in ``NUMBA_CACHE_DIR`` when set, the
+installed service's ``/var/cache/youbot-hil/numba``, else next to this module in
+``__pycache__``; :func:`_compile` copes with neither being writable); the
 first call of each signature compiles (seconds) or loads the cache (milliseconds): call
 :func:`youbot_hil.control.jit.warmup` before enabling motors so that no control tick pays for
 it. This module imports no task: the task kernels are warmed up from ``jit``, which builds the
@@ -45,11 +47,61 @@ F = TypeVar("F", bound=Callable[..., Any])
 P_SQRT_LAMBDA, P_HALF_PI_OVER_STH, P_STH, P_ETA, P_SAT_TOL, P_DELTA_EPS = range(6)
 
 
+COMPILED: list[Any] = []
+"""The numba dispatchers of this module, in definition order (cache inspection)."""
+CACHE_PROBLEM: str | None = None
+"""Why compiled code cannot be cached on disk (no writable place), or None."""
+
+
 def _compile(fn: F) -> F:
-    """numba.njit(cache=True) of ``fn`` when JIT is enabled, else ``fn`` itself (Python)."""
+    """numba.njit(cache=True) of ``fn`` when JIT is enabled, else ``fn`` itself (Python).
+
+    numba caches in ``NUMBA_CACHE_DIR`` when set, else next to this module, else in the
+    user's cache directory. On a read-only install with none of them writable (a systemd
+    unit with ``ProtectSystem=strict``), ``cache=True`` would fail at import ("no locator
+    available"): the kernel is then compiled without a disk cache and
+    :data:`CACHE_PROBLEM` says why (``jit.warmup`` reports it).
+    """
+    global CACHE_PROBLEM  # noqa: PLW0603 - one module-level fact, set while defining kernels
     if not JIT_ENABLED:
         return fn
-    return cast(F, _numba.njit(cache=True, nogil=True, fastmath=False)(fn))
+    try:
+        dispatcher = _numba.njit(cache=True, nogil=True, fastmath=False)(fn)
+    except RuntimeError as exc:
+        if "cannot cache" not in str(exc):
+            raise
+        CACHE_PROBLEM = (
+            f"no writable cache directory ({exc}); set NUMBA_CACHE_DIR to a directory the "
+            "process may write"
+        )
+        dispatcher = _numba.njit(cache=False, nogil=True, fastmath=False)(fn)
+    COMPILED.append(dispatcher)
+    return cast(F, dispatcher)
+
+
+def cache_paths() -> list[str]:
+    """The on-disk index files of the compiled kernels' cache (empty when not cached)."""
+    paths: list[str] = []
+    for dispatcher in COMPILED:
+        cache_file = getattr(getattr(dispatcher, "_cache", None), "_cache_file", None)
+        index = getattr(cache_file, "_index_path", None)
+        if isinstance(index, str):
+            paths.append(index)
+    return paths
+
+
+def cache_is_warm() -> bool:
+    """True when every kernel has a cache index on disk (a start then loads, not compiles).
+
+    Approximate: an index written by an older version of this file is found, and numba
+    then recompiles the kernel it no longer matches.
+    """
+    paths = cache_paths()
+    return (
+        CACHE_PROBLEM is None
+        and len(paths) == len(COMPILED)
+        and all(os.path.exists(p) for p in paths)
+    )
 
 
 def _gain(w: float, p: FloatArray) -> float:

@@ -55,6 +55,8 @@ COMMANDS: tuple[Command, ...] = (
             "print rigid bodies from a NatNet server"),
     Command("keygen", "youbot_hil.tools.cli.keygen:configure",
             "write per-node key files for a group (signed agent/coordinator UDP)"),
+    Command("warmup", "youbot_hil.tools.cli.warmup:configure",
+            "compile the control kernels into their disk cache (install time)"),
     Command("coordinator", "youbot_hil.tools.cli.coordinator:configure",
             "run the group coordinator (signed UDP)"),
     Command("agent", "youbot_hil.tools.cli.agent:configure", "run one robot's onboard agent"),
