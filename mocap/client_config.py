@@ -4,16 +4,54 @@ from __future__ import annotations
 
 import ipaddress
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 
 from youbot_hil.common.errors import ConfigError
+from youbot_hil.common.schema import REQUIRED, Key, Problems, Section
 from youbot_hil.mocap.natnet import Version
 from youbot_hil.mocap.transform import MocapTransform
 
 DEFAULT_MULTICAST_GROUP = "239.255.42.99"
 DEFAULT_COMMAND_PORT = 1510
 DEFAULT_DATA_PORT = 1511
+DEFAULT_UP = "z"
+"""The MoCap up axis when the config does not say: what docs/bring-up.md tells the user to
+set in Motive (Streaming, "Up Axis" Z). Configured in one place: ``[mocap.transform] up``."""
+
+SECTION = Section(
+    "mocap",
+    (
+        Key("server_address", "ipv4", "127.0.0.1", doc="Motive's address (its command port)"),
+        Key("local_address", "ipv4", "127.0.0.1",
+            doc="this machine's address on the MoCap network (binding, multicast membership)"),
+        Key("multicast_group", "ipv4", DEFAULT_MULTICAST_GROUP,
+            doc="Motive's data multicast group (ignored with unicast = true)"),
+        Key("unicast", "bool", False, doc="data unicast on the command socket instead"),
+        Key("command_port", "int", DEFAULT_COMMAND_PORT, "", 1, 65535, doc="Motive's command port"),
+        Key("data_port", "int", DEFAULT_DATA_PORT, "", 1, 65535, doc="Motive's data port"),
+        Key("stale_after", "float", 0.1, "s", 0.001, 1.0, safety=True,
+            doc="a robot's pose older than this is stale"),
+        Key("network_latency", "float", 0.0005, "s", 0.0, 0.1,
+            doc="one-way network delay added to Motive's own latency"),
+        Key("keepalive_period", "float", 1.0, "s", 0.1, 60.0, doc="unicast keep-alive period"),
+        Key("natnet_version", "str", doc='stream version to assume before server info ("4.1")'),
+    ),
+    doc="the NatNet client (mocap/client_config.py)",
+    subtables=("bodies", "transform"),
+)  # fmt: skip
+"""The ``[mocap]`` table."""
+BODIES = Section(
+    "mocap.bodies",
+    (
+        Key("robot", "str", REQUIRED, doc="the robot's name (its [agent] name)"),
+        Key("id", "int", None, "", 0, 65535, doc="Motive streaming id of its rigid body"),
+        Key("name", "str", doc="or: the rigid body's name in Motive"),
+    ),
+    array=True,
+    doc="one per tracked rigid body (exactly one of id or name)",
+)
+"""One ``[[mocap.bodies]]`` entry."""
 
 
 @dataclass(frozen=True)
@@ -52,7 +90,7 @@ class ClientConfig:
     command_port: int = DEFAULT_COMMAND_PORT
     data_port: int = DEFAULT_DATA_PORT
     bodies: tuple[BodyMapping, ...] = ()
-    transform: MocapTransform = field(default_factory=MocapTransform.y_up)
+    transform: MocapTransform = field(default_factory=MocapTransform.z_up)
     stale_after: float = 0.1
     network_latency: float = 0.0005
     keepalive_period: float = 1.0
@@ -83,31 +121,48 @@ class ClientConfig:
         return self.multicast_group is None
 
     @classmethod
-    def from_mapping(cls, table: Mapping[str, object]) -> ClientConfig:
-        """From a TOML ``[mocap]`` table (keys as the attributes; ``unicast = true`` or
+    def from_mapping(cls, table: Mapping[str, object], where: str = "[mocap]") -> ClientConfig:
+        """From a TOML ``[mocap]`` table (keys as :data:`SECTION`; ``unicast = true`` or
         ``multicast_group``; ``[[mocap.bodies]]`` with ``robot`` and ``id`` or ``name``;
-        ``[youbot_hil.mocap.transform]`` as :meth:`MocapTransform.from_mapping`)."""
-        known = {*cls.__dataclass_fields__, "unicast"}
-        unknown = set(table) - known
-        if unknown:
-            raise ConfigError(f"mocap: unknown keys {sorted(unknown)}; valid: {sorted(known)}")
-        kwargs: dict[str, object] = {
-            k: v for k, v in table.items() if k not in ("bodies", "transform", "unicast")
-        }
-        if table.get("unicast"):
-            kwargs["multicast_group"] = None
-        kwargs["bodies"] = tuple(_body_of(b) for b in _seq(table.get("bodies", ()), "bodies"))
-        transform = table.get("transform", {})
-        if not isinstance(transform, Mapping):
-            raise ConfigError("mocap: transform must be a table")
-        kwargs["transform"] = MocapTransform.from_mapping(transform)
-        version = table.get("natnet_version")
+        ``[mocap.transform]`` as :data:`youbot_hil.mocap.transform.TRANSFORM`).
+        ConfigError listing every problem."""
+        problems = Problems("mocap config")
+        cfg = cls.checked(table, problems, where)
+        problems.raise_if_any()
+        if cfg is None:  # pragma: no cover - a problem was recorded
+            raise ConfigError(f"{where}: invalid")
+        return cfg
+
+    @classmethod
+    def checked(
+        cls, table: object, problems: Problems, where: str = "[mocap]"
+    ) -> ClientConfig | None:
+        """The config of ``table``, or None with every problem recorded in ``problems``."""
+        values = SECTION.check(table, problems, where)
+        if values is None or not isinstance(table, Mapping):
+            return None
+        bodies = []
+        for i, body in enumerate(BODIES.check_array(table.get("bodies"), problems)):
+            if ("id" in body) == ("name" in body):
+                problems.add(f"[[mocap.bodies]] #{i + 1}: give exactly one of id or name")
+                continue
+            bodies.append(BodyMapping(body["robot"], body.get("id"), body.get("name")))
+        transform = MocapTransform.checked(table.get("transform", {}), problems)
+        version = values.pop("natnet_version", None)
         if version is not None:
-            kwargs["natnet_version"] = _version_of(version)
+            try:
+                values["natnet_version"] = _version_of(version)
+            except ConfigError as exc:
+                problems.add(f"{where} {exc}")
+        if values.pop("unicast", False):
+            values["multicast_group"] = None
+        if problems or transform is None:
+            return None
         try:
-            return cls(**kwargs)  # type: ignore[arg-type]
-        except TypeError as exc:
-            raise ConfigError(f"mocap: {exc}") from None
+            return cls(bodies=tuple(bodies), transform=transform, **values)  # type: ignore[arg-type]
+        except ConfigError as exc:
+            problems.add(f"{where} {exc}")
+            return None
 
 
 def _check_ipv4(text: object, name: str) -> ipaddress.IPv4Address:
@@ -117,26 +172,11 @@ def _check_ipv4(text: object, name: str) -> ipaddress.IPv4Address:
         raise ConfigError(f"mocap: {name} {text!r} is not an IPv4 address") from None
 
 
-def _seq(value: object, name: str) -> Sequence[object]:
-    if not isinstance(value, Sequence) or isinstance(value, str):
-        raise ConfigError(f"mocap: {name} must be a list")
-    return value
-
-
-def _body_of(item: object) -> BodyMapping:
-    if not isinstance(item, Mapping) or not isinstance(item.get("robot"), str):
-        raise ConfigError(f"mocap body {item!r}: needs a table with a 'robot' name")
-    body_id, name = item.get("id"), item.get("name")
-    if body_id is not None and (isinstance(body_id, bool) or not isinstance(body_id, int)):
-        raise ConfigError(f"mocap body {item!r}: id must be an integer")
-    if name is not None and not isinstance(name, str):
-        raise ConfigError(f"mocap body {item!r}: name must be a string")
-    return BodyMapping(str(item["robot"]), body_id, name)
-
-
 def _version_of(value: object) -> Version:
     try:
         parts = [int(p) for p in str(value).split(".")]
+        if not 1 <= len(parts) <= 4 or not all(0 <= p <= 255 for p in parts):
+            raise ValueError(value)
         return Version(*parts[:4])
     except (TypeError, ValueError):
         raise ConfigError(f"mocap: natnet_version {value!r} is not like '4.1'") from None

@@ -1,6 +1,8 @@
 """Quaternion helpers and the MoCap -> world transform.
 
-Motive streams y-up by default; the robots live in a z-up world. The transform
+Motive streams y-up unless told otherwise; docs/bring-up.md tells the user to set its
+streaming "Up Axis" to Z, and ``up = "z"`` is the default here (``[mocap.transform] up``,
+the one place the up axis is configured). The robots live in a z-up world. The transform
 maps a rigid body pose streamed in the MoCap frame to the robot base pose in the
 world frame:
 
@@ -16,10 +18,11 @@ reads yaw 0 in the world.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 from youbot_hil.common.errors import ConfigError
+from youbot_hil.common.schema import Key, Problems, Section
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -85,6 +88,24 @@ def wrap_angle(angle: float) -> float:
 
 
 Y_UP_TO_Z_UP: Quat = quat_from_axis_angle((1.0, 0.0, 0.0), math.pi / 2.0)
+UP_AXES = ("z", "y")
+
+TRANSFORM = Section(
+    "mocap.transform",
+    (
+        Key("up", "choice", "z", choices=UP_AXES,
+            doc="Motive's streaming Up Axis (docs/bring-up.md sets Z)"),
+        Key("rotation", "floats", None, "", -1.0, 1.0, length=4,
+            doc="q_world_mocap (x, y, z, w); overrides the up preset"),
+        Key("translation", "floats", [0.0, 0.0, 0.0], "m", -100.0, 100.0, length=3,
+            doc="world position of the MoCap origin"),
+        Key("body_rotation", "floats", None, "", -1.0, 1.0, length=4,
+            doc="q_body: rigid body axes -> base axes; overrides the up preset"),
+        Key("scale", "float", 1.0, "m/unit", 0.0001, 10.0, doc="MoCap length unit in metres"),
+    ),
+    doc="MoCap frame -> world frame",
+)  # fmt: skip
+"""The ``[mocap.transform]`` table."""
 
 
 @dataclass(frozen=True)
@@ -115,19 +136,35 @@ class MocapTransform:
 
     @classmethod
     def from_mapping(cls, table: Mapping[str, object]) -> MocapTransform:
-        """From a config table: ``up = "y" | "z"``, optional ``rotation``, ``translation``,
-        ``body_rotation`` (lists) and ``scale``; explicit values override the ``up`` preset."""
-        up = table.get("up", "y")
-        if up not in ("y", "z"):
-            raise ConfigError(f"mocap transform: up must be 'y' or 'z', got {up!r}")
-        base = cls.y_up() if up == "y" else cls.z_up()
-        rotation = _quat_of(table.get("rotation", base.rotation), "rotation")
-        body = _quat_of(table.get("body_rotation", base.body_rotation), "body_rotation")
-        translation = _floats(table.get("translation", base.translation), 3, "translation")
-        scale = _floats([table.get("scale", 1.0)], 1, "scale")[0]
-        if not scale > 0:
-            raise ConfigError(f"mocap transform: scale must be > 0, got {scale}")
-        return cls(rotation, (translation[0], translation[1], translation[2]), body, scale)
+        """From a config table (:data:`TRANSFORM`): ``up = "z" | "y"``, optional
+        ``rotation``, ``translation``, ``body_rotation`` (lists) and ``scale``; explicit
+        values override the ``up`` preset. ConfigError listing every problem."""
+        problems = Problems("mocap transform")
+        out = cls.checked(table, problems)
+        problems.raise_if_any()
+        if out is None:  # pragma: no cover - a problem was recorded
+            raise ConfigError("mocap transform: invalid")
+        return out
+
+    @classmethod
+    def checked(cls, table: object, problems: Problems) -> MocapTransform | None:
+        """The transform of ``table``, or None with every problem recorded in ``problems``."""
+        values = TRANSFORM.check(table, problems)
+        if values is None:
+            return None
+        base = cls.z_up() if values.get("up", "z") == "z" else cls.y_up()
+        quats: dict[str, Quat] = {}
+        for name, default in (("rotation", base.rotation), ("body_rotation", base.body_rotation)):
+            q = values.get(name, default)
+            try:
+                quats[name] = quat_normalize((q[0], q[1], q[2], q[3]))
+            except ConfigError as exc:
+                problems.add(f"[mocap.transform] {name} = {list(q)}: {exc}")
+        if len(quats) < 2 or problems:
+            return None
+        t = values.get("translation", base.translation)
+        scale = values.get("scale", 1.0)
+        return cls(quats["rotation"], (t[0], t[1], t[2]), quats["body_rotation"], scale)
 
     def apply(self, position: Vec3, orientation: Quat) -> tuple[Vec3, Quat]:
         """World position [m] and orientation of a pose streamed in the MoCap frame."""
@@ -144,19 +181,3 @@ class MocapTransform:
         p = quat_rotate(inv, (position[0] - t[0], position[1] - t[1], position[2] - t[2]))
         q = quat_multiply(quat_multiply(inv, orientation), quat_conjugate(self.body_rotation))
         return (p[0] / self.scale, p[1] / self.scale, p[2] / self.scale), q
-
-
-def _floats(value: object, n: int, name: str) -> list[float]:
-    if not isinstance(value, Sequence) or isinstance(value, str) or len(value) != n:
-        raise ConfigError(f"mocap transform: {name} must be a list of {n} numbers, got {value!r}")
-    out = []
-    for item in value:
-        if isinstance(item, bool) or not isinstance(item, int | float) or not math.isfinite(item):
-            raise ConfigError(f"mocap transform: {name} has a non-finite entry {item!r}")
-        out.append(float(item))
-    return out
-
-
-def _quat_of(value: object, name: str) -> Quat:
-    q = _floats(value, 4, name)
-    return quat_normalize((q[0], q[1], q[2], q[3]))

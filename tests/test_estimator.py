@@ -51,7 +51,7 @@ class Rig:
                              seed=seed)  # fmt: skip
         self.server = SimMocapServer([SimBody(1, "base")], self.clock, sim, self.mocap_truth)
         client_config = ClientConfig(multicast_group=None, bodies=(BodyMapping("base", 1),),
-                                     network_latency=0.0)  # fmt: skip
+                                     network_latency=0.0, transform=self.transform)  # fmt: skip
         self.client = NatNetClient(client_config, self.clock)
         for reply in self.server.handle_command(encode_connect(ConnectRequest()), "agent"):
             self.client.handle_datagram(reply, 0.0)

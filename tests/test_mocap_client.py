@@ -50,7 +50,9 @@ def in_process(
         clock,
         SimMocapConfig(latency=latency),
     )
-    config = ClientConfig(multicast_group=None, bodies=bodies, network_latency=0.0)
+    config = ClientConfig(
+        multicast_group=None, bodies=bodies, network_latency=0.0, transform=MocapTransform.y_up()
+    )  # these tests stream Motive's own default, y up
     client = NatNetClient(config, clock)
     for reply in server.handle_command(encode_connect(ConnectRequest()), "c"):
         client.handle_datagram(reply, clock.now())
@@ -194,9 +196,9 @@ def test_config_from_toml_table() -> None:
         ({"stale_after": -1.0}, "stale_after"),
         ({"bodies": [{"robot": "a"}]}, "exactly one"),
         ({"bodies": [{"robot": "a", "id": 1}, {"robot": "a", "id": 2}]}, "twice"),
-        ({"transform": {"up": "x"}}, "up must be"),
+        ({"transform": {"up": "x"}}, "up = 'x': expected one of"),
         ({"transform": {"rotation": [0, 0, 0, 0]}}, "no direction"),
-        ({"colour": "blue"}, "unknown keys"),
+        ({"colour": "blue"}, "unknown key 'colour'"),
     ],
 )
 def test_config_errors(table: dict[str, object], match: str) -> None:
@@ -212,7 +214,7 @@ def test_unicast_over_loopback_sockets() -> None:
         _, port = sockets.command_address
         config = ClientConfig(
             multicast_group=None, command_port=port, bodies=(BodyMapping("a", name="robot_a"),),
-            keepalive_period=0.05,
+            keepalive_period=0.05, transform=MocapTransform.y_up(),
         )  # fmt: skip
         with NatNetClient(config, WallClock()) as client:
             info = client.connect(timeout=5.0)

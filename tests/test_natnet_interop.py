@@ -83,6 +83,7 @@ NETNS_SCRIPT = textwrap.dedent(
     import natnet
     from youbot_hil.mocap.client import NatNetClient
     from youbot_hil.mocap.client_config import BodyMapping, ClientConfig
+    from youbot_hil.mocap.transform import MocapTransform
     from youbot_hil.sim_backend.mocap_server import (
         SimBody, SimMocapConfig, SimMocapServer, SimMocapSocketServer)
     from youbot_hil.common.clock import WallClock
@@ -91,7 +92,9 @@ NETNS_SCRIPT = textwrap.dedent(
                             SimMocapConfig(rate_hz=200.0))
     sockets = SimMocapSocketServer(server, "127.0.0.1", 1510, 1511, "239.255.42.99").start()
     out = {}
-    ours = NatNetClient(ClientConfig(bodies=(BodyMapping("a", name="youbot_a"),)), WallClock())
+    y_up = MocapTransform.y_up()  # the simulated Motive streams its own default, y up
+    ours = NatNetClient(ClientConfig(bodies=(BodyMapping("a", name="youbot_a"),),
+                                     transform=y_up), WallClock())
     ours.connect(timeout=5.0)
     deadline = time.monotonic() + 5.0
     while ours.stats.per_robot.get("a", 0) < 20 and time.monotonic() < deadline:

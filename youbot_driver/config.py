@@ -11,7 +11,7 @@ errors (a typo must not silently fall back to a default). Format, with the defau
     base = true                   # the 4 wheel controllers are present (first on the chain)
     arm_nodes = [5, 6, 7, 8, 9]   # node numbers of the joints, chain order
     base_nodes = [1, 2, 3, 4]     # node numbers of the wheels (LF, RF, LB, RB)
-    controller_timeout_ms = 100   # controllers' communication timeout, TMCL param 90
+    controller_timeout_ms = 100   # controllers' communication timeout, TMCL param 90 (20..500)
     watchdog_timeout_ms = 50      # driver watchdog: longest gap between app commands
     cycle_hz = 1000.0             # EtherCAT process-data rate
     receive_timeout_us = 500      # EtherCAT: wait for one frame
@@ -25,13 +25,13 @@ A file may hold one robot (``[driver]``) or several (``[robots.NAME.driver]``): 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from youbot_hil.common.errors import ConfigError
+from youbot_hil.common.schema import Key, Problems, Section
 from youbot_hil.common.toml import read_toml
 from youbot_hil.driver.devices.types import DeviceConfig
 from youbot_hil.driver.ethercat.chain import DEFAULT_ARM_NODES, DEFAULT_BASE_NODES, ChainLayout
@@ -40,8 +40,37 @@ from youbot_hil.driver.specs import ARM_JOINTS, BASE_WHEELS, JointSpec
 from youbot_hil.driver.transport import Transport
 
 TRANSPORTS = ("can", "ethercat")
-_KINDS = {"transport": "str", "bus": "str", "interface": "str", "arm": "bool", "base": "bool",
-          "arm_nodes": "nodes", "base_nodes": "nodes", "cycle_hz": "float"}  # fmt: skip
+
+SECTION = Section(
+    "driver",
+    (
+        Key("transport", "choice", "can", choices=TRANSPORTS, doc="which bus the robot is on"),
+        Key("bus", "str", "virtual:youbot", doc="CAN: python-can bus INTERFACE:CHANNEL"),
+        Key("interface", "str", doc="EtherCAT: the NIC the robot's chain hangs on (eth1)"),
+        Key("arm", "bool", True, doc="the 5 arm joint controllers are present"),
+        Key("base", "bool", True, doc="the 4 wheel controllers are present (first on chain)"),
+        Key("arm_nodes", "ints", list(DEFAULT_ARM_NODES), lo=1, hi=255, length=5,
+            doc="node numbers of joints 1-5, chain order"),
+        Key("base_nodes", "ints", list(DEFAULT_BASE_NODES), lo=1, hi=255, length=4,
+            doc="node numbers of the wheels LF, RF, LB, RB"),
+        Key("controller_timeout_ms", "int", 100, "ms", 20, 500, safety=True,
+            doc="controllers' own communication timeout (TMCL param 90); > watchdog"),
+        Key("watchdog_timeout_ms", "int", 50, "ms", 5, 250, safety=True,
+            doc="driver ramps to zero after this long without an application command"),
+        Key("cycle_hz", "float", 1000.0, "Hz", 100, 2000, safety=True,
+            doc="EtherCAT process-data rate"),
+        Key("receive_timeout_us", "int", 500, "us", 50, 10_000,
+            doc="EtherCAT: wait for one frame"),
+        Key("lost_after_cycles", "int", 100, "cycles", 1, 1000, safety=True,
+            doc="EtherCAT: more failed cycles than this = link lost"),
+        Key("recovery_every_cycles", "int", 100, "cycles", 1, 10_000,
+            doc="EtherCAT: one recovery pass every this many cycles while lost"),
+        Key("rt_priority", "int", 0, "", 0, 98,
+            doc="EtherCAT thread SCHED_FIFO priority (0: normal scheduling; 99 is the kernel's)"),
+    ),
+    doc="the driver (youbot_driver/config.py)",
+)  # fmt: skip
+"""The ``[driver]`` table: every key, unit, default and allowed range."""
 
 
 @dataclass(frozen=True)
@@ -71,14 +100,12 @@ class DriverConfig:
         if self.transport == "can" and not self.bus:
             raise ConfigError('[driver] transport "can" needs bus = "INTERFACE:CHANNEL"')
         self.layout()  # node numbers and presence
-        _in_range("controller_timeout_ms", self.controller_timeout_ms, 0, 60_000)
-        _in_range("watchdog_timeout_ms", self.watchdog_timeout_ms, 1, 10_000)
-        _in_range("cycle_hz", self.cycle_hz, 10, 10_000)
-        _in_range("receive_timeout_us", self.receive_timeout_us, 50, 100_000)
-        _in_range("lost_after_cycles", self.lost_after_cycles, 1, 100_000)
-        _in_range("recovery_every_cycles", self.recovery_every_cycles, 1, 100_000)
-        _in_range("rt_priority", self.rt_priority, 0, 99)
-        if 0 < self.controller_timeout_ms <= self.watchdog_timeout_ms:
+        for key in SECTION.keys:
+            if key.kind in ("int", "float"):
+                _, error = key.check(getattr(self, key.name))
+                if error is not None:
+                    raise ConfigError(f"[driver] {error}")
+        if self.controller_timeout_ms <= self.watchdog_timeout_ms:
             raise ConfigError(
                 f"[driver] controller_timeout_ms {self.controller_timeout_ms} must exceed "
                 f"watchdog_timeout_ms {self.watchdog_timeout_ms}: the driver ramps to zero "
@@ -87,17 +114,30 @@ class DriverConfig:
 
     @classmethod
     def from_mapping(cls, table: Mapping[str, Any], where: str = "[driver]") -> DriverConfig:
-        """Build from a parsed TOML table; ConfigError names the bad key and what is valid."""
-        if not isinstance(table, Mapping):
-            raise ConfigError(f"{where} must be a table, got {type(table).__name__}")
-        known = {f.name: f for f in fields(cls)}
-        unknown = sorted(set(table) - set(known))
-        if unknown:
-            raise ConfigError(f"{where}: unknown key(s) {unknown}; valid: {sorted(known)}")
-        values: dict[str, Any] = {
-            key: _typed(where, key, value, _KINDS.get(key, "int")) for key, value in table.items()
-        }
-        return cls(**values)
+        """Build from a parsed TOML table; ConfigError listing every bad key and what is valid."""
+        source, _, section = where.rpartition(" ")
+        problems = Problems(source.rstrip(":") or "driver config")
+        cfg = cls.checked(table, problems, section or where)
+        problems.raise_if_any()
+        assert_config(cfg)
+        return cfg
+
+    @classmethod
+    def checked(
+        cls, table: Any, problems: Problems, where: str = "[driver]"
+    ) -> DriverConfig | None:
+        """The config of ``table``, or None with every problem recorded in ``problems``."""
+        values = SECTION.check(table, problems, where)
+        if values is None or problems:
+            return None
+        for key in ("arm_nodes", "base_nodes"):
+            if key in values:
+                values[key] = tuple(values[key])
+        try:
+            return cls(**values)
+        except ConfigError as exc:
+            problems.add(f"{where} {exc}".replace("[driver] ", ""))
+            return None
 
     def layout(self) -> ChainLayout:
         """The chain the EtherCAT transport must find."""
@@ -120,38 +160,6 @@ class DriverConfig:
         return tuple(s.with_node(n) for s, n in zip(BASE_WHEELS, self.base_nodes, strict=True))
 
 
-def _in_range(key: str, value: float, lo: float, hi: float) -> None:
-    if not (math.isfinite(value) and lo <= value <= hi):
-        raise ConfigError(f"[driver] {key} = {value!r} outside {lo}..{hi}")
-
-
-def _typed(where: str, key: str, value: object, kind: str) -> object:
-    bad = ConfigError(f"{where} {key} = {value!r}: expected {kind}")
-    if kind == "bool":
-        if not isinstance(value, bool):
-            raise bad
-        return value
-    if kind == "str":
-        if not isinstance(value, str):
-            raise bad
-        return value
-    if kind == "nodes":
-        if not isinstance(value, list) or not all(_is_int(v) for v in value):
-            raise ConfigError(f"{where} {key} = {value!r}: expected a list of node numbers")
-        return tuple(value)
-    if kind == "float":
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise bad
-        return float(value)
-    if not _is_int(value):
-        raise bad
-    return value
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
-
-
 def load_driver_config(path: str | Path, robot: str | None = None) -> DriverConfig:
     """Read the ``[driver]`` table (or ``[robots.ROBOT.driver]``) of a TOML file.
 
@@ -170,7 +178,10 @@ def load_driver_config(path: str | Path, robot: str | None = None) -> DriverConf
         table = robots[robot].get("driver") if isinstance(robots[robot], dict) else None
     if table is None:
         raise ConfigError(f"{where}: table missing")
-    return DriverConfig.from_mapping(table, where)
+    problems = Problems(str(path))
+    cfg = DriverConfig.checked(table, problems, where.removeprefix(f"{path} "))
+    problems.raise_if_any()
+    return assert_config(cfg)
 
 
 def open_transport(
@@ -206,3 +217,10 @@ def open_transport(
         rt_priority=cfg.rt_priority,
         start=start,
     )
+
+
+def assert_config(cfg: DriverConfig | None) -> DriverConfig:
+    """``cfg``, known to be set once the problems were raised (typing aid)."""
+    if cfg is None:  # pragma: no cover - checked() recorded a problem
+        raise ConfigError("[driver]: invalid")
+    return cfg
