@@ -56,16 +56,25 @@ def test_good_config(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("edit", "match"),
     [
-        (lambda t: t.replace("base_rate_hz", "base_rate"), "unknown entries"),
+        (lambda t: t.replace("base_rate_hz", "base_rate"), "unknown key 'base_rate'"),
         (lambda t: t.replace('key_file = "coordinator.key"\n', ""), "key_file is required"),
-        (lambda t: t.replace("[2, 0, 0.45]", "[2, 0]"), "expected 3 numbers"),
-        (lambda t: t.replace("port = 47200", 'port = "x"'), "expected int"),
-        (lambda t: t.replace("port = 47200", "port = 70000"), "out of range"),
+        (
+            lambda t: t.replace("[2, 0, 0.45]", "[2, 0]"),
+            "goal_position = \\[2, 0\\]: expected 3 entries",
+        ),
+        (lambda t: t.replace("port = 47200", 'port = "x"'), "port = 'x': expected an integer"),
+        (
+            lambda t: t.replace("port = 47200", "port = 70000"),
+            r"outside the allowed range \[0, 65535",
+        ),
         (lambda t: t.replace("[[agent]]\nid = 2\n", ""), "at least 2 agents"),
         (lambda t: t.replace("id = 2", "id = 1"), "unique"),
-        (lambda t: t.replace("127.0.0.1:47201", "127.0.0.1:http"), "port is not a number"),
-        (lambda t: t + "[extra]\n", "unknown sections"),
-        (lambda t: t.replace("report_timeout_ticks = 2", "report_timeout_ticks = 0.5"), ">= 1"),
+        (lambda t: t.replace("127.0.0.1:47201", "127.0.0.1:http"), "with a numeric port"),
+        (lambda t: t + "[extra]\n", r"unknown section \[extra\]"),
+        (
+            lambda t: t.replace("report_timeout_ticks = 2", "report_timeout_ticks = 0.5"),
+            r"report_timeout_ticks = 0.5: outside the allowed range \[1, 25\] ticks",
+        ),
         (lambda t: t.replace("[mission]", "[mission]\ngain_linear = 0"), "gain_linear"),
         (lambda t: t.replace("[[agent]]", "[[agent", 1), "not valid TOML"),
     ],

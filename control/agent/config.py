@@ -1,26 +1,24 @@
 """The robot's TOML config file for ``youbot-hil agent``. Unknown entries are errors.
 
-Format (paths relative to the file)::
+Sections (every key, unit, default and allowed range: :data:`AGENT`, :data:`OBSTACLE`, and
+the tables of the other layers; docs/config-reference.md lists them all, generated from the
+same objects)::
 
-    [agent]
+    [agent]                         # this robot's agent; paths relative to the file
     id = 1                          # sender id (1..65535; the coordinator is 0)
     name = "a"                      # MoCap robot name (its [[mocap.bodies]] entry)
     coordinator = "10.0.0.1:47100"  # the coordinator's UDP address
-    listen = "0.0.0.0:47101"        # optional: where this agent receives (default any port)
+    listen = "10.0.0.11:47101"      # where this agent receives (default 127.0.0.1, any port)
     key_file = "robot_a.key"        # this robot's own key file, from `youbot-hil keygen`
-    key_id = 1                      # optional: which key of the file signs
-    freshness_window_s = 0.25       # optional: largest accepted age of a command [s]
-    arm_rate_hz = 250.0             # optional, and the other AgentParams fields:
-    base_rate_hz = 50.0             #   coordinator_timeout_s, mocap_timeout_s,
-    tool_offset = [0, 0, 0, 0, 0, 0, 1]  # startup_timeout_s, max_consecutive_misses, solver,
-                                    #   tracking_gain, base_velocity
-    [[agent.obstacle]]
-    center = [1.6, 0.8, 0.0]
-    radius = 0.2
+    ...                             # rates, timeouts, gains, the pre-motion check
+    [[agent.obstacle]]              # hemispheres on the floor (world frame)
+    [driver]                        # youbot_hil.driver.config.SECTION
+    [mocap]                         # youbot_hil.mocap.client_config.SECTION
+    [mocap.transform]               # youbot_hil.mocap.transform.TRANSFORM (up axis)
+    [[mocap.bodies]]                # youbot_hil.mocap.client_config.BODIES
+    [realtime]                      # youbot_hil.control.agent.realtime.SECTION
 
-    [driver]    # youbot_hil.driver.config.DriverConfig
-    [mocap]     # youbot_hil.mocap.client_config.ClientConfig.from_mapping
-    [realtime]  # priority = 0, cpus = [], gc = "default", strict = false
+Every problem of a file is listed at once (:class:`~youbot_hil.common.schema.ConfigProblems`).
 """
 
 from __future__ import annotations
@@ -30,27 +28,83 @@ from pathlib import Path
 from typing import Any
 
 from youbot_hil.common.errors import ConfigError
+from youbot_hil.common.schema import REQUIRED, Key, Problems, Section, check_sections
 from youbot_hil.common.toml import read_toml
 from youbot_hil.control.agent.realtime import RealtimeSettings
 from youbot_hil.control.agent.runtime import AgentParams
+from youbot_hil.control.link.keys import MAX_KEY_ID
 from youbot_hil.control.link.session import DEFAULT_FRESHNESS_S
 from youbot_hil.control.link.udp import Address, parse_address
 from youbot_hil.control.tasks import Hemisphere
 from youbot_hil.driver.config import DriverConfig
 from youbot_hil.mocap.client_config import ClientConfig
 
-_FLOATS = (
-    "arm_rate_hz",
-    "base_rate_hz",
-    "coordinator_timeout_s",
-    "mocap_timeout_s",
-    "startup_timeout_s",
-    "tracking_gain",
-)
-_AGENT_KEYS = {
-    "id", "name", "coordinator", "listen", "key_file", "key_id", "freshness_window_s",
-    "obstacle",
-    "tool_offset", "max_consecutive_misses", "solver", "base_velocity", *_FLOATS,
+DEFAULT_LISTEN = "127.0.0.1:0"
+"""Loopback, any port: a robot on a LAN must set ``listen`` to its LAN address."""
+
+AGENT = Section(
+    "agent",
+    (
+        Key("id", "int", REQUIRED, "", 1, 65535, doc="sender id of this robot's packets"),
+        Key("name", "str", REQUIRED, doc="robot name: its [[mocap.bodies]] robot and label"),
+        Key("coordinator", "address", REQUIRED, lo=1, doc="the coordinator's UDP HOST:PORT"),
+        Key("listen", "address", DEFAULT_LISTEN,
+            doc="where this agent receives; loopback by default: set the robot's LAN address"),
+        Key("key_file", "str", REQUIRED, doc="this robot's own key file (relative to this file)"),
+        Key("key_id", "int", None, "", 0, MAX_KEY_ID, doc="which key of the file signs"),
+        Key("freshness_window_s", "float", DEFAULT_FRESHNESS_S, "s", 0.01, 2.0, safety=True,
+            doc="largest accepted age of a coordinator command"),
+        Key("arm_rate_hz", "float", 250.0, "Hz", 50.0, 1000.0, safety=True,
+            doc="arm loop (TPIK2) rate; an integer multiple of base_rate_hz"),
+        Key("base_rate_hz", "float", 50.0, "Hz", 5.0, 200.0, safety=True,
+            doc="base loop (TPIK1, coordinator exchange) rate"),
+        Key("coordinator_timeout_s", "float", 0.05, "s", 0.01, 0.5, safety=True,
+            doc="no verified command this long: LOST_COORDINATOR stop"),
+        Key("mocap_timeout_s", "float", 0.1, "s", 0.01, 0.5, safety=True,
+            doc="no MoCap pose of this robot this long: LOST_MOCAP stop"),
+        Key("startup_timeout_s", "float", 3.0, "s", 0.5, 60.0, safety=True,
+            doc="longest wait for statuses and a MoCap fix before enabling"),
+        Key("max_consecutive_misses", "int", 3, "ticks", 1, 100, safety=True,
+            doc="deadline misses in a row tolerated before a DEADLINE stop"),
+        Key("solver", "choice", "icat", choices=("icat", "qp"), doc="TPIK solver"),
+        Key("tracking_gain", "float", 2.0, "1/s", 0.0, 20.0, safety=True,
+            doc="correction toward the integrated cooperative reference (0: off)"),
+        Key("base_velocity", "floats", [0.3, 0.3, 0.25], "m/s, m/s, rad/s", 0.0, 0.8,
+            length=3, safety=True, doc="TPIK1's hard bounds on |vx|, |vy|, |wz|"),
+        Key("tool_offset", "floats", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], "m, quaternion",
+            -2.0, 2.0, length=7, doc="object frame in the tool frame (x, y, z, qx, qy, qz, qw)"),
+        Key("start_pose", "floats", None, "m, m, rad", -100.0, 100.0, length=3,
+            doc="pre-motion check: where the base must stand (x, y, yaw), world"),
+        Key("max_start_error_m", "float", 0.2, "m", 0.01, 1.0, safety=True,
+            doc="pre-motion check: MoCap vs start_pose, and MoCap drift vs odometry"),
+        Key("max_start_error_rad", "float", 0.3, "rad", 0.01, 1.0, safety=True,
+            doc="pre-motion check: MoCap yaw vs start_pose yaw"),
+        Key("max_tilt_rad", "float", 0.15, "rad", 0.01, 0.5, safety=True,
+            doc="pre-motion check: the MoCap base must be level (a wrong up axis is not)"),
+    ),
+    doc="this robot's agent (control/agent/config.py)",
+    subtables=("obstacle",),
+)  # fmt: skip
+"""The ``[agent]`` table."""
+
+OBSTACLE = Section(
+    "agent.obstacle",
+    (
+        Key("center", "floats", REQUIRED, "m", -100.0, 100.0, length=3,
+            doc="centre on the floor (x, y, z), world"),
+        Key("radius", "float", REQUIRED, "m", 0.01, 10.0, doc="hemisphere radius"),
+    ),
+    array=True,
+    doc="obstacles for the avoidance task",
+)  # fmt: skip
+"""One ``[[agent.obstacle]]`` entry."""
+
+SECTIONS = (AGENT, OBSTACLE)
+"""The agent's own sections (the file also holds [driver], [mocap], [realtime])."""
+_PARAMS = {
+    "arm_rate_hz", "base_rate_hz", "coordinator_timeout_s", "mocap_timeout_s",
+    "startup_timeout_s", "max_consecutive_misses", "solver", "tracking_gain", "base_velocity",
+    "tool_offset", "start_pose", "max_start_error_m", "max_start_error_rad", "max_tilt_rad",
 }  # fmt: skip
 
 
@@ -69,92 +123,72 @@ class AgentConfig:
     realtime: RealtimeSettings
 
 
-def _number(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where}: expected a number, got {value!r}")
-    return float(value)
+def _address(text: str, where: str, problems: Problems) -> Address | None:
+    try:
+        return parse_address(text)
+    except ConfigError as exc:
+        problems.add(f"[agent] {where}: {exc}")
+        return None
 
 
-def _params(a: dict[str, Any], where: str) -> AgentParams:
-    kwargs: dict[str, Any] = {}
-    for key in _FLOATS:
-        if key in a:
-            kwargs[key] = _number(a[key], f"{where}.{key}")
-    if "max_consecutive_misses" in a:
-        kwargs["max_consecutive_misses"] = int(_number(a["max_consecutive_misses"], where))
-    if "solver" in a:
-        kwargs["solver"] = str(a["solver"])
-    for key, n in (("tool_offset", 7), ("base_velocity", 3)):
-        if key in a:
-            value = a[key]
-            if not isinstance(value, list) or len(value) != n:
-                raise ConfigError(f"{where}.{key}: expected a list of {n} numbers")
-            kwargs[key] = tuple(_number(v, f"{where}.{key}") for v in value)
-    obstacles = []
-    for i, ob in enumerate(a.get("obstacle", [])):
-        if not isinstance(ob, dict) or set(ob) != {"center", "radius"}:
-            raise ConfigError(f"{where}.obstacle #{i + 1}: needs center = [x, y, z] and radius")
-        center = tuple(_number(v, f"{where}.obstacle.center") for v in ob["center"])
-        if len(center) != 3:
-            raise ConfigError(f"{where}.obstacle #{i + 1}: center needs 3 numbers")
-        obstacles.append(
-            Hemisphere((center[0], center[1], center[2]), _number(ob["radius"], where))
-        )
-    ident, name = a.get("id"), a.get("name")
-    if isinstance(ident, bool) or not isinstance(ident, int) or not isinstance(name, str):
-        raise ConfigError(f"{where}: id (integer) and name (string) are required")
-    return AgentParams(agent_id=ident, name=name, obstacles=tuple(obstacles), **kwargs)
-
-
-def _freshness(a: dict[str, Any], where: str) -> float:
-    value = _number(a.get("freshness_window_s", DEFAULT_FRESHNESS_S), f"{where}.freshness")
-    if not 0 < value <= 10:
-        raise ConfigError(f"{where}.freshness_window_s {value} must be in (0, 10] s")
-    return value
+def _params(a: dict[str, Any], obstacles: list[dict[str, Any]], problems: Problems) -> Any:
+    kwargs = {k: v for k, v in a.items() if k in _PARAMS}
+    hemispheres = tuple(Hemisphere(o["center"], o["radius"]) for o in obstacles)
+    try:
+        return AgentParams(agent_id=a["id"], name=a["name"], obstacles=hemispheres, **kwargs)
+    except ConfigError as exc:
+        problems.add(f"[agent] {exc}")
+        return None
 
 
 def parse_agent_config(
     doc: dict[str, Any], base_dir: Path, source: str = "<config>"
 ) -> AgentConfig:
-    """Build the config from a parsed TOML document; ConfigError naming the bad entry."""
-    unknown = set(doc) - {"agent", "driver", "mocap", "realtime"}
-    if unknown:
-        raise ConfigError(f"{source}: unknown sections {sorted(unknown)}")
-    a = doc.get("agent")
-    if not isinstance(a, dict):
-        raise ConfigError(f"{source}: [agent] section is required")
-    bad = sorted(set(a) - _AGENT_KEYS)
-    if bad:
-        raise ConfigError(
-            f"{source}: [agent]: unknown entries {bad} (valid: {sorted(_AGENT_KEYS)})"
-        )
-    for key in ("coordinator", "key_file"):
-        if not isinstance(a.get(key), str):
-            raise ConfigError(f"{source}: [agent].{key} is required (a string)")
-    rt = doc.get("realtime", {})
-    if not isinstance(rt, dict) or set(rt) - {"priority", "cpus", "gc", "strict"}:
-        raise ConfigError(f"{source}: [realtime] takes priority, cpus, gc, strict")
-    realtime = RealtimeSettings(
-        priority=int(rt.get("priority", 0)),
-        cpus=tuple(int(c) for c in rt.get("cpus", [])),
-        gc=str(rt.get("gc", "default")),
-        strict=bool(rt.get("strict", False)),
+    """Build the config from a parsed TOML document.
+
+    Raises:
+        ConfigProblems: (a ConfigError) listing every problem of the document.
+    """
+    problems = Problems(source)
+    parts = check_sections(
+        doc, {"agent": AGENT, "driver": None, "mocap": None, "realtime": None}, problems
     )
-    key_id = a.get("key_id")
+    if "agent" not in parts:
+        problems.add("[agent] section is required (id, name, coordinator, key_file)")
+    raw = parts.get("agent", {})
+    a = AGENT.check(raw, problems) or {}
+    obstacles = OBSTACLE.check_array(raw.get("obstacle") if isinstance(raw, dict) else None,
+                                     problems)  # fmt: skip
+    driver = DriverConfig.checked(parts.get("driver", {}), problems)
+    mocap = ClientConfig.checked(parts.get("mocap", {}), problems)
+    realtime = RealtimeSettings.checked(parts.get("realtime", {}), problems)
+    if problems:
+        problems.raise_if_any()
+    params = _params(a, obstacles, problems)
+    coordinator = _address(a["coordinator"], "coordinator", problems)
+    listen = _address(a.get("listen", DEFAULT_LISTEN), "listen", problems)
+    if mocap is not None and a["name"] not in {b.robot for b in mocap.bodies}:
+        problems.add(
+            f"[mocap] no [[mocap.bodies]] entry for robot {a['name']!r} ([agent] name): "
+            "the agent would never get a MoCap fix"
+        )
+    problems.raise_if_any()
+    if None in (params, coordinator, listen, driver, mocap, realtime):  # pragma: no cover
+        raise ConfigError(f"{source}: invalid")
     return AgentConfig(
-        params=_params(a, f"{source}: [agent]"),
-        coordinator=parse_address(a["coordinator"]),
-        listen=parse_address(a.get("listen", "127.0.0.1:0")),
+        params=params,
+        coordinator=coordinator,  # type: ignore[arg-type]
+        listen=listen,  # type: ignore[arg-type]
         key_file=(base_dir / a["key_file"]).resolve(),
-        key_id=int(key_id) if key_id is not None else None,
-        freshness_window_s=_freshness(a, f"{source}: [agent]"),
-        driver=DriverConfig.from_mapping(doc.get("driver", {}), f"{source}: [driver]"),
-        mocap=ClientConfig.from_mapping(doc.get("mocap", {})),
-        realtime=realtime,
+        key_id=a.get("key_id"),
+        freshness_window_s=a.get("freshness_window_s", DEFAULT_FRESHNESS_S),
+        driver=driver,  # type: ignore[arg-type]
+        mocap=mocap,  # type: ignore[arg-type]
+        realtime=realtime,  # type: ignore[arg-type]
     )
 
 
 def load_agent_config(path: str | Path) -> AgentConfig:
-    """Read and check a robot config file; ConfigError when missing or invalid."""
+    """Read and check a robot config file; ConfigError (every problem) when invalid."""
     p = Path(path)
     return parse_agent_config(read_toml(p, "robot config"), p.parent, str(p))

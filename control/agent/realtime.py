@@ -21,10 +21,26 @@ import os
 from dataclasses import dataclass, field
 
 from youbot_hil.common.errors import ConfigError, ControlError
+from youbot_hil.common.schema import Key, Problems, Section
 
 log = logging.getLogger(__name__)
 
 GC_MODES = ("default", "freeze", "off")
+MAX_CPU = 16383  # Linux: NR_CPUS is at most 8192
+
+SECTION = Section(
+    "realtime",
+    (
+        Key("priority", "int", 0, "", 0, 98,
+            doc="SCHED_FIFO priority of the agent's loop (0: normal; 99 is the kernel's)"),
+        Key("cpus", "ints", [], "", 0, MAX_CPU, max_length=64,
+            doc="CPU affinity (e.g. the core isolated with isolcpus); [] leaves it"),
+        Key("gc", "choice", "default", choices=GC_MODES, doc="garbage collector during the loop"),
+        Key("strict", "bool", False, doc="refuse to start when a setting is not permitted"),
+    ),
+    doc="the agent's real-time settings (control/agent/realtime.py)",
+)  # fmt: skip
+"""The ``[realtime]`` table."""
 
 
 class RealtimeError(ControlError):
@@ -41,12 +57,25 @@ class RealtimeSettings:
     strict: bool = False
 
     def __post_init__(self) -> None:
-        if isinstance(self.priority, bool) or not 0 <= self.priority <= 99:
-            raise ConfigError(f"realtime priority {self.priority!r}: 0 (off) or 1..99")
-        if any(isinstance(c, bool) or not isinstance(c, int) or c < 0 for c in self.cpus):
-            raise ConfigError(f"realtime cpus {self.cpus!r}: CPU numbers >= 0")
+        if isinstance(self.priority, bool) or not 0 <= self.priority <= 98:
+            raise ConfigError(f"realtime priority {self.priority!r}: 0 (off) or 1..98")
+        if any(isinstance(c, bool) or not isinstance(c, int) or not 0 <= c <= MAX_CPU
+               for c in self.cpus):  # fmt: skip
+            raise ConfigError(f"realtime cpus {self.cpus!r}: CPU numbers 0..{MAX_CPU}")
         if self.gc not in GC_MODES:
             raise ConfigError(f"realtime gc {self.gc!r}: one of {GC_MODES}")
+
+    @classmethod
+    def checked(cls, table: object, problems: Problems) -> RealtimeSettings | None:
+        """The settings of a ``[realtime]`` table, or None with every problem recorded."""
+        values = SECTION.check(table, problems)
+        if values is None:
+            return None
+        try:
+            return cls(**values)
+        except ConfigError as exc:  # pragma: no cover - the schema is the stricter check
+            problems.add(f"[realtime] {exc}")
+            return None
 
     @property
     def requested(self) -> bool:

@@ -71,6 +71,7 @@ from youbot_hil.driver.devices import Arm, Base, DeviceState
 from youbot_hil.driver.mecanum import Pose2D
 from youbot_hil.mocap.client import NatNetClient, RigidBodyPose
 from youbot_hil.mocap.estimator import OdometryIncrement, PoseEstimator, between
+from youbot_hil.mocap.transform import quat_rotate, wrap_angle
 
 log = logging.getLogger(__name__)
 
@@ -141,6 +142,13 @@ class AgentParams:
             Kept low: TPIK2 sees the base twist measured at the last base tick (up to one
             base period old), so a fast base turn with the object frame ~0.45 m off the
             gripper shows up as grasp error.
+        start_pose: the pre-motion check's expected base pose (x [m], y [m], yaw [rad],
+            world), or None to check only level and agreement with odometry.
+        max_start_error_m / max_start_error_rad: the pre-motion check's tolerances: MoCap
+            against ``start_pose``, and MoCap displacement against odometry while the robot
+            waits in INIT [m] / [rad].
+        max_tilt_rad: the MoCap base orientation must be level within this [rad]; a wrong
+            MoCap up axis shows as a base tilted by 90 degrees.
     """
 
     agent_id: int
@@ -159,10 +167,20 @@ class AgentParams:
     tracking_gain: float = 2.0
     tracking_max: tuple[float, float] = (0.05, 0.2)
     base_velocity: tuple[float, float, float] = (0.3, 0.3, 0.25)
+    start_pose: tuple[float, float, float] | None = None
+    max_start_error_m: float = 0.2
+    max_start_error_rad: float = 0.3
+    max_tilt_rad: float = 0.15
 
     def __post_init__(self) -> None:
         if not 1 <= self.agent_id <= 0xFFFF:
             raise ConfigError(f"agent id {self.agent_id} must be 1..65535 (0 is the coordinator)")
+        finite = (self.arm_rate_hz, self.base_rate_hz, self.tracking_gain, *self.base_velocity,
+                  self.max_start_error_m, self.max_start_error_rad, self.max_tilt_rad)  # fmt: skip
+        if not all(math.isfinite(v) for v in finite):
+            raise ConfigError(f"agent {self.name}: rates, gains and bounds must be finite")
+        if self.tracking_gain < 0 or any(v < 0 for v in self.base_velocity):
+            raise ConfigError(f"agent {self.name}: tracking_gain and base_velocity must be >= 0")
         ratio = self.arm_rate_hz / self.base_rate_hz if self.base_rate_hz > 0 else 0.0
         if not (self.base_rate_hz > 0 and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9):
             raise ConfigError(
@@ -281,10 +299,16 @@ class Agent:
         self._admissible: FloatArray = np.eye(6)
         self._reference: pin.SE3 | None = None
         self._x_command: FloatArray | None = None
+        self._first_fix: tuple[float, float] | None = None
+        self._odom_first: tuple[float, float] | None = None
 
     # --- lifecycle -------------------------------------------------------------------------
     def prepare(self) -> None:
-        """Configure both devices (blocking mailbox calls: the controllers must answer)."""
+        """Configure both devices (blocking mailbox calls: the controllers must answer).
+
+        Enabling comes later, in the first slow tick that has every status and a MoCap fix,
+        and only after :meth:`premotion_problem` found the MoCap pose of the base consistent
+        with the robot (else a STARTUP fault: nothing is enabled)."""
         self.arm.configure()
         self.base.configure()
 
@@ -333,6 +357,10 @@ class Agent:
         for pose in poses:
             if pose.robot == self.params.name:
                 self._last_pose = pose
+                if self._first_fix is None and self.state is AgentState.INIT:
+                    self._first_fix = (pose.position[0], pose.position[1])
+                    odom = self.base.pose
+                    self._odom_first = (odom.x, odom.y)
                 if self.estimator.add_mocap(pose.planar()):
                     self.mocap_fixes += 1
 
@@ -396,6 +424,10 @@ class Agent:
         if not ready:
             self._watch_startup(now)
             return
+        problem = self.premotion_problem()
+        if problem is not None:
+            self._fault(now, AgentFault.STARTUP, f"pre-motion check: {problem}")
+            return
         try:
             self.arm.enable()
             self.base.enable()
@@ -404,6 +436,49 @@ class Agent:
             return
         self.state = AgentState.READY
         log.info("agent %s: ready at t=%.3f s", self.params.name, now)
+
+    def premotion_problem(self) -> str | None:
+        """Why the MoCap pose of the base disagrees with the robot, or None (before enable).
+
+        Three checks: the MoCap base is level (``max_tilt_rad``: a wrong up axis tilts it by
+        90 degrees); it is where ``start_pose`` says (when set); and since the first fix it
+        moved as the wheel odometry did (``max_start_error_m``: the robot stands still in
+        INIT, so a moving body is someone else's rigid body).
+        """
+        pose, p = self._last_pose, self.params
+        if pose is None:
+            return "no MoCap pose of this robot"
+        up = quat_rotate(pose.orientation, (0.0, 0.0, 1.0))
+        tilt = math.acos(max(-1.0, min(1.0, up[2])))
+        if tilt > p.max_tilt_rad:
+            return (
+                f"the MoCap pose of {p.name}'s base is tilted {math.degrees(tilt):.0f} deg "
+                f"(allowed {math.degrees(p.max_tilt_rad):.0f}): the MoCap up axis does not "
+                "match Motive's streaming Up Axis ([mocap.transform] up, docs/bring-up.md), or "
+                "the rigid body was not created level"
+            )
+        x, y, yaw = pose.position[0], pose.position[1], pose.yaw
+        if p.start_pose is not None:
+            sx, sy, syaw = p.start_pose
+            dist, dyaw = math.hypot(x - sx, y - sy), abs(wrap_angle(yaw - syaw))
+            if dist > p.max_start_error_m or dyaw > p.max_start_error_rad:
+                return (
+                    f"MoCap has {p.name} at ({x:.3f} m, {y:.3f} m, {yaw:.3f} rad), its "
+                    f"start_pose is ({sx:.3f}, {sy:.3f}, {syaw:.3f}): {dist:.3f} m and "
+                    f"{dyaw:.3f} rad apart (allowed {p.max_start_error_m} m, "
+                    f"{p.max_start_error_rad} rad): wrong rigid body id or robot placed wrong"
+                )
+        if self._first_fix is not None and self._odom_first is not None:
+            odom = self.base.pose
+            moved_mocap = math.hypot(x - self._first_fix[0], y - self._first_fix[1])
+            moved_odom = math.hypot(odom.x - self._odom_first[0], odom.y - self._odom_first[1])
+            if abs(moved_mocap - moved_odom) > p.max_start_error_m:
+                return (
+                    f"the MoCap body of {p.name} moved {moved_mocap:.3f} m while its wheel "
+                    f"odometry moved {moved_odom:.3f} m (allowed difference "
+                    f"{p.max_start_error_m} m): the rigid body is not this robot's base"
+                )
+        return None
 
     # --- ticks -----------------------------------------------------------------------------
     def fast_tick(self, now: float, deadline: float | None = None) -> None:

@@ -1,9 +1,14 @@
 """The coordinator's TOML config file. Unknown entries are errors (typos must not pass).
 
+Every key, unit, default and allowed range: :data:`COORDINATOR`, :data:`MISSION`,
+:data:`AGENT` (docs/config-reference.md is generated from them); every problem of a file
+is listed at once.
+
 Format (paths relative to the config file)::
 
     [coordinator]
-    listen = "127.0.0.1"          # bind address (default 127.0.0.1)
+    listen = "10.0.0.1"           # bind address: default 127.0.0.1 (loopback only); on a LAN
+                                  # the coordinator host's LAN address (docs/bring-up.md)
     port = 47100                  # UDP port; 0 picks a free one (printed at start)
     key_file = "coordinator.key"  # the coordinator's own key file, from `youbot-hil keygen`
     key_id = 1                    # optional: which key of each agent pair signs
@@ -33,43 +38,78 @@ from pathlib import Path
 from typing import Any
 
 from youbot_hil.common.errors import ConfigError
+from youbot_hil.common.schema import REQUIRED, Key, Problems, Section, check_sections
 from youbot_hil.common.toml import read_toml
 from youbot_hil.control.cooperation.coordinator import AgentEndpoint, CoordinatorConfig
 from youbot_hil.control.cooperation.mission import MissionConfig
+from youbot_hil.control.link.keys import MAX_KEY_ID
 from youbot_hil.control.link.udp import Address, parse_address
 
-_COORDINATOR_KEYS = {
-    "listen": str,
-    "port": int,
-    "key_file": str,
-    "key_id": int,
-    "id": int,
-    "base_rate_hz": float,
-    "report_timeout_ticks": float,
-    "freshness_window_s": float,
-    "max_pose_spread_m": float,
-    "mu_0": float,
-    "auto_start": bool,
-    "max_ticks": int,
-}
-_MISSION_KEYS = {
-    "goal_position": list,
-    "goal_quaternion": list,
-    "gain_linear": float,
-    "gain_angular": float,
-    "max_linear_speed": float,
-    "max_angular_speed": float,
-    "position_tolerance_m": float,
-    "orientation_tolerance_rad": float,
-}
-_PASSED_THROUGH = (
-    "base_rate_hz",
-    "report_timeout_ticks",
-    "freshness_window_s",
-    "max_pose_spread_m",
-    "mu_0",
-    "auto_start",
-)
+DEFAULT_LISTEN = "127.0.0.1"
+"""Loopback: agents on other computers reach it only once ``listen`` is the LAN address."""
+DEFAULT_PORT = 47100
+
+COORDINATOR = Section(
+    "coordinator",
+    (
+        Key("listen", "ipv4", DEFAULT_LISTEN,
+            doc="bind address; loopback by default: set the coordinator host's LAN address"),
+        Key("port", "int", DEFAULT_PORT, "", 0, 65535, doc="UDP port (0: a free one, printed)"),
+        Key("key_file", "str", REQUIRED, doc="the coordinator's key file (relative to this file)"),
+        Key("key_id", "int", None, "", 0, MAX_KEY_ID, doc="which key of each agent pair signs"),
+        Key("id", "int", 0, "", 0, 0, doc="the coordinator's sender id (always 0)"),
+        Key("base_rate_hz", "float", 50.0, "Hz", 5.0, 200.0, safety=True,
+            doc="coordinator tick rate (the agents' base rate)"),
+        Key("report_timeout_ticks", "float", 1.5, "ticks", 1.0, 25.0, safety=True,
+            doc="an agent silent this many ticks is lost: the group stops"),
+        Key("freshness_window_s", "float", 0.25, "s", 0.01, 2.0, safety=True,
+            doc="largest accepted age of an agent report"),
+        Key("max_pose_spread_m", "float", 0.1, "m", 0.001, 0.5, safety=True,
+            doc="agents' object poses further apart than this: the group stops"),
+        Key("mu_0", "float", 0.001, "", 1e-9, 1.0, doc="velocity fusion regularisation"),
+        Key("auto_start", "bool", True, doc="start the transport once every agent is ready"),
+        Key("max_ticks", "int", 0, "ticks", 0, 100_000_000, doc="stop after this many (0: none)"),
+    ),
+    doc="the coordinator host (control/cooperation/coordinator_config.py)",
+)  # fmt: skip
+"""The ``[coordinator]`` table."""
+
+MISSION = Section(
+    "mission",
+    (
+        Key("goal_position", "floats", REQUIRED, "m", -100.0, 100.0, length=3,
+            doc="object goal position, world"),
+        Key("goal_quaternion", "floats", [0.0, 0.0, 0.0, 1.0], "", -1.0, 1.0, length=4,
+            doc="object goal orientation (x, y, z, w)"),
+        Key("gain_linear", "float", 0.5, "1/s", 0.0, 10.0, lo_open=True, safety=True,
+            doc="desired velocity = gain * position error"),
+        Key("gain_angular", "float", 0.5, "1/s", 0.0, 10.0, lo_open=True, safety=True,
+            doc="desired angular velocity = gain * orientation error"),
+        Key("max_linear_speed", "float", 0.1, "m/s", 0.0, 0.8, lo_open=True, safety=True,
+            doc="object speed limit (the youBot base: 0.8 m/s)"),
+        Key("max_angular_speed", "float", 0.2, "rad/s", 0.0, 1.5, lo_open=True, safety=True,
+            doc="object angular speed limit"),
+        Key("position_tolerance_m", "float", 0.01, "m", 0.001, 1.0, doc="goal reached within"),
+        Key("orientation_tolerance_rad", "float", 0.02, "rad", 0.001, 1.0,
+            doc="goal reached within"),
+    ),
+    doc="the group's goal (control/cooperation/mission.py)",
+)  # fmt: skip
+"""The ``[mission]`` table."""
+
+AGENT = Section(
+    "agent",
+    (
+        Key("id", "int", REQUIRED, "", 1, 65535, doc="the agent's id ([agent] id of its robot)"),
+        Key("address", "address", None,
+            doc="where it listens ([agent] listen); else answer where its packets come from"),
+    ),
+    array=True,
+    doc="one per robot of the group",
+)  # fmt: skip
+"""One ``[[agent]]`` entry."""
+
+SECTIONS = (COORDINATOR, MISSION, AGENT)
 
 
 @dataclass(frozen=True)
@@ -82,88 +122,72 @@ class CoordinatorSetup:
     max_ticks: int | None
 
 
-def _checked(table: Any, allowed: dict[str, type], where: str) -> dict[str, Any]:
-    if not isinstance(table, dict):
-        raise ConfigError(f"{where}: must be a table")
-    unknown = set(table) - set(allowed)
-    if unknown:
-        raise ConfigError(f"{where}: unknown entries {sorted(unknown)} (valid: {sorted(allowed)})")
-    return {name: _coerce(value, allowed[name], f"{where}.{name}") for name, value in table.items()}
+_PASSED_THROUGH = (
+    "base_rate_hz",
+    "report_timeout_ticks",
+    "freshness_window_s",
+    "max_pose_spread_m",
+    "mu_0",
+    "auto_start",
+)
 
 
-def _coerce(value: Any, kind: type, where: str) -> Any:
-    is_int = isinstance(value, int) and not isinstance(value, bool)
-    if kind is float and is_int:
-        return float(value)
-    if isinstance(value, kind) and (kind is not int or is_int):
-        return value
-    raise ConfigError(f"{where}: expected {kind.__name__}, got {value!r}")
+def _endpoint(entry: dict[str, Any], index: int, problems: Problems) -> AgentEndpoint | None:
+    address = None
+    if "address" in entry:
+        try:
+            address = parse_address(entry["address"])
+        except ConfigError as exc:
+            problems.add(f"[[agent]] #{index + 1} {exc}")
+            return None
+    return AgentEndpoint(entry["id"], address)
 
 
-def _floats(value: list[Any], n: int, where: str) -> tuple[float, ...]:
-    if len(value) != n or not all(isinstance(v, (int, float)) for v in value):
-        raise ConfigError(f"{where}: expected {n} numbers, got {value!r}")
-    return tuple(float(v) for v in value)
+def parse_coordinator_config(
+    doc: dict[str, Any], base_dir: Path, source: str = "coordinator config"
+) -> CoordinatorSetup:
+    """Build the setup from a parsed TOML document.
 
-
-def _mission(table: Any) -> MissionConfig:
-    m = _checked(table, _MISSION_KEYS, "[mission]")
-    if "goal_position" not in m:
-        raise ConfigError("[mission]: goal_position is required")
-    m["goal_position"] = _floats(m["goal_position"], 3, "[mission].goal_position")
-    if "goal_quaternion" in m:
-        m["goal_quaternion"] = _floats(m["goal_quaternion"], 4, "[mission].goal_quaternion")
-    return MissionConfig(**m)
-
-
-def _agent(table: Any, index: int) -> AgentEndpoint:
-    where = f"[[agent]] #{index + 1}"
-    a = _checked(table, {"id": int, "address": str}, where)
-    if "id" not in a:
-        raise ConfigError(f"{where}: id is required")
-    address = parse_address(a["address"]) if "address" in a else None
-    return AgentEndpoint(a["id"], address)
-
-
-def parse_coordinator_config(doc: dict[str, Any], base_dir: Path) -> CoordinatorSetup:
-    """Build the setup from a parsed TOML document; ConfigError naming the bad entry."""
-    unknown = set(doc) - {"coordinator", "mission", "agent"}
-    if unknown:
-        raise ConfigError(
-            f"unknown sections {sorted(unknown)} (valid: coordinator, mission, agent)"
+    Raises:
+        ConfigProblems: (a ConfigError) listing every problem of the document.
+    """
+    problems = Problems(source)
+    parts = check_sections(doc, {"coordinator": COORDINATOR, "mission": MISSION,
+                                 "agent": AGENT}, problems)  # fmt: skip
+    if "coordinator" not in parts:
+        problems.add("[coordinator] section is required (key_file)")
+    if "mission" not in parts:
+        problems.add("[mission] section is required (goal_position)")
+    c = COORDINATOR.check(parts.get("coordinator", {}), problems) or {}
+    m = MISSION.check(parts.get("mission", {}), problems) if "mission" in parts else None
+    agents = AGENT.check_array(parts.get("agent"), problems)
+    endpoints = [_endpoint(a, i, problems) for i, a in enumerate(agents)]
+    problems.raise_if_any()
+    config: CoordinatorConfig | None = None
+    try:
+        mission = MissionConfig(**(m or {}))
+        config = CoordinatorConfig(
+            agents=tuple(e for e in endpoints if e is not None),
+            mission=mission,
+            coordinator_id=c.get("id", 0),
+            key_id=c.get("key_id"),
+            **{k: c[k] for k in _PASSED_THROUGH if k in c},
         )
-    c = _checked(doc.get("coordinator", {}), _COORDINATOR_KEYS, "[coordinator]")
-    if "key_file" not in c:
-        raise ConfigError("[coordinator]: key_file is required")
-    agents = doc.get("agent", [])
-    if not isinstance(agents, list):
-        raise ConfigError("[[agent]] must be an array of tables")
-    if "mission" not in doc:
-        raise ConfigError("[mission] section is required (goal_position)")
-    config = CoordinatorConfig(
-        agents=tuple(_agent(a, i) for i, a in enumerate(agents)),
-        mission=_mission(doc["mission"]),
-        coordinator_id=c.get("id", 0),
-        key_id=c.get("key_id"),
-        **{k: c[k] for k in _PASSED_THROUGH if k in c},
-    )
-    port = c.get("port", 47100)
-    if not 0 <= port <= 0xFFFF:
-        raise ConfigError(f"[coordinator].port {port} out of range 0..65535")
+    except ConfigError as exc:
+        problems.take(exc)
+    problems.raise_if_any()
+    if config is None:  # pragma: no cover - a problem was recorded
+        raise ConfigError(f"{source}: invalid")
     max_ticks = c.get("max_ticks", 0)
     return CoordinatorSetup(
         config=config,
-        listen=(c.get("listen", "127.0.0.1"), port),
+        listen=(c.get("listen", DEFAULT_LISTEN), c.get("port", DEFAULT_PORT)),
         key_file=(base_dir / c["key_file"]).resolve(),
         max_ticks=max_ticks if max_ticks > 0 else None,
     )
 
 
 def load_coordinator_config(path: str | Path) -> CoordinatorSetup:
-    """Read and check a coordinator config file; ConfigError when missing or invalid."""
+    """Read and check a coordinator config file; ConfigError (every problem) when invalid."""
     p = Path(path)
-    doc = read_toml(p, "coordinator config")
-    try:
-        return parse_coordinator_config(doc, p.parent)
-    except ConfigError as exc:
-        raise ConfigError(f"{p}: {exc}") from exc
+    return parse_coordinator_config(read_toml(p, "coordinator config"), p.parent, str(p))

@@ -38,7 +38,10 @@ from youbot_hil.tools.demo.scenario import RobotSpec, Scenario
 
 FloatArray = NDArray[np.float64]
 MARKER_HEIGHT_M = 0.1  # height of the MoCap rigid body above the floor [m]
-MOCAP_TRANSFORM = MocapTransform.y_up()
+MOCAP_UP = "y"
+"""The simulated Motive streams its own default, y up; every agent of the demo declares it
+(``[mocap.transform] up``), unlike a lab set up as docs/bring-up.md says (z, the default)."""
+MOCAP_TRANSFORM = MocapTransform.from_mapping({"up": MOCAP_UP})
 COORDINATOR_PORT = 47100
 GRASP_LINK = "tool_link"  # the grasp point of each gripper (the object's ends)
 
@@ -109,6 +112,7 @@ def agent_params(scenario: Scenario, lay: Layout, robot: RobotSpec) -> AgentPara
         coordinator_timeout_s=2.5 / scenario.base_rate_hz,
         tool_offset=lay.tool_offsets[robot.name],
         obstacles=lay.obstacles,
+        start_pose=robot.base_pose,  # the pre-motion check: MoCap must see it there
     )
 
 

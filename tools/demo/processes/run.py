@@ -228,6 +228,7 @@ class ProcessDemo:
             "startup_timeout_s = 10.0",
             f"max_consecutive_misses = {self.max_consecutive_misses}",
             f"tool_offset = {list(p.tool_offset)!r}",
+            f"start_pose = {list(p.start_pose or ())!r}",
         ]
         for ob in p.obstacles:
             lines += ["[[agent.obstacle]]", f"center = {list(ob.center)!r}",
@@ -237,6 +238,7 @@ class ProcessDemo:
             "", "[mocap]", 'server_address = "127.0.0.1"', "unicast = true",
             f"command_port = {mocap_port}",
             f'bodies = [{{ robot = "{p.name}", id = {p.agent_id} }}]',
+            "", "[mocap.transform]", f'up = "{world.MOCAP_UP}"',
         ]  # fmt: skip
         path = self.dir / f"robot-{p.name}.toml"
         path.write_text("\n".join(lines) + "\n", encoding="utf-8")
