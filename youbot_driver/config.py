@@ -119,8 +119,7 @@ class DriverConfig:
         problems = Problems(source.rstrip(":") or "driver config")
         cfg = cls.checked(table, problems, section or where)
         problems.raise_if_any()
-        assert_config(cfg)
-        return cfg
+        return assert_config(cfg)
 
     @classmethod
     def checked(
