@@ -142,8 +142,10 @@ class ClientConfig:
         if values is None or not isinstance(table, Mapping):
             return None
         bodies = []
-        for i, body in enumerate(BODIES.check_array(table.get("bodies"), problems)):
-            if ("id" in body) == ("name" in body):
+        raw = table.get("bodies")
+        for i, body in enumerate(BODIES.check_array(raw, problems)):
+            given = raw[i] if isinstance(raw, list) and isinstance(raw[i], Mapping) else body
+            if ("id" in given) == ("name" in given):
                 problems.add(f"[[mocap.bodies]] #{i + 1}: give exactly one of id or name")
                 continue
             bodies.append(BodyMapping(body["robot"], body.get("id"), body.get("name")))

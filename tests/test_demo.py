@@ -119,7 +119,7 @@ def test_default_scenario_loads() -> None:
         ({"fault": [{"kind": "meteor", "at_s": 1.0}]}, "kind"),
         ({"fault": [{"kind": "kill_agent", "at_s": 1.0, "agent": "zz"}]}, "agent"),
         ({"noise": {"can_drop": 2.0}}, "outside"),
-        ({"obstacle": [{"center": [1, 2], "radius": 0.2}]}, "3 numbers"),
+        ({"obstacle": [{"center": [1, 2], "radius": 0.2}]}, "expected 3 entries"),
     ],
 )
 def test_bad_scenarios_are_refused(doc: dict[str, Any], message: str) -> None:

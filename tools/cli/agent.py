@@ -30,8 +30,10 @@ from youbot_hil.driver.devices import BASE_CONFIG, Arm, Base
 from youbot_hil.driver.transport import Transport
 from youbot_hil.mocap.client import NatNetClient
 from youbot_hil.mocap.estimator import PoseEstimator
+from youbot_hil.mocap.transform import MocapTransform
 from youbot_hil.tools.cli import args as cli_args
 from youbot_hil.tools.cli import status
+from youbot_hil.tools.cli.check import run_check
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -39,6 +41,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", type=Path, required=True, help="robot TOML file")
     p.add_argument(
         "--duration", type=cli_args.DURATION, default=None, help="stop after this long [s]"
+    )
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="validate the config and its key file (no bus, no socket); list every problem",
     )
     p.set_defaults(func=run)
 
@@ -105,8 +112,27 @@ def warm_up() -> float:
     return time.perf_counter() - t0
 
 
+def describe(cfg: AgentConfig) -> str:
+    """One line: who this robot is, what it opens and where it talks (for ``--check``)."""
+    keys = agent_keys(cfg)
+    d, m = cfg.driver, cfg.mocap
+    bus = f"EtherCAT on {d.interface}" if d.transport == "ethercat" else f"CAN {d.bus}"
+    data = "unicast" if m.unicast else f"multicast {m.multicast_group}"
+    presets = {MocapTransform.z_up().rotation: "z", MocapTransform.y_up().rotation: "y"}
+    up = presets.get(m.transform.rotation, "custom rotation")
+    return (
+        f"robot {cfg.params.name!r} (id {cfg.params.agent_id}), {bus}, coordinator "
+        f"{cfg.coordinator[0]}:{cfg.coordinator[1]}, listening on {cfg.listen[0]}:{cfg.listen[1]}, "
+        f"MoCap {m.server_address} ({data}, up {up}), key file {cfg.key_file} "
+        f"(node {keys.name!r})"
+    )
+
+
 def run(args: argparse.Namespace) -> int:
-    """Compose the agent from its config and run it."""
+    """Compose the agent from its config and run it (``--check``: validate only)."""
+    if args.check:
+        return run_check("agent", args.config, load_agent_config, describe, load_node_keys,
+                         "agent")  # fmt: skip
     cfg = load_agent_config(args.config)
     warm_s = warm_up()
     print(f"control kernels ready in {warm_s:.2f} s", flush=True)

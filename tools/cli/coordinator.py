@@ -36,10 +36,14 @@ from youbot_hil.control.cooperation.coordinator import (
     TickRecord,
     check_group_keys,
 )
-from youbot_hil.control.cooperation.coordinator_config import load_coordinator_config
+from youbot_hil.control.cooperation.coordinator_config import (
+    CoordinatorSetup,
+    load_coordinator_config,
+)
 from youbot_hil.control.link.keys import load_node_keys
 from youbot_hil.control.link.udp import UdpTransport
 from youbot_hil.tools.cli import status
+from youbot_hil.tools.cli.check import run_check
 from youbot_hil.tools.demo.processes.telemetry import PartSpec, PartTelemetry
 from youbot_hil.tools.telemetry import add_rerun_arguments
 
@@ -48,6 +52,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     """The arguments of ``youbot-hil coordinator``."""
     p.add_argument("--config", type=Path, required=True, help="coordinator TOML file")
     p.add_argument("--summary", type=Path, default=None, help="write a JSON summary here")
+    p.add_argument(
+        "--check",
+        action="store_true",
+        help="validate the config and its key file (no socket); list every problem",
+    )
     add_rerun_arguments(p)
     p.add_argument(
         "--agent-name", action="append", default=[], metavar="ID=NAME",
@@ -119,8 +128,24 @@ def _part(args: argparse.Namespace, names: dict[int, str]) -> PartTelemetry | No
     return PartTelemetry(spec, plot=args.plot, spawn=args.rerun_spawn)
 
 
+def describe(setup: CoordinatorSetup) -> str:
+    """One line: the group, where it listens and its key file (for ``--check``)."""
+    keys = load_node_keys(setup.key_file)
+    check_group_keys(setup.config, keys)
+    agents = ", ".join(
+        f"{a.agent_id}" + (f"@{a.address[0]}:{a.address[1]}" if a.address else "")
+        for a in setup.config.agents
+    )
+    host, port = setup.listen
+    return (f"coordinator listening on {host}:{port}, agents {agents}, goal "
+            f"{list(setup.config.mission.goal_position)} m, key file {setup.key_file}")  # fmt: skip
+
+
 def run(args: argparse.Namespace) -> int:
     """Load config and keys, bind, tick until done; print the stop records."""
+    if args.check:
+        return run_check("coordinator", args.config, load_coordinator_config, describe,
+                         load_node_keys, "coordinator")  # fmt: skip
     setup = load_coordinator_config(args.config)
     keys = load_node_keys(setup.key_file)
     check_group_keys(setup.config, keys)  # before binding: a wrong file fails here

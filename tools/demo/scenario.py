@@ -15,12 +15,100 @@ from pathlib import Path
 from typing import Any
 
 from youbot_hil.common.errors import ConfigError
+from youbot_hil.common.schema import REQUIRED, Key, Problems, Section, check_sections
 from youbot_hil.common.toml import read_toml
 from youbot_hil.control.model.youbot import READY_POSE
 
 READY_ARM: tuple[float, ...] = tuple(READY_POSE)
 FAULT_KINDS = ("kill_coordinator", "kill_agent", "stop_mocap", "nan_report")
 AGENT_SPACING_M = 0.9  # lateral spacing of robots added by with_agents()
+_P = "probability per frame"
+
+SECTIONS = (
+    Section("scenario", (
+        Key("name", "str", None, doc="label (default: the file name)"),
+        Key("duration_s", "float", 40.0, "s", 0.1, 3600.0, doc="simulated time limit"),
+        Key("settle_s", "float", 0.5, "s", 0.0, 60.0, doc="simulated after the group stopped"),
+        Key("avoiding_agent", "str", None, doc="the robot whose avoidance drives the weights"),
+    ), doc="the run"),
+    Section("rates", (
+        Key("arm_hz", "float", 250.0, "Hz", 50.0, 1000.0, safety=True, doc="TPIK2 + arm frames"),
+        Key("base_hz", "float", 50.0, "Hz", 5.0, 200.0, safety=True,
+            doc="TPIK1 + base frames + coordinator; arm_hz an integer multiple of it"),
+    ), doc="loop rates"),
+    Section("robot", (
+        Key("name", "str", REQUIRED, doc="MoCap body name (no '/')"),
+        Key("id", "int", None, "", 1, 65535, doc="agent id (default: its position, 1..)"),
+        Key("base_pose", "floats", REQUIRED, "m, m, rad", -100.0, 100.0, length=3,
+            doc="start base pose (x, y, yaw), world"),
+        Key("arm", "floats", list(READY_ARM), "rad", -7.0, 7.0, length=5,
+            doc="start arm angles (driver convention)"),
+    ), array=True, doc="two or more"),
+    Section("object", (
+        Key("position", "floats", None, "m", -100.0, 100.0, length=3,
+            doc="object frame (default: midpoint of the grasp points)"),
+        Key("quaternion", "floats", [0.0, 0.0, 0.0, 1.0], "", -1.0, 1.0, length=4,
+            doc="object orientation (x, y, z, w), unit"),
+        Key("half_sizes", "floats", [0.05, 0.5, 0.02], "m", 0.0, 10.0, length=3,
+            doc="drawing only"),
+    ), doc="the carried object"),
+    Section("goal", (
+        Key("offset", "floats", [2.5, 0.0, 0.0], "m", -100.0, 100.0, length=3,
+            doc="goal from the object's start position"),
+        Key("position", "floats", None, "m", -100.0, 100.0, length=3,
+            doc="or: the goal position, world"),
+        Key("max_linear_speed", "float", 0.15, "m/s", 0.0, 0.8, lo_open=True, safety=True,
+            doc="object speed limit"),
+        Key("max_angular_speed", "float", 0.2, "rad/s", 0.0, 1.5, lo_open=True, safety=True,
+            doc="object angular speed limit"),
+        Key("gain_linear", "float", 0.8, "1/s", 0.0, 10.0, lo_open=True, safety=True,
+            doc="desired velocity per position error"),
+        Key("gain_angular", "float", 0.5, "1/s", 0.0, 10.0, lo_open=True, safety=True,
+            doc="desired angular velocity per orientation error"),
+        Key("position_tolerance_m", "float", 0.02, "m", 0.0, 1.0, lo_open=True,
+            doc="goal reached within"),
+        Key("orientation_tolerance_rad", "float", 0.05, "rad", 0.0, 1.0, lo_open=True,
+            doc="goal reached within"),
+    ), doc="the mission"),
+    Section("obstacle", (
+        Key("center", "floats", REQUIRED, "m", -100.0, 100.0, length=3,
+            doc="centre on the floor, world"),
+        Key("radius", "float", REQUIRED, "m", 0.001, 10.0, doc="hemisphere radius"),
+    ), array=True, doc="hemispheres"),
+    Section("noise", (
+        Key("mocap_rate_hz", "float", 120.0, "Hz", 0.0, 1000.0, lo_open=True,
+            doc="MoCap frame rate"),
+        Key("mocap_latency_s", "float", 0.005, "s", 0.0, 1.0, doc="MoCap latency"),
+        Key("mocap_position_m", "float", 0.0, "m", 0.0, 1.0, doc="position noise (std)"),
+        Key("mocap_orientation_rad", "float", 0.0, "rad", 0.0, 1.0,
+            doc="orientation noise (std)"),
+        Key("mocap_dropout", "float", 0.0, "", 0.0, 1.0, doc="probability a frame is lost"),
+        Key("can_drop", "float", 0.0, "", 0.0, 1.0, doc=_P),
+        Key("can_delay", "float", 0.0, "", 0.0, 1.0, doc=_P),
+        Key("can_duplicate", "float", 0.0, "", 0.0, 1.0, doc=_P),
+        Key("can_corrupt", "float", 0.0, "", 0.0, 1.0, doc=_P),
+    ), doc="sensor and bus imperfections"),
+    Section("fault", (
+        Key("kind", "choice", REQUIRED, choices=FAULT_KINDS, doc="what to inject"),
+        Key("at_s", "float", REQUIRED, "s", 0.0, 3600.0, doc="simulated time"),
+        Key("agent", "str", None, doc="the robot (kill_agent, nan_report)"),
+    ), array=True, doc="faults to inject"),
+)  # fmt: skip
+"""Every section of a scenario file (docs/scenarios.md, docs/config-reference.md)."""
+
+
+def check_scenario_keys(doc: Any, source: str) -> None:
+    """Every per-key problem of a scenario document at once (ConfigProblems), or nothing."""
+    problems = Problems(source)
+    by_name = {sec.name: sec for sec in SECTIONS}
+    parts = check_sections(doc, dict.fromkeys(by_name), problems)
+    for name, value in parts.items():
+        sec = by_name[name]
+        if sec.array:
+            sec.check_array(value, problems)
+        else:
+            sec.check(value, problems)
+    problems.raise_if_any()
 
 
 @dataclass(frozen=True)
@@ -222,7 +310,9 @@ def _mission(table: dict[str, Any], where: str) -> MissionSpec:
 
 
 def parse_scenario(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenario:
-    """Build and check a scenario from a parsed TOML document."""
+    """Build and check a scenario from a parsed TOML document (every per-key problem is
+    listed at once; then the checks across keys)."""
+    check_scenario_keys(doc, source)
     sections = {"scenario", "rates", "robot", "object", "goal", "obstacle", "noise", "fault"}
     _keys(doc, sections, source)
     head = _table(doc, "scenario", source)
