@@ -145,6 +145,8 @@ class ClientConfig:
         raw = table.get("bodies")
         for i, body in enumerate(BODIES.check_array(raw, problems)):
             given = raw[i] if isinstance(raw, list) and isinstance(raw[i], Mapping) else body
+            if "robot" not in body:
+                continue  # its problem is recorded
             if ("id" in given) == ("name" in given):
                 problems.add(f"[[mocap.bodies]] #{i + 1}: give exactly one of id or name")
                 continue

@@ -136,6 +136,10 @@ class Key:
             return "true \\| false"
         if self.kind in ("str", "ipv4"):
             return "IPv4 address" if self.kind == "ipv4" else "text"
+        if self.kind == "address":
+            lo_port = 0 if self.lo is None else self.lo
+            hi_port = 65535 if self.hi is None else self.hi
+            return f'"HOST:PORT", port in [{_fmt(lo_port)}, {_fmt(hi_port)}]'
         if self.lo is None and self.hi is None:
             bounds = "finite" if self.kind in ("float", "floats") else "any"
         else:
@@ -144,8 +148,6 @@ class Key:
             left = "(" if self.lo_open else "["
             bounds = f"{left}{lo}, {hi}]"
         unit = f" {self.unit}" if self.unit else ""
-        if self.kind == "address":
-            return f'"HOST:PORT", port in {bounds}'
         if self.kind in ("floats", "ints"):
             n = f"{self.length} " if self.length else ""
             most = f", at most {self.max_length}" if self.max_length else ""
@@ -336,7 +338,7 @@ class Section:
             safety = " **(safety)**" if k.safety else ""
             lines.append(
                 f"| `{k.name}` | {k.kind} | {k.unit or '-'} | {default} | {k.range_text()} "
-                f"| {k.doc}{safety} |"
+                f"| {k.doc.replace('|', chr(92) + '|')}{safety} |"
             )
         return "\n".join(lines)
 

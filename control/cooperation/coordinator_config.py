@@ -133,6 +133,8 @@ _PASSED_THROUGH = (
 
 
 def _endpoint(entry: dict[str, Any], index: int, problems: Problems) -> AgentEndpoint | None:
+    if "id" not in entry:
+        return None  # its problem is recorded
     address = None
     if "address" in entry:
         try:
