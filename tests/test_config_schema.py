@@ -116,11 +116,10 @@ def test_every_safety_key_refuses_inf_nan_negative_and_absurd() -> None:
         if not key.safety:
             continue
         n = key.length or 1
-        wrap: Callable[[float], object] = (
-            (lambda v: [v] * n) if key.kind in ("floats", "ints") else (lambda v: v)
-        )
+        listed = key.kind in ("floats", "ints")
         for value in (math.inf, math.nan, -1.0, 1e9):
-            assert key.check(wrap(value))[1] is not None, (section.title, key.name, value)
+            given = [value] * n if listed else value
+            assert key.check(given)[1] is not None, (section.title, key.name, value)
         assert key.lo is not None and key.hi is not None, key.name  # a documented range
         checked += 1
     assert checked >= 30
