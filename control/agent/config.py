@@ -81,6 +81,8 @@ AGENT = Section(
             doc="pre-motion check: MoCap yaw vs start_pose yaw"),
         Key("max_tilt_rad", "float", 0.15, "rad", 0.01, 0.5, safety=True,
             doc="pre-motion check: the MoCap base must be level (a wrong up axis is not)"),
+        Key("max_height_m", "float", 0.3, "m", 0.05, 2.0, safety=True,
+            doc="pre-motion check: the MoCap base must be near the floor, abs(z)"),
     ),
     doc="this robot's agent (control/agent/config.py)",
     subtables=("obstacle",),
@@ -105,6 +107,7 @@ _PARAMS = {
     "arm_rate_hz", "base_rate_hz", "coordinator_timeout_s", "mocap_timeout_s",
     "startup_timeout_s", "max_consecutive_misses", "solver", "tracking_gain", "base_velocity",
     "tool_offset", "start_pose", "max_start_error_m", "max_start_error_rad", "max_tilt_rad",
+    "max_height_m",
 }  # fmt: skip
 
 

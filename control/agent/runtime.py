@@ -148,7 +148,9 @@ class AgentParams:
             against ``start_pose``, and MoCap displacement against odometry while the robot
             waits in INIT [m] / [rad].
         max_tilt_rad: the MoCap base orientation must be level within this [rad]; a wrong
-            MoCap up axis shows as a base tilted by 90 degrees.
+            MoCap up axis shows as a base tilted by 90 degrees (unless it stands at yaw 0).
+        max_height_m: the MoCap base must be this close to the floor (|z|) [m]; a wrong up
+            axis turns a horizontal coordinate into the height.
     """
 
     agent_id: int
@@ -171,12 +173,14 @@ class AgentParams:
     max_start_error_m: float = 0.2
     max_start_error_rad: float = 0.3
     max_tilt_rad: float = 0.15
+    max_height_m: float = 0.3
 
     def __post_init__(self) -> None:
         if not 1 <= self.agent_id <= 0xFFFF:
             raise ConfigError(f"agent id {self.agent_id} must be 1..65535 (0 is the coordinator)")
         finite = (self.arm_rate_hz, self.base_rate_hz, self.tracking_gain, *self.base_velocity,
-                  self.max_start_error_m, self.max_start_error_rad, self.max_tilt_rad)  # fmt: skip
+                  self.max_start_error_m, self.max_start_error_rad, self.max_tilt_rad,
+                  self.max_height_m)  # fmt: skip
         if not all(math.isfinite(v) for v in finite):
             raise ConfigError(f"agent {self.name}: rates, gains and bounds must be finite")
         if self.tracking_gain < 0 or any(v < 0 for v in self.base_velocity):
@@ -440,10 +444,11 @@ class Agent:
     def premotion_problem(self) -> str | None:
         """Why the MoCap pose of the base disagrees with the robot, or None (before enable).
 
-        Three checks: the MoCap base is level (``max_tilt_rad``: a wrong up axis tilts it by
-        90 degrees); it is where ``start_pose`` says (when set); and since the first fix it
-        moved as the wheel odometry did (``max_start_error_m``: the robot stands still in
-        INIT, so a moving body is someone else's rigid body).
+        Four checks: the MoCap base is level (``max_tilt_rad``) and near the floor
+        (``max_height_m``): a wrong up axis tilts it by 90 degrees and turns a horizontal
+        coordinate into its height; it is where ``start_pose`` says (when set); and since
+        the first fix it moved as the wheel odometry did (``max_start_error_m``: the robot
+        stands still in INIT, so a moving body is someone else's rigid body).
         """
         pose, p = self._last_pose, self.params
         if pose is None:
@@ -458,6 +463,13 @@ class Agent:
                 "the rigid body was not created level"
             )
         x, y, yaw = pose.position[0], pose.position[1], pose.yaw
+        z = pose.position[2]
+        if abs(z) > p.max_height_m:
+            return (
+                f"the MoCap pose of {p.name}'s base is at height {z:.3f} m (allowed "
+                f"+-{p.max_height_m} m for a base on the floor): the MoCap up axis does not "
+                "match Motive's streaming Up Axis ([mocap.transform] up, docs/bring-up.md)"
+            )
         if p.start_pose is not None:
             sx, sy, syaw = p.start_pose
             dist, dyaw = math.hypot(x - sx, y - sy), abs(wrap_angle(yaw - syaw))
