@@ -109,7 +109,17 @@ AGENT = Section(
 )  # fmt: skip
 """One ``[[agent]]`` entry."""
 
-SECTIONS = (COORDINATOR, MISSION, AGENT)
+GROUP = Section(
+    "group",
+    (
+        Key("object_rigid_body_id", "int", None, "", 0, 65535,
+            doc="Motive streaming id of the carried object (read by calibrate grasp --group)"),
+    ),
+    doc="the group's shared MoCap facts",
+)  # fmt: skip
+"""The ``[group]`` table (not used by the coordinator's loop)."""
+
+SECTIONS = (COORDINATOR, MISSION, AGENT, GROUP)
 
 
 @dataclass(frozen=True)
@@ -155,7 +165,8 @@ def parse_coordinator_config(
     """
     problems = Problems(source)
     parts = check_sections(doc, {"coordinator": COORDINATOR, "mission": MISSION,
-                                 "agent": AGENT}, problems)  # fmt: skip
+                                 "agent": AGENT, "group": GROUP}, problems)  # fmt: skip
+    GROUP.check(parts.get("group", {}), problems)
     if "coordinator" not in parts:
         problems.add("[coordinator] section is required (key_file)")
     if "mission" not in parts:
