@@ -18,8 +18,8 @@ def shell_commands(markdown: str) -> list[str]:
     """The command lines of the ```sh blocks, in order (comment lines and comments dropped)."""
     commands = []
     for block in re.findall(r"^```sh\n(.*?)^```", markdown, flags=re.MULTILINE | re.DOTALL):
-        for line in block.splitlines():
-            line = re.sub(r"\s+#\s.*$", "", line).strip()
+        for raw in block.splitlines():
+            line = re.sub(r"\s+#\s.*$", "", raw).strip()
             if line and not line.startswith("#"):
                 commands.append(line)
     return commands
