@@ -23,18 +23,22 @@ def test_defaults_are_a_can_robot_with_arm_and_base() -> None:
     assert dev.app_timeout == 0.05 and dev.controller_timeout == 0.1
 
 
-def test_deploy_files_parse() -> None:
+def test_deploy_files_parse(tmp_path: Path) -> None:
     a = load_driver_config(DEPLOY / "robot_a.toml")
     b = load_driver_config(DEPLOY / "robot_b.toml")
     assert a == b
     assert (a.transport, a.interface, a.controller_timeout_ms, a.rt_priority) == (
         "ethercat", "eth1", 100, 80,
     )  # fmt: skip
+    both = tmp_path / "bench.toml"  # several robots on one page: [robots.NAME.driver]
+    both.write_text(
+        "".join(f'[robots.{r}.driver]\ntransport = "ethercat"\ninterface = "eth1"\n' for r in "ab")
+    )
     for robot in ("a", "b"):
-        cfg = load_driver_config(DEPLOY / "two_robots.toml", robot=robot)
+        cfg = load_driver_config(both, robot=robot)
         assert cfg.transport == "ethercat" and cfg.layout().nodes == a.layout().nodes
     with pytest.raises(ConfigError, match=r"no robot 'c' \(robots: \['a', 'b'\]\)"):
-        load_driver_config(DEPLOY / "two_robots.toml", robot="c")
+        load_driver_config(both, robot="c")
 
 
 def test_arm_alone_and_custom_nodes() -> None:
