@@ -195,7 +195,8 @@ def test_every_deploy_file_is_accepted_by_its_command(
 ) -> None:
     d = _install(tmp_path)
     commands = {"robot_a.toml": "agent", "robot_b.toml": "agent", "coordinator.toml": "coordinator"}
-    assert {p.name for p in DEPLOY.glob("*.toml")} == set(commands)
+    # procedure.toml is read by youbot_hil.tools.procedure (tests/test_procedure.py)
+    assert {p.name for p in DEPLOY.glob("*.toml")} == {*commands, "procedure.toml"}
     for name, command in commands.items():
         assert exit_code([command, "--config", str(d / name), "--check"]) == 0, name
         out = capsys.readouterr()
