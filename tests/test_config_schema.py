@@ -4,6 +4,7 @@ every section: a ConfigError for each bad one, never another exception."""
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import math
 import re
@@ -14,6 +15,8 @@ from typing import Any
 
 import pytest
 from conftest import exit_code
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from youbot_hil.common.errors import ConfigError
 from youbot_hil.common.schema import ConfigProblems, Key, Section
@@ -248,3 +251,30 @@ def test_reference_tables_list_exactly_the_keys_the_readers_accept() -> None:
     for kind in config_reference.KINDS:
         for sec in kind.sections:
             assert documented.get(sec.title) == sec.names(), sec.title
+
+
+# --- any input: a ConfigError or a config, never another exception ---------------------------
+
+_scalars = st.one_of(
+    st.none(), st.booleans(), st.integers(-(2**63), 2**63), st.floats(), st.text(max_size=8)
+)
+_values = st.recursive(
+    _scalars,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=6), inner, max_size=3)
+    ),
+    max_leaves=8,
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.sampled_from(_cases()), _values)
+def test_any_value_anywhere_is_a_config_error_or_accepted(
+    case: tuple[str, Section, Key], value: object
+) -> None:
+    kind, section, key = case
+    path, parse = KIND_FILES[kind]
+    doc = read_toml(path)
+    _target(doc, section)[key.name] = value
+    with contextlib.suppress(ConfigError):  # any other exception fails the test
+        parse(doc)
