@@ -116,7 +116,7 @@ class TruthMetrics:
     object_quaternion: FloatArray = field(default_factory=lambda: np.array([0.0, 0, 0, 1]))
     standstill_s: dict[str, float | None] = field(default_factory=dict)
     _rel0: list[pin.SE3] = field(default_factory=list)
-    _grip0: dict[tuple[int, int], pin.SE3] = field(default_factory=dict)
+    _grip0: dict[str, pin.SE3] = field(default_factory=dict)
 
     def sample(self, sims: Sequence[SimulatedYoubot]) -> None:
         """Take one sample of every robot (call at the base rate)."""
@@ -131,7 +131,7 @@ class TruthMetrics:
             tools.append(model.tool_placement())
             grippers.append(model.frame_placement(GRIPPER_FRAME))
             self._limits(sim)
-        self._grippers(grippers)
+        self.add_grippers(grippers, self.names)
         rels = [tools[0].inverse() * t for t in tools[1:]]
         if not self._rel0:
             self._rel0 = rels
@@ -149,13 +149,14 @@ class TruthMetrics:
             d = object_clearance(self.object_shape, placement, self.obstacles)
             self.min_object_clearance = min(self.min_object_clearance, d)
 
-    def _grippers(self, grippers: Sequence[pin.SE3]) -> None:
-        """Relative pose change of every pair of gripper frames since the first sample."""
+    def add_grippers(self, grippers: Sequence[pin.SE3], names: Sequence[str]) -> None:
+        """One sample of the gripper frames of the robots ``names`` (world placements):
+        the relative pose change of every pair since that pair's first sample."""
         for i, j in itertools.combinations(range(len(grippers)), 2):
             rel = grippers[i].inverse() * grippers[j]
-            rel0 = self._grip0.setdefault((i, j), rel)
+            key = f"{names[i]}-{names[j]}"
+            rel0 = self._grip0.setdefault(key, rel)
             dp, dr = relative_error(rel0, rel)
-            key = f"{self.names[i]}-{self.names[j]}"
             old = self.grasp_pairs.get(key, (0.0, 0.0))
             self.grasp_pairs[key] = (max(old[0], dp), max(old[1], dr))
             self.max_grasp_m = max(self.max_grasp_m, dp)

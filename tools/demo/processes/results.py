@@ -23,8 +23,16 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from youbot_hil.control.model.youbot import YoubotModel
+from youbot_hil.control.tasks.carried import ObjectShape, object_clearance
 from youbot_hil.driver.specs import ARM_JOINTS
-from youbot_hil.tools.demo.metrics import STILL, TruthMetrics, clearance, relative_error
+from youbot_hil.tools.demo.metrics import (
+    BODY_KINDS,
+    GRIPPER_FRAME,
+    STILL,
+    TruthMetrics,
+    clearances,
+    relative_error,
+)
 
 FloatArray = NDArray[np.float64]
 PAIR_TOLERANCE_S = 0.025  # a coordinator tick and an agent sample this close are paired [s]
@@ -77,14 +85,20 @@ def truth_metrics(
     obstacles: Sequence[tuple[FloatArray, float]],
     samples: Mapping[str, Samples],
     stop_times: Mapping[str, float | None],
+    object_shape: ObjectShape | None = None,
 ) -> TruthMetrics:
-    """Clearance, limits, grasp error, final object position and standstill from samples."""
-    m = TruthMetrics(names, models, obstacles)
+    """Clearance per body kind (and of the carried object), limits, grasp error at the
+    grippers and at the object frame, final object position and standstill from samples:
+    the same figures as a lockstep run's :class:`TruthMetrics`."""
+    m = TruthMetrics(names, models, obstacles, object_shape)
     for name, model in zip(names, models, strict=True):
         s = samples[name]
+        mine = m.min_body_clearance.setdefault(name, dict.fromkeys(BODY_KINDS, math.inf))
         for q in s.q:
-            c = clearance(model, q, obstacles)
-            m.min_clearance[name] = min(m.min_clearance.get(name, math.inf), c)
+            for kind, d in clearances(model, q, obstacles).items():
+                mine[kind] = min(mine[kind], d)
+        if len(s):
+            m.min_clearance[name] = min(mine.values())
         _limits(m, s)
         m.standstill_s[name] = _standstill(s, stop_times.get(name))
     _grasp(m, names, models, samples)
@@ -131,17 +145,23 @@ def _grasp(
     rel0: list[pin.SE3] = []
     tools: list[pin.SE3] = []
     for k in range(len(times)):
-        tools = []
+        tools, grippers = [], []
         for (_, model), q in zip(present, qs, strict=True):
             model.update(q[k])
             tools.append(model.tool_placement().copy())
+            grippers.append(model.frame_placement(GRIPPER_FRAME).copy())
+        m.add_grippers(grippers, [n for n, _ in present])
         rels = [tools[0].inverse() * t for t in tools[1:]]
         if not rel0:
             rel0 = rels
         for r0, r in zip(rel0, rels, strict=True):
             dp, dr = relative_error(r0, r)
-            m.max_grasp_m = max(m.max_grasp_m, dp)
-            m.max_grasp_rad = max(m.max_grasp_rad, dr)
+            m.max_object_frame_m = max(m.max_object_frame_m, dp)
+            m.max_object_frame_rad = max(m.max_object_frame_rad, dr)
+        if m.object_shape is not None and m.obstacles:
+            mean = pin.SE3(tools[0].rotation, np.mean([t.translation for t in tools], axis=0))
+            d = object_clearance(m.object_shape, mean, m.obstacles)
+            m.min_object_clearance = min(m.min_object_clearance, d)
     m.object_position = np.mean([t.translation for t in tools], axis=0)
 
 

@@ -524,7 +524,8 @@ class ProcessDemo:
             samples[n].t -= self._offset(n)
         stops = {n: _abs(summaries[n].get("stop_time_s"), t0) for n in names}
         obstacles = [(np.asarray(o.center, dtype=float), o.radius) for o in self.layout.obstacles]
-        metrics = truth_metrics(names, [self.models[n] for n in names], obstacles, samples, stops)
+        models = [self.models[n] for n in names]
+        metrics = truth_metrics(names, models, obstacles, samples, stops, self.layout.object_shape)
         metrics.standstill_s = {n: _rel(v, t0) for n, v in metrics.standstill_s.items()}
         avoiding = self.scenario.avoiding_agent or names[0]
         avoid_id = self.scenario.robot(avoiding).agent_id
