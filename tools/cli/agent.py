@@ -76,12 +76,26 @@ def agent_keys(cfg: AgentConfig) -> NodeKeys:
     return keys
 
 
-def compose(cfg: AgentConfig, clock: Clock, connect_timeout_s: float = 2.0) -> AgentParts:
-    """Open the driver, connect the NatNet client, open the signed link; the agent."""
+def compose(
+    cfg: AgentConfig,
+    clock: Clock,
+    connect_timeout_s: float = 2.0,
+    transports: tuple[Transport, Transport] | None = None,
+) -> AgentParts:
+    """Open the driver, connect the NatNet client, open the signed link; the agent.
+
+    ``transports`` (arm, base): use these instead of opening the configured driver
+    transport (a host that simulates the robot in-process: tools/demo/processes/agent.py).
+    """
     keys = agent_keys(cfg)
-    arm_transport = open_transport(cfg.driver)
-    base_transport = open_transport(cfg.driver) if cfg.driver.transport == "can" else arm_transport
-    transports = (
+    if transports is not None:
+        arm_transport, base_transport = transports
+    else:
+        arm_transport = open_transport(cfg.driver)
+        base_transport = (
+            open_transport(cfg.driver) if cfg.driver.transport == "can" else arm_transport
+        )
+    opened = (
         [arm_transport] if base_transport is arm_transport else [arm_transport, base_transport]
     )
     arm = Arm(arm_transport, config=cfg.driver.device_config(), specs=cfg.driver.arm_specs())
@@ -97,11 +111,11 @@ def compose(cfg: AgentConfig, clock: Clock, connect_timeout_s: float = 2.0) -> A
         )  # fmt: skip
     except BaseException:
         client.close()
-        for t in transports:
+        for t in opened:
             t.close()
         raise
     agent = Agent(cfg.params, arm, base, client, PoseEstimator(clock), link, clock, poll_mocap=True)
-    return AgentParts(agent, transports)
+    return AgentParts(agent, opened)
 
 
 def warm_up() -> float:

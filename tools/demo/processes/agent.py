@@ -47,6 +47,7 @@ from youbot_hil.control.agent.runtime import Agent, AgentFault, AgentParams, Age
 from youbot_hil.control.model.youbot import YoubotModel
 from youbot_hil.driver.bus import open_bus
 from youbot_hil.driver.mecanum import Pose2D
+from youbot_hil.sim_backend.direct import DirectTransport
 from youbot_hil.sim_backend.faults import FaultConfig
 from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
 from youbot_hil.tools.cli.agent import compose, warm_up
@@ -258,7 +259,12 @@ def run(config: Path, spec: dict[str, Any]) -> int:
     tel = _telemetry(spec, cfg.params)
     clock = WallClock()
     sim = _sim(cfg.driver.bus, spec, clock.now())
-    parts = compose(cfg, clock)
+    # The simulator lives in this process: by default the driver reaches its firmware below
+    # the CAN framing (sim_backend.direct), as the lockstep demo does; "can-virtual" (or CAN
+    # frame faults) puts every frame on the configured virtual bus.
+    direct = spec.get("backend", "direct") == "direct"
+    parts = compose(cfg, clock, transports=(DirectTransport(sim), DirectTransport(sim))
+                    if direct else None)  # fmt: skip
     agent = parts.agent
     if tel is not None:
         tel.attach(agent, sim)

@@ -149,6 +149,8 @@ class ProcessDemo:
     ) -> None:
         self.scenario = scenario
         self.rt_priority = default_rt_priority() if rt_priority is None else rt_priority
+        self.backend = "can-virtual" if world.can_faults(scenario).per_frame else "direct"
+        """How each agent process reaches its in-process simulated firmware."""
         self.realtime: dict[str, Any] = {"priority": self.rt_priority, "applied": [],
                                          "refused": {}}  # fmt: skip
         self.max_consecutive_misses = max_consecutive_misses
@@ -271,6 +273,7 @@ class ProcessDemo:
         spec = {
             "name": robot.name,
             "agent_id": robot.agent_id,
+            "backend": self.backend,
             "base_pose": list(robot.base_pose),
             "arm": list(robot.arm),
             "can_faults": {"drop": n.can_drop, "delay": n.can_delay,
@@ -545,6 +548,7 @@ class ProcessDemo:
             injected=w.injected,
             run={
                 "mode": "processes",
+                "backend": self.backend,
                 "realtime": self.realtime,
                 "scenario": self.scenario.name,
                 "seed": self.seed,
