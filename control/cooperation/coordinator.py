@@ -137,6 +137,10 @@ class CoordinatorConfig:
         mu_0: floor of the cooperation weights (eq. 12).
         auto_start: begin TRANSPORT as soon as every agent reports READY.
         stop_repeats: stop commands sent before ``run`` returns (lost packets).
+        linger_after_stop_s: after a stop latches, ``run`` keeps ticking this long [s] on
+            the coordinator's clock (at least ``stop_repeats`` ticks), sending the stop and
+            answering the agents (a restarted agent's handshake; its session is recorded),
+            until it ends or ``should_stop()``; 0: return after ``stop_repeats`` ticks.
     """
 
     agents: tuple[AgentEndpoint, ...]
@@ -151,6 +155,7 @@ class CoordinatorConfig:
     mu_0: float = MU_0
     auto_start: bool = True
     stop_repeats: int = 5
+    linger_after_stop_s: float = 0.0
 
     def __post_init__(self) -> None:
         ids = [a.agent_id for a in self.agents]
@@ -168,6 +173,10 @@ class CoordinatorConfig:
         if not (min(spreads) > 0 and self.mu_0 > 0 and self.stop_repeats >= 1):
             raise ConfigError(
                 "max_pose_spread_m, max_pose_spread_rad and mu_0 must be > 0, stop_repeats >= 1"
+            )
+        if not 0.0 <= self.linger_after_stop_s <= 86_400.0:
+            raise ConfigError(
+                f"linger_after_stop_s {self.linger_after_stop_s} must be in [0, 86400] s"
             )
 
     @property
@@ -191,6 +200,24 @@ class AgentState:
     last_heard_s: float | None = None  # our clock when its last packet was accepted [s]
     report: AgentReport | None = None
     report_stamp_s: float = -np.inf  # the same for its newest report [s]
+
+
+@dataclass(frozen=True)
+class SessionTicks:
+    """One session of an agent as the coordinator took it (its own clock and ticks).
+
+    Attributes:
+        agent_id: the agent; session: its session id.
+        first_packet_s / first_packet_tick: arrival of its first authentic packet [s].
+        accepted_s / accepted_tick: its acceptance (the handshake done) [s]; None: not yet.
+    """
+
+    agent_id: int
+    session: int
+    first_packet_s: float
+    first_packet_tick: int
+    accepted_s: float | None
+    accepted_tick: int | None
 
 
 @dataclass(frozen=True)
@@ -242,11 +269,23 @@ class Coordinator:
         )
         self._fault_keys: set[tuple[int | None, FaultCode]] = set()
         self._configured = {a.agent_id for a in cfg.agents if a.address is not None}
+        # (agent, session) -> (tick of its first packet, tick of its acceptance or None)
+        self._session_ticks: dict[tuple[int, int], tuple[int, int | None]] = {}
 
     @property
     def stats(self) -> WireStats:
         """Receive-side counters (drops per reason)."""
         return self.session.stats
+
+    def agent_sessions(self) -> list[SessionTicks]:
+        """Every agent session seen (first contact and each restart), per agent in order."""
+        out = []
+        for aid in self.agents:
+            for r in self.session.sessions(aid):
+                first, accepted = self._session_ticks.get((aid, r.session), (self.tick, None))
+                out.append(SessionTicks(aid, r.session, r.first_packet_s, first,
+                                        r.accepted_s, accepted))  # fmt: skip
+        return out
 
     @property
     def stopped(self) -> bool:
@@ -281,19 +320,34 @@ class Coordinator:
         ``after_tick(record)`` sees every tick's record (telemetry, summaries).
 
         After a stop latches (fault, goal, ``should_stop()``), sends ``stop_repeats`` more
-        stop commands, then returns. Overrun deadlines are skipped, not caught up.
+        stop commands and, when ``linger_after_stop_s`` > 0, keeps ticking (stop commands,
+        the agents' handshakes) until that long after the stop or until ``should_stop()``;
+        then returns. Overrun deadlines are skipped, not caught up.
         """
-        period = self.config.period_s
+        cfg = self.config
+        period = cfg.period_s
         deadline = self.clock.now()
         ticks, repeats = 0, 0
-        while repeats < self.config.stop_repeats and (max_ticks is None or ticks < max_ticks):
-            if should_stop is not None and not self.stopped and should_stop():
-                self.stop("operator stop")
+        stopped_at: float | None = None
+        ended = False  # should_stop() seen: end the linger
+        while max_ticks is None or ticks < max_ticks:
+            if should_stop is not None and should_stop():
+                ended = True
+                if not self.stopped:
+                    self.stop("operator stop")
             self.step()
             if after_tick is not None and self.last is not None:
                 after_tick(self.last)
             ticks += 1
-            repeats += int(self.stopped)
+            if self.stopped:
+                repeats += 1
+                stopped_at = self.clock.now() if stopped_at is None else stopped_at
+            if (
+                repeats >= cfg.stop_repeats
+                and stopped_at is not None
+                and (ended or self.clock.now() - stopped_at >= cfg.linger_after_stop_s)
+            ):
+                break
             deadline += period
             now = self.clock.now()
             if now > deadline:
@@ -309,8 +363,23 @@ class Coordinator:
                 packet = self.session.open(data)
             except PacketError as exc:
                 self._on_drop(now, exc, addr)
+                self._note_session(exc.sender_id)
                 continue
             self._take(now, packet, addr)
+            self._note_session(packet.sender_id)
+
+    def _note_session(self, agent_id: int | None) -> None:
+        """Record this tick for a newly seen or newly accepted session of ``agent_id``."""
+        if agent_id not in self.agents or agent_id is None:
+            return
+        log = self.session.sessions(agent_id)
+        current = self.session.peer_session(agent_id)
+        for r in log[-1:] + [r for r in log if r.session == current]:
+            key = (agent_id, r.session)
+            first, accepted = self._session_ticks.get(key, (self.tick, None))
+            if accepted is None and r.accepted_s is not None:
+                accepted = self.tick
+            self._session_ticks[key] = (first, accepted)
 
     def _on_drop(self, now: float, exc: PacketError, addr: Address) -> None:
         agent = self.agents.get(exc.sender_id) if exc.sender_id is not None else None

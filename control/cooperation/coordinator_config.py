@@ -21,6 +21,8 @@ Format (paths relative to the config file)::
     mu_0 = 0.001                  # optional
     auto_start = true             # optional
     max_ticks = 0                 # optional: stop after this many ticks (0: no limit)
+    linger_after_stop_s = 0.0     # optional: keep answering the agents this long after a
+                                  # coordinated stop [s] (a restarted agent is taken at once)
 
     [mission]
     goal_position = [2.0, 0.0, 0.45]       # [m], world
@@ -79,6 +81,9 @@ COORDINATOR = Section(
         Key("mu_0", "float", 0.001, "", 1e-9, 1.0, doc="velocity fusion regularisation"),
         Key("auto_start", "bool", True, doc="start the transport once every agent is ready"),
         Key("max_ticks", "int", 0, "ticks", 0, 100_000_000, doc="stop after this many (0: none)"),
+        Key("linger_after_stop_s", "float", 0.0, "s", 0.0, 86_400.0,
+            doc="after a coordinated stop keep sending the stop and answering the agents "
+                "(handshakes of restarted agents) this long, or until SIGTERM; 0: exit"),
     ),
     doc="the coordinator host (control/cooperation/coordinator_config.py)",
 )  # fmt: skip
@@ -150,6 +155,7 @@ _PASSED_THROUGH = (
     "max_pose_spread_rad",
     "mu_0",
     "auto_start",
+    "linger_after_stop_s",
 )
 
 

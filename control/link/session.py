@@ -23,7 +23,9 @@ in
    within a session the counter must rise (REPLAYED / REORDERED, 64-packet window).
 
 So a restarted peer is accepted one round trip after its first packet, and nothing of an
-earlier session of it ever again.
+earlier session of it ever again. Per peer, :meth:`Session.sessions` records each session
+seen (the local time of its first authentic packet and of its acceptance) and
+:meth:`Session.retired_refusals` counts the refused packets of its replaced sessions.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from youbot_hil.control.link.wire import (
 DEFAULT_FRESHNESS_S = 0.25
 REPLAY_BITS = 64
 MAX_SENT_RECORD = 4096  # own packets remembered per peer (bounds memory at high rates)
+MAX_SESSION_LOG = 16  # sessions of a peer recorded (the newest)
 
 ALLOWED: dict[Role, frozenset[MsgType]] = {
     Role.COORDINATOR: frozenset({MsgType.COMMAND, MsgType.HEARTBEAT}),
@@ -68,6 +71,22 @@ def new_session_id() -> int:
 
 
 @dataclass
+class SessionRecord:
+    """One session of a peer as this node saw it, on this node's clock.
+
+    Attributes:
+        session: the peer's session id.
+        first_packet_s: when its first authentic packet (to this node) arrived [s].
+        accepted_s: when its first packet was accepted (the handshake done) [s]; None: not
+            (yet) accepted.
+    """
+
+    session: int
+    first_packet_s: float
+    accepted_s: float | None = None
+
+
+@dataclass
 class _PeerState:
     peer: Peer
     signing: Key
@@ -79,6 +98,9 @@ class _PeerState:
     proof_echo: int = 0  # newest of our counters it echoed in an accepted packet
     candidate: tuple[int, int] = (0, 0)  # (session, counter) of its newest unproven packet
     sent: deque[tuple[int, float]] = field(default_factory=deque)  # our (counter, time)
+    log: deque[SessionRecord] = field(default_factory=lambda: deque(maxlen=MAX_SESSION_LOG))
+    retired: set[int] = field(default_factory=set)  # its sessions replaced by a newer one
+    retired_refused: dict[str, int] = field(default_factory=dict)  # their refusals by reason
 
 
 class Session:
@@ -129,6 +151,14 @@ class Session:
         """The (session, counter) of ``peer_id`` that our next packet to it echoes."""
         st = self._peers[peer_id]
         return (st.session, max(st.counter, st.heard)) if st.session else st.candidate
+
+    def sessions(self, peer_id: int) -> list[SessionRecord]:
+        """The sessions of ``peer_id`` seen, oldest first (at most MAX_SESSION_LOG)."""
+        return list(self._peers[peer_id].log)
+
+    def retired_refusals(self, peer_id: int) -> dict[str, int]:
+        """Refused packets of replaced sessions of ``peer_id`` (replays), by reason."""
+        return dict(self._peers[peer_id].retired_refused)
 
     @property
     def next_counter(self) -> int:
@@ -185,6 +215,19 @@ class Session:
         if h.msg_type not in ALLOWED[st.peer.role]:
             why = f"a {st.peer.role.value} may not send {h.msg_type.name}"
             raise _drop(DropReason.FORBIDDEN, why, sender)
+        now = self._clock.now()
+        if h.session != st.session and all(r.session != h.session for r in st.log):
+            st.log.append(SessionRecord(h.session, now))  # authentic, for us: seen
+        try:
+            self._admit_authentic(st, h, now)
+        except PacketError as exc:
+            if h.session in st.retired:
+                key = exc.reason.value
+                st.retired_refused[key] = st.retired_refused.get(key, 0) + 1
+            raise
+
+    def _admit_authentic(self, st: _PeerState, h: Header, now: float) -> None:
+        sender = h.sender_id
         try:
             self._check_fresh(st, h)
         except PacketError:
@@ -194,9 +237,14 @@ class Session:
         if h.session != st.session:
             if st.session and h.echo_counter <= st.proof_echo:
                 raise _drop(DropReason.OLD_SESSION, f"session {h.session:#x} is older", sender)
+            if st.session:
+                st.retired.add(st.session)
             st.session, st.counter, st.seen, st.heard = h.session, h.counter, 1, h.counter
             st.proof_echo = h.echo_counter
             self.stats.sessions += 1
+            for record in st.log:
+                if record.session == h.session and record.accepted_s is None:
+                    record.accepted_s = now
             return
         self._check_counter(st, h)
         st.proof_echo = max(st.proof_echo, h.echo_counter)

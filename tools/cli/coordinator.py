@@ -5,9 +5,12 @@ ticks at the base rate until the mission ends (goal or coordinated stop), ``max_
 passes, or it is interrupted (Ctrl-C: a stop is sent to every agent before exit). Exit code
 (tools/cli/status.py): 0 the goal reached, 3 after a fault stop (the records are printed),
 130 Ctrl-C, 1 the run ended otherwise (max_ticks, SIGTERM) without reaching the goal.
-``--summary PATH`` writes a JSON summary at exit (outcome, stop records, counters, and per
-tick: time [s, monotonic], action, weights, goal distance [m]), which ``youbot-hil demo
---processes`` merges into its results.
+``--summary PATH`` writes a JSON summary at exit (outcome, stop records, counters, per agent
+the sessions it took (first packet and acceptance, time [s, monotonic] and tick) and the
+refused packets of replaced sessions, and per tick: time [s, monotonic], action, weights,
+goal distance [m]), which ``youbot-hil demo --processes`` merges into its results. With
+``linger_after_stop_s`` the coordinator stays up that long after a coordinated stop (until
+SIGTERM), sending the stop and answering the agents.
 
 Telemetry (youbot_hil.tools.telemetry options
 ``--rerun-save/--rerun-spawn/--rerun-connect/--plot``): desired and cooperative object velocity and
@@ -207,6 +210,22 @@ def _fault_dict(f: FaultRecord) -> dict[str, Any]:
     }
 
 
+def _sessions(coordinator: Coordinator) -> dict[str, dict[str, Any]]:
+    """Per agent id: every session taken (times [s] on the coordinator's clock, ticks) and
+    the refused packets of its replaced sessions by reason."""
+    out: dict[str, dict[str, Any]] = {
+        str(aid): {"sessions": [], "retired_refused": coordinator.session.retired_refusals(aid)}
+        for aid in coordinator.agents
+    }
+    for s in coordinator.agent_sessions():
+        out[str(s.agent_id)]["sessions"].append({
+            "session": f"{s.session:#018x}", "first_packet_s": s.first_packet_s,
+            "first_packet_tick": s.first_packet_tick, "accepted_s": s.accepted_s,
+            "accepted_tick": s.accepted_tick,
+        })  # fmt: skip
+    return out
+
+
 def _write_summary(path: Path, coordinator: Coordinator, ticks: list[dict[str, Any]]) -> None:
     cause = coordinator.stop_cause
     doc = {
@@ -217,6 +236,8 @@ def _write_summary(path: Path, coordinator: Coordinator, ticks: list[dict[str, A
         "faults": [_fault_dict(f) for f in coordinator.faults],
         "stats": coordinator.stats.as_dict(),
         "unexpected": coordinator.unexpected,
+        "period_s": coordinator.config.period_s,
+        "sessions": _sessions(coordinator),
         "ticks": ticks,
     }
     tmp = path.with_suffix(".tmp")
