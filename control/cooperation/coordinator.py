@@ -342,17 +342,18 @@ class Coordinator:
             if self.stopped:
                 repeats += 1
                 stopped_at = self.clock.now() if stopped_at is None else stopped_at
-            if (
+            done = (
                 repeats >= cfg.stop_repeats
                 and stopped_at is not None
                 and (ended or self.clock.now() - stopped_at >= cfg.linger_after_stop_s)
-            ):
-                break
+            )
             deadline += period
             now = self.clock.now()
             if now > deadline:
                 deadline += period * np.ceil((now - deadline) / period)
             self.clock.sleep_until(deadline)
+            if done:
+                break
         return ticks
 
     # --- receive ------------------------------------------------------------------------------
