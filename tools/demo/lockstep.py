@@ -302,7 +302,7 @@ class LockstepDemo:
             self.coordinator_alive = False
         elif fault.kind == "stop_mocap":
             self.mocap.drop_between(now, math.inf)
-        elif fault.kind == "kill_agent":
+        elif fault.kind in ("kill_agent", "restart_agent"):  # no process to start again here
             self._by_name(fault.agent).alive = False
         elif fault.kind == "nan_report":
             self._by_name(fault.agent).agent.inject_nan_report()

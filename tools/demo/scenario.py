@@ -21,7 +21,7 @@ from youbot_hil.control.model.youbot import READY_POSE
 
 READY_ARM: tuple[float, ...] = tuple(READY_POSE)
 OBJECT_SHAPES = ("box", "capsule")
-FAULT_KINDS = ("kill_coordinator", "kill_agent", "stop_mocap", "nan_report")
+FAULT_KINDS = ("kill_coordinator", "kill_agent", "restart_agent", "stop_mocap", "nan_report")
 AGENT_SPACING_M = 0.9  # lateral spacing of robots added by with_agents()
 _P = "probability per frame"
 
@@ -92,7 +92,7 @@ SECTIONS = (
     Section("fault", (
         Key("kind", "choice", REQUIRED, choices=FAULT_KINDS, doc="what to inject"),
         Key("at_s", "float", REQUIRED, "s", 0.0, 3600.0, doc="simulated time"),
-        Key("agent", "str", None, doc="the robot (kill_agent, nan_report)"),
+        Key("agent", "str", None, doc="the robot (kill_agent, restart_agent, nan_report)"),
     ), array=True, doc="faults to inject"),
 )  # fmt: skip
 """Every section of a scenario file (docs/scenarios.md, docs/config-reference.md)."""
@@ -134,7 +134,8 @@ class ObstacleSpec:
 @dataclass(frozen=True)
 class FaultSpec:
     """A fault to inject at ``at_s`` [s] of simulated time; ``agent`` names the robot
-    for ``kill_agent`` and ``nan_report``."""
+    for ``kill_agent``, ``restart_agent`` (killed, then started again with the same config:
+    process modes; lockstep treats it as ``kill_agent``) and ``nan_report``."""
 
     kind: str
     at_s: float
@@ -279,7 +280,7 @@ def _fault(item: Any, index: int, where: str, robots: set[str]) -> FaultSpec:
     if kind not in FAULT_KINDS:
         raise ConfigError(f"{w}: kind {kind!r}: one of {FAULT_KINDS}")
     agent = item.get("agent")
-    if kind in ("kill_agent", "nan_report") and agent not in robots:
+    if kind in ("kill_agent", "restart_agent", "nan_report") and agent not in robots:
         raise ConfigError(f"{w}: {kind} needs agent = one of {sorted(robots)}, got {agent!r}")
     return FaultSpec(kind, _num(item.get("at_s"), f"{w}.at_s", 0.0), agent)
 

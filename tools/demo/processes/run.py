@@ -15,7 +15,15 @@ robot TOML and one simulated-robot spec per agent into a temporary directory, th
 Everything runs on the wall clock. t0 is when every agent reports READY or ACTIVE; the
 scenario's duration and fault times count from there (``nan_report``: from the agent's
 own first ACTIVE tick). Faults are injected as a real failure: ``kill_agent`` and
-``kill_coordinator`` SIGKILL that process, ``stop_mocap`` SIGKILLs the MoCap server. At the
+``kill_coordinator`` SIGKILL that process, ``stop_mocap`` SIGKILLs the MoCap server.
+``restart_agent`` SIGKILLs the agent and starts it again RESTART_DELAY_S later with the same
+robot TOML (its kernel cache is warm: no compile; SCHED_FIFO from its spawn when the others
+have it); the coordinator then lingers after its stop (``linger_after_stop_s``) and takes the
+new session. That agent talks to the coordinator through a relay (tools/demo/processes/
+relay.py) that keeps its last datagram: frozen at the kill, it is replayed REPLAY_AFTER_S
+after the restarted agent's first status, and must be refused. results["restarts"] has,
+per restart, the kill, restart and replay times (parent's clock), the new session's first
+packet and acceptance (coordinator's clock and ticks) and the refusals. At the
 duration the coordinator gets SIGTERM (a coordinated stop; recorded as the run's end, not a
 fault). Children are always cleaned up (SIGTERM, then SIGKILL; on Linux they also get SIGTERM
 if the parent dies); a child that fails is reported with the tail of its stderr.
@@ -73,6 +81,9 @@ MOCAP_TIMEOUT_S = 0.25  # agents: no MoCap pose for this long -> LOST_MOCAP [s]
 REPORT_TIMEOUT_TICKS = 10.0  # coordinator: lost after this many silent base ticks
 MAX_CONSECUTIVE_MISSES = 12  # agents: 48 ms of late arm ticks (processes share the CPUs)
 TAIL_CHARS = 1500
+RESTART_DELAY_S = 0.5  # restart_agent: the new process is spawned this long after the kill [s]
+REPLAY_AFTER_S = 0.5  # restart_agent: replay the old datagram this long after the new
+# process's first status datagram (its link runs by then; the handshake takes 2 ticks) [s]
 
 
 class ProcessDemoError(YoubotHilError):
@@ -117,10 +128,15 @@ class Watch:
     end: str = ""
     ended_by_parent: bool = False
     crashed: dict[str, tuple[float, str]] = field(default_factory=dict)  # monotonic, why
+    pending_restarts: list[tuple[float, str]] = field(default_factory=list)  # (t [s], agent)
+    restarts: dict[str, dict[str, Any]] = field(default_factory=dict)  # agent -> its figures
 
 
 class ProcessDemo:
     """One process run of a scenario (see the module docstring).
+
+    ``REPLAY_RELAY``: put a relay (tools/demo/processes/relay.py, on 127.0.0.1) between each
+    ``restart_agent`` target and the coordinator and replay its old session's last datagram.
 
     Args:
         scenario: the scenario; seed: seeds the simulators' CAN faults and the MoCap noise.
@@ -136,6 +152,8 @@ class ProcessDemo:
             starve their loops; 0: leave the scheduler alone; None (default): 10 where this
             process may use SCHED_FIFO, else 0. What was applied is in ``run.realtime``.
     """
+
+    REPLAY_RELAY = True
 
     def __init__(
         self,
@@ -159,6 +177,8 @@ class ProcessDemo:
         self.dir = Path(tempfile.mkdtemp(prefix="youbot-demo-")) if workdir is None else workdir
         self.dir.mkdir(parents=True, exist_ok=True)
         self.children: dict[str, Child] = {}
+        self._agent_argv: dict[str, list[str]] = {}  # agent -> its argv (restarts)
+        self._relays: dict[str, tuple[str, int]] = {}  # agent -> its relay's control address
         self.watch = Watch()
         self.models = {
             r.name: YoubotModel(tool_offset=world.agent_params(scenario, self.layout, r)
@@ -219,6 +239,7 @@ class ProcessDemo:
             'key_file = "coordinator.key"',
             f"base_rate_hz = {self.scenario.base_rate_hz!r}",
             f"report_timeout_ticks = {REPORT_TIMEOUT_TICKS!r}",
+            f"linger_after_stop_s = {self._linger_s()!r}",
             "",
             "[mission]",
             f"goal_position = {list(g.goal_position)!r}",
@@ -232,6 +253,15 @@ class ProcessDemo:
         path = self.dir / "coordinator.toml"
         path.write_text("\n".join(lines) + "\n", encoding="utf-8")
         return path
+
+    def _restarted(self) -> list[str]:
+        """The agents a ``restart_agent`` fault restarts."""
+        return sorted({str(f.agent) for f in self.scenario.faults if f.kind == "restart_agent"})
+
+    def _linger_s(self) -> float:
+        """The coordinator's linger after a stop [s]: the run's duration when an agent is
+        restarted (the parent's SIGTERM at the duration ends it), else 0."""
+        return float(self.scenario.duration_s) if self._restarted() else 0.0
 
     def _robot_toml(self, robot: Any, coordinator_port: int, mocap_port: int) -> Path:
         p = world.agent_params(self.scenario, self.layout, robot)
@@ -325,11 +355,37 @@ class ProcessDemo:
         words = self._wait_line(mocap, "mocap command").split()
         mocap_port = int(words[2].rsplit(":", 1)[1])
         truth = ("127.0.0.1", int(words[4].rsplit(":", 1)[1]))
+        relayed = self._restarted() if self.REPLAY_RELAY else []
         for i, robot in enumerate(self.scenario.robots):
-            toml = self._robot_toml(robot, coord_port, mocap_port)
+            port = coord_port
+            if robot.name in relayed:
+                port = self._start_relay(robot.name, coord_port)
+            toml = self._robot_toml(robot, port, mocap_port)
             spec = self._robot_spec(i, robot, truth)
             argv = ["-m", "youbot_hil.tools.demo.processes.agent", "--config", str(toml)]
+            self._agent_argv[robot.name] = argv
             self._spawn(robot.name, [*argv, "--spec", str(spec)])
+
+    def _start_relay(self, name: str, coordinator_port: int) -> int:
+        """Start agent ``name``'s relay to the coordinator; the port the agent sends to."""
+        argv = ["-m", "youbot_hil.tools.demo.processes.relay"]
+        relay = self._spawn(f"relay-{name}", [*argv, "--upstream", f"127.0.0.1:{coordinator_port}"])
+        words = self._wait_line(relay, "relay agent").split()
+        host, ctl = words[4].rsplit(":", 1)
+        self._relays[name] = (host, int(ctl))
+        return int(words[2].rsplit(":", 1)[1])
+
+    def _relay_call(self, name: str, word: str) -> dict[str, Any]:
+        """Send ``word`` to agent ``name``'s relay; its JSON answer ({} when none in 1 s)."""
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.bind(("127.0.0.1", 0))
+            sock.settimeout(1.0)
+            sock.sendto(word.encode("ascii"), self._relays[name])
+            try:
+                doc = json.loads(sock.recv(4096))
+            except (OSError, ValueError):
+                return {}
+        return doc if isinstance(doc, dict) else {}
 
     def _scene(self, tel: Telemetry) -> None:
         obstacles = self.layout.obstacles
@@ -391,10 +447,12 @@ class ProcessDemo:
             t = now - w.t0
             while faults and faults[0].at_s <= t:
                 self._inject(faults.pop(0), t)
+            self._restarts(now, t)
             if t >= limit and not w.ended_by_parent:
                 w.end, w.ended_by_parent = "duration", True
                 self._signal("coordinator", signal.SIGTERM)
-            if all(self.children[n].proc.poll() is not None for n in [*agents, "coordinator"]):
+            exited = [self.children[n].proc.poll() is not None for n in [*agents, "coordinator"]]
+            if all(exited) and not w.pending_restarts:
                 w.end = w.end or "stopped"
                 break
             if t >= limit + EXIT_TIMEOUT_S:
@@ -402,11 +460,14 @@ class ProcessDemo:
                 break
             self.progress.update(t, self._distance(), self._fault_count())
 
-    def _go_realtime(self) -> None:
-        """SCHED_FIFO for every child (its main thread: the loop), after their start-up."""
+    def _go_realtime(self, only: str | None = None) -> None:
+        """SCHED_FIFO for every child (its main thread: the loop), after their start-up;
+        ``only``: for that child alone (a restarted agent)."""
         if self.rt_priority <= 0:
             return
         for name, child in self.children.items():
+            if only is not None and name != only:
+                continue
             try:
                 os.sched_setscheduler(child.proc.pid, os.SCHED_FIFO,
                                       os.sched_param(self.rt_priority))  # fmt: skip
@@ -414,6 +475,36 @@ class ProcessDemo:
                 self.realtime["refused"][name] = str(exc)
             else:
                 self.realtime["applied"].append(name)
+
+    def _restarts(self, now: float, t: float) -> None:
+        """Spawn the agents due for a restart; replay the old datagram of those running."""
+        w = self.watch
+        for due, name in [p for p in w.pending_restarts if p[0] <= t]:
+            w.pending_restarts.remove((due, name))
+            self._respawn(name)
+            w.restarts[name]["restart_s"] = time.monotonic() - (w.t0 or now)
+        for name, rec in w.restarts.items():
+            if "restart_s" not in rec or "replay_s" in rec or name not in self._relays:
+                continue
+            if "first_status_s" not in rec and name in w.status:
+                rec["first_status_s"] = t
+            if "first_status_s" in rec and t - rec["first_status_s"] >= REPLAY_AFTER_S:
+                rec["replay_s"] = t
+                rec["replay"] = self._relay_call(name, "replay")
+
+    def _respawn(self, name: str) -> None:
+        """Start agent ``name`` again: the same robot TOML, its own samples file, no
+        telemetry part (the killed process's part up to the kill stays in the recording)."""
+        spec_path = self.dir / f"sim-{name}.json"
+        spec = json.loads(spec_path.read_text(encoding="utf-8"))
+        spec.pop("telemetry", None)
+        spec.pop("object_half_sizes", None)
+        spec["samples"] = str(self.dir / f"samples-{name}-restarted.jsonl")
+        again = self.dir / f"sim-{name}-restarted.json"
+        again.write_text(json.dumps(spec), encoding="utf-8")
+        self._spawn(name, [*self._agent_argv[name], "--spec", str(again)])
+        if self.watch.t0 is not None:
+            self._go_realtime(only=name)  # the others run SCHED_FIFO already
 
     def _take_status(self) -> None:
         ready, _, _ = select.select([self._status], [], [], 0.05)
@@ -456,6 +547,13 @@ class ProcessDemo:
             fault.kind, fault.agent
         )
         self._signal(str(target), signal.SIGKILL)
+        if fault.kind == "restart_agent":
+            name = str(fault.agent)
+            self.watch.status.pop(name, None)  # a status from now on is the new process's
+            self.watch.restarts[name] = {"agent": name, "kill_s": t}
+            if name in self._relays:
+                self.watch.restarts[name]["captured"] = self._relay_call(name, "freeze")
+            self.watch.pending_restarts.append((t + RESTART_DELAY_S, name))
 
     def _signal(self, name: str, sig: int) -> None:
         child = self.children.get(name)
@@ -533,13 +631,57 @@ class ProcessDemo:
         ticks = [{**r, "t": float(r["t"]) - c_off} for r in coord["ticks"]] if coord else []
         cf = _coordinator_faults(coord, ids, t0 + c_off, w.ended_by_parent)
         telemetry = self._finish_telemetry()
+        restarts = self._restart_results(coord, t0 + c_off)
+        return {**self._build(names, coord, summaries, metrics, cf + faults, samples, ticks,
+                              avoiding, avoid_id, t0, telemetry), "restarts": restarts}  # fmt: skip
+
+    def _restart_results(self, coord: dict[str, Any] | None, c0: float) -> list[dict[str, Any]]:
+        """Per restarted agent: the parent's times (kill, restart, replay) from t0 [s], the
+        coordinator's record of the new session (its clock from t0 [s] via ``c0``, its
+        ticks), the acceptance delay on the coordinator's clock alone and the refusals."""
+        out = []
+        ids = {r.name: r.agent_id for r in self.scenario.robots}
+        for name, rec in self.watch.restarts.items():
+            row = dict(rec)
+            per = (coord or {}).get("sessions", {}).get(str(ids[name]), {})
+            sessions = per.get("sessions", [])
+            row["sessions_seen"] = len(sessions)
+            row["retired_refused"] = per.get("retired_refused", {})
+            row["old_session_refused"] = (coord or {}).get("stats", {}).get("old_session")
+            new = sessions[-1] if len(sessions) >= 2 else None
+            if new is not None:
+                row["first_packet_s"] = new["first_packet_s"] - c0
+                acc = new["accepted_s"]
+                row["accepted_s"] = None if acc is None else acc - c0
+                row["accept_delay_s"] = None if acc is None else acc - new["first_packet_s"]
+                tick, first_tick = new["accepted_tick"], new["first_packet_tick"]
+                row["accept_delay_ticks"] = None if tick is None else tick - first_tick
+                row["period_s"] = (coord or {}).get("period_s")
+            out.append(row)
+        return out
+
+    def _build(
+        self,
+        names: list[str],
+        coord: dict[str, Any] | None,
+        summaries: dict[str, dict[str, Any]],
+        metrics: Any,
+        faults: list[dict[str, Any]],
+        samples: dict[str, Any],
+        ticks: list[dict[str, Any]],
+        avoiding: str,
+        avoid_id: int,
+        t0: float,
+        telemetry: dict[str, Any],
+    ) -> dict[str, Any]:
+        w = self.watch
         return build_results(
             goal_reached=bool(coord and coord["finished"]),
             goal=self.layout.goal.goal_position,
             metrics=metrics,
             agents=summaries,
             coordinator={**coord["stats"], "ticks": coord["tick"]} if coord else None,
-            coordinator_faults_list=cf + faults,
+            coordinator_faults_list=faults,
             peak_activation={n: float(np.max(samples[n].act, initial=0.0)) for n in names},
             weights_while_avoiding=weights_while_avoiding(ticks, samples[avoiding], avoid_id),
             injected=w.injected,
