@@ -494,12 +494,16 @@ class ProcessDemo:
 
     def _respawn(self, name: str) -> None:
         """Start agent ``name`` again: the same robot TOML, its own samples file, no
-        telemetry part (the killed process's part up to the kill stays in the recording)."""
+        telemetry part (the killed process's part up to the kill stays in the recording);
+        its simulated robot stands where the last status of the killed process saw it."""
         spec_path = self.dir / f"sim-{name}.json"
         spec = json.loads(spec_path.read_text(encoding="utf-8"))
         spec.pop("telemetry", None)
         spec.pop("object_half_sizes", None)
         spec["samples"] = str(self.dir / f"samples-{name}-restarted.jsonl")
+        left = self.watch.restarts.get(name, {}).get("left_q")
+        if left is not None:  # the robot did not move while its process was down
+            spec["arm"], spec["base_pose"] = left[:5], left[5:8]
         again = self.dir / f"sim-{name}-restarted.json"
         again.write_text(json.dumps(spec), encoding="utf-8")
         self._spawn(name, [*self._agent_argv[name], "--spec", str(again)])
@@ -549,8 +553,10 @@ class ProcessDemo:
         self._signal(str(target), signal.SIGKILL)
         if fault.kind == "restart_agent":
             name = str(fault.agent)
-            self.watch.status.pop(name, None)  # a status from now on is the new process's
+            last = self.watch.status.pop(name, None)  # a status from now is the new process's
             self.watch.restarts[name] = {"agent": name, "kill_s": t}
+            if last is not None:  # where the robot was left: the restarted one starts there
+                self.watch.restarts[name]["left_q"] = [float(v) for v in last["q"]]
             if name in self._relays:
                 self.watch.restarts[name]["captured"] = self._relay_call(name, "freeze")
             self.watch.pending_restarts.append((t + RESTART_DELAY_S, name))
@@ -632,7 +638,7 @@ class ProcessDemo:
         cf = _coordinator_faults(coord, ids, t0 + c_off, w.ended_by_parent)
         telemetry = self._finish_telemetry()
         restarts = self._restart_results(coord, t0 + c_off)
-        return {**self._build(names, coord, summaries, metrics, cf + faults, samples, ticks,
+        return {**self._build(names, coord, summaries, metrics, cf, faults, samples, ticks,
                               avoiding, avoid_id, t0, telemetry), "restarts": restarts}  # fmt: skip
 
     def _restart_results(self, coord: dict[str, Any] | None, c0: float) -> list[dict[str, Any]]:
@@ -646,6 +652,7 @@ class ProcessDemo:
             per = (coord or {}).get("sessions", {}).get(str(ids[name]), {})
             sessions = per.get("sessions", [])
             row["sessions_seen"] = len(sessions)
+            row["session_ids"] = [x["session"] for x in sessions]
             row["retired_refused"] = per.get("retired_refused", {})
             row["old_session_refused"] = (coord or {}).get("stats", {}).get("old_session")
             new = sessions[-1] if len(sessions) >= 2 else None
@@ -666,6 +673,7 @@ class ProcessDemo:
         coord: dict[str, Any] | None,
         summaries: dict[str, dict[str, Any]],
         metrics: Any,
+        cf: list[dict[str, Any]],
         faults: list[dict[str, Any]],
         samples: dict[str, Any],
         ticks: list[dict[str, Any]],
@@ -681,7 +689,7 @@ class ProcessDemo:
             metrics=metrics,
             agents=summaries,
             coordinator={**coord["stats"], "ticks": coord["tick"]} if coord else None,
-            coordinator_faults_list=faults,
+            coordinator_faults_list=cf + faults,
             peak_activation={n: float(np.max(samples[n].act, initial=0.0)) for n in names},
             weights_while_avoiding=weights_while_avoiding(ticks, samples[avoiding], avoid_id),
             injected=w.injected,
