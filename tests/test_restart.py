@@ -2,9 +2,12 @@
 
 Process mode on 127.0.0.1 (coordinator, MoCap server, agents and the relay as processes;
 tools/demo/processes/run.py, ``restart_agent``), and the relay's replay of a datagram of
-the killed session. Bounds come from the configured periods and timeouts only; the restart
-spawn itself (seconds on a loaded machine) is not bounded: the acceptance is measured from
-the new session's first packet, in the coordinator's own ticks.
+the killed session; the same in the rehearsal (namespaces) where permitted. Times of the
+coordinator are put on the parent's axis only through the offsets the parent itself set
+(rehearsal: the time namespaces); the acceptance delay is on the coordinator's clock alone.
+Bounds come from the configured periods and timeouts only; the restart spawn itself
+(seconds on a loaded machine) is not bounded: the acceptance is measured from the new
+session's first packet, in the coordinator's own ticks.
 """
 
 from __future__ import annotations
@@ -22,23 +25,51 @@ from youbot_hil.tools.demo.processes.run import (
     ProcessDemo,
 )
 from youbot_hil.tools.demo.scenario import FaultSpec, load_scenario
+from youbot_hil.tools.rehearse import netns
+from youbot_hil.tools.rehearse.run import Rehearsal
 
 HANDSHAKE_TICKS = 2  # docs/link-protocol.md: accepted one round trip after its first packet
 KILL_AT_S = 1.0  # early: the robot is still within the pre-motion check's 0.2 m of its start
+SKEW_S = 3600.0  # rehearsal: the hosts' clocks spread over an hour (none is compared)
 
 
-@pytest.fixture(scope="module")
-def restart_run() -> tuple[dict[str, Any], ProcessDemo]:
+def _permitted() -> str | None:
+    try:
+        netns.check_permitted()
+    except netns.NotPermittedError as exc:
+        return str(exc)
+    return None
+
+
+@pytest.fixture(scope="module", params=["processes", "rehearse"])
+def restart_run(request: pytest.FixtureRequest) -> tuple[dict[str, Any], ProcessDemo]:
+    """One run per mode: process mode on 127.0.0.1, and the rehearsal (each host its own
+    network and time namespace; the relay on the robot's host), skipped with the reason
+    where namespaces are not permitted."""
     scenario = dataclasses.replace(
         load_scenario(), duration_s=8.0, faults=(FaultSpec("restart_agent", KILL_AT_S, "b"),)
     )
-    demo = ProcessDemo(scenario, seed=1, max_consecutive_misses=100)  # shared CPUs
+    lan: netns.Lan | None = None
+    if request.param == "rehearse":
+        reason = _permitted()
+        if reason is not None:
+            pytest.skip(f"namespaces not permitted here: {reason}")
+        lan = netns.Lan()
+    demo: ProcessDemo | None = None
     try:
+        if lan is not None:
+            lan.open()
+            demo = Rehearsal(scenario, lan, skew_s=SKEW_S, seed=1, max_consecutive_misses=100)
+        else:
+            demo = ProcessDemo(scenario, seed=1, max_consecutive_misses=100)  # shared CPUs
         demo.start()
         demo.run()
         results = demo.results()
     finally:
-        demo.close()
+        if demo is not None:
+            demo.close()
+        if lan is not None:
+            lan.close()
     return results, demo
 
 
@@ -83,7 +114,7 @@ def test_the_restarted_agent_is_accepted_within_two_ticks_of_its_first_packet(
     assert b["state"] == "stopped", b["records"]
     assert any("coordinator stop" in r["reason"] for r in b["records"])
     assert results["wire"]["coordinator"]["sessions"] == 3  # a, b, b again
-    assert set(demo.children) == {"coordinator", "mocap", "a", "b", "relay-b"}
+    assert {"coordinator", "mocap", "a", "b", "relay-b"} <= set(demo.children)
     assert all(c.proc.poll() is not None for c in demo.children.values())
 
 

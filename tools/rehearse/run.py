@@ -17,6 +17,8 @@ failure; namespaces left by a rehearsal whose process died are removed at the ne
 Results are the demo's keys plus ``hosts`` (name, role, netns, address, clock offset [s],
 the commands run there and the ``ip netns exec ... unshare --time ...`` prefix they ran
 under) and ``calibration`` (the tool offset each robot host wrote, beside the scenario's).
+A ``restart_agent`` fault restarts the agent on its host; its relay runs on that host too
+(its namespace address), so the replayed datagram comes from the robot's host.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -147,10 +150,15 @@ class Rehearsal(ProcessDemo):
         self._coordinator_toml()
         self._mocap_spec()
         truth = (self._address("mocap"), TRUTH_PORT)
-        for i, robot in enumerate(self.scenario.robots):
-            self._robot_toml(robot, COORDINATOR_PORT, 1510)
-            self._robot_spec(i, robot, truth)
+        relayed = self._restarted() if self.REPLAY_RELAY else []
         folder = str(self.dir)
+        for i, robot in enumerate(self.scenario.robots):
+            toml = self._robot_toml(robot, COORDINATOR_PORT, 1510)
+            self._robot_spec(i, robot, truth)
+            step = next(s for h in self.plan for s in h.steps if s.child == robot.name)
+            self._agent_argv[robot.name] = step.command(folder)[:-2]  # without --spec FILE
+            if robot.name in relayed:  # the relay runs on the robot's host
+                self._relay_toml(toml, robot.name)
         steps = [(s.phase, k, host, s) for k, host in enumerate(self.plan) for s in host.steps]
         for _, _, host, step in sorted(steps, key=lambda e: (e[0], e[1])):
             child = self._spawn(step.child, step.command(folder))
@@ -161,6 +169,28 @@ class Rehearsal(ProcessDemo):
                 if host.robot is not None:
                     self._read_calibration(host.robot)
                 del self.children[step.child]  # done: not watched as a crash
+
+    def _relay_toml(self, toml: Path, robot: str) -> None:
+        """Start robot ``robot``'s relay on its own host (namespace address) towards the
+        coordinator host and point the robot's ``coordinator`` at it."""
+        host = f"robot-{robot}"
+        self._host_of[f"relay-{robot}"] = host
+        self.clock_offsets[f"relay-{robot}"] = self.hosts[host].clock_offset_s
+        upstream = f"{self._address('coordinator')}:{COORDINATOR_PORT}"
+        argv = ["-m", "youbot_hil.tools.demo.processes.relay",
+                "--host", self.hosts[host].address, "--upstream", upstream]  # fmt: skip
+        child = self._spawn(f"relay-{robot}", argv)
+        words = self._wait_line(child, "relay agent").split()
+        relay_host, ctl = words[4].rsplit(":", 1)
+        self._relays[robot] = (relay_host, int(ctl))
+        lines = toml.read_text(encoding="utf-8").splitlines()
+        lines = [f'coordinator = "{words[2]}"' if ln.startswith("coordinator =") else ln
+                 for ln in lines]  # fmt: skip
+        toml.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+    def _control_socket(self) -> socket.socket:
+        """The parent's socket on the rehearsal bridge (reaches every host)."""
+        return self.lan.udp_socket()
 
     def _wait_exit(self, child: Any, timeout_s: float) -> None:
         try:

@@ -375,10 +375,15 @@ class ProcessDemo:
         self._relays[name] = (host, int(ctl))
         return int(words[2].rsplit(":", 1)[1])
 
+    def _control_socket(self) -> socket.socket:
+        """A UDP socket of the parent that reaches the relays (127.0.0.1 here)."""
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 0))
+        return sock
+
     def _relay_call(self, name: str, word: str) -> dict[str, Any]:
         """Send ``word`` to agent ``name``'s relay; its JSON answer ({} when none in 1 s)."""
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-            sock.bind(("127.0.0.1", 0))
+        with self._control_socket() as sock:
             sock.settimeout(1.0)
             sock.sendto(word.encode("ascii"), self._relays[name])
             try:
