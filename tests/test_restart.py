@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import socket
 from typing import Any
 
@@ -29,6 +30,7 @@ from youbot_hil.tools.rehearse import netns
 from youbot_hil.tools.rehearse.run import Rehearsal
 
 HANDSHAKE_TICKS = 2  # docs/link-protocol.md: accepted one round trip after its first packet
+PACKETS_PER_TICK = 2  # an agent in INIT sends REGISTER and REPORT every base tick
 KILL_AT_S = 1.0  # early: the robot is still within the pre-motion check's 0.2 m of its start
 SKEW_S = 3600.0  # rehearsal: the hosts' clocks spread over an hour (none is compared)
 
@@ -108,7 +110,16 @@ def test_the_restarted_agent_is_accepted_within_two_ticks_of_its_first_packet(
     assert len(set(row["session_ids"])) == 2
     assert row["first_packet_s"] >= row["restart_s"]  # the new process's own packet
     assert row["accepted_s"] is not None and row["accepted_s"] >= row["first_packet_s"]
-    assert 0 <= row["accept_delay_ticks"] <= HANDSHAKE_TICKS
+    # One round trip: the coordinator took the new session with the packets of the agent's
+    # second base tick (INIT: REGISTER and REPORT each tick), none lost, no lockout ...
+    assert row["first_counter"] == 1
+    assert row["accepted_counter"] <= 2 * PACKETS_PER_TICK
+    # ... and within 2 coordinator ticks of the first packet, plus however many base periods
+    # the restarted process itself was stalled (its own loop timer: arm ticks skipped in a
+    # row on a loaded machine; 0 on a quiet one).
+    arm = results["timing"]["b_arm"]
+    stall = math.ceil(arm["max_consecutive_misses"] * arm["period_us"] * 1e-6 / row["period_s"])
+    assert 0 <= row["accept_delay_ticks"] <= HANDSHAKE_TICKS + stall
     # the restarted agent heard the coordinator's stop (both directions accepted)
     b = results["stops"]["b"]
     assert b["state"] == "stopped", b["records"]

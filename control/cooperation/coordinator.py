@@ -210,6 +210,7 @@ class SessionTicks:
         agent_id: the agent; session: its session id.
         first_packet_s / first_packet_tick: arrival of its first authentic packet [s].
         accepted_s / accepted_tick: its acceptance (the handshake done) [s]; None: not yet.
+        first_counter / accepted_counter: the session counters of those two packets.
     """
 
     agent_id: int
@@ -218,6 +219,8 @@ class SessionTicks:
     first_packet_tick: int
     accepted_s: float | None
     accepted_tick: int | None
+    first_counter: int = 0
+    accepted_counter: int | None = None
 
 
 @dataclass(frozen=True)
@@ -283,8 +286,8 @@ class Coordinator:
         for aid in self.agents:
             for r in self.session.sessions(aid):
                 first, accepted = self._session_ticks.get((aid, r.session), (self.tick, None))
-                out.append(SessionTicks(aid, r.session, r.first_packet_s, first,
-                                        r.accepted_s, accepted))  # fmt: skip
+                out.append(SessionTicks(aid, r.session, r.first_packet_s, first, r.accepted_s,
+                                        accepted, r.first_counter, r.accepted_counter))  # fmt: skip
         return out
 
     @property

@@ -79,11 +79,15 @@ class SessionRecord:
         first_packet_s: when its first authentic packet (to this node) arrived [s].
         accepted_s: when its first packet was accepted (the handshake done) [s]; None: not
             (yet) accepted.
+        first_counter / accepted_counter: the counters of those two packets (how many
+            packets the peer sent until the handshake was done: none lost, one round trip).
     """
 
     session: int
     first_packet_s: float
     accepted_s: float | None = None
+    first_counter: int = 0
+    accepted_counter: int | None = None
 
 
 @dataclass
@@ -217,7 +221,7 @@ class Session:
             raise _drop(DropReason.FORBIDDEN, why, sender)
         now = self._clock.now()
         if h.session != st.session and all(r.session != h.session for r in st.log):
-            st.log.append(SessionRecord(h.session, now))  # authentic, for us: seen
+            st.log.append(SessionRecord(h.session, now, first_counter=h.counter))  # seen
         try:
             self._admit_authentic(st, h, now)
         except PacketError as exc:
@@ -244,7 +248,7 @@ class Session:
             self.stats.sessions += 1
             for record in st.log:
                 if record.session == h.session and record.accepted_s is None:
-                    record.accepted_s = now
+                    record.accepted_s, record.accepted_counter = now, h.counter
             return
         self._check_counter(st, h)
         st.proof_echo = max(st.proof_echo, h.echo_counter)

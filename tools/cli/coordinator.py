@@ -221,7 +221,8 @@ def _sessions(coordinator: Coordinator) -> dict[str, dict[str, Any]]:
         out[str(s.agent_id)]["sessions"].append({
             "session": f"{s.session:#018x}", "first_packet_s": s.first_packet_s,
             "first_packet_tick": s.first_packet_tick, "accepted_s": s.accepted_s,
-            "accepted_tick": s.accepted_tick,
+            "accepted_tick": s.accepted_tick, "first_counter": s.first_counter,
+            "accepted_counter": s.accepted_counter,
         })  # fmt: skip
     return out
 

@@ -669,6 +669,8 @@ class ProcessDemo:
                 tick, first_tick = new["accepted_tick"], new["first_packet_tick"]
                 row["accept_delay_ticks"] = None if tick is None else tick - first_tick
                 row["period_s"] = (coord or {}).get("period_s")
+                row["first_counter"] = new.get("first_counter")
+                row["accepted_counter"] = new.get("accepted_counter")
             out.append(row)
         return out
 
