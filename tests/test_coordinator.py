@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from youbot_hil.common.clock import VirtualClock, WallClock
+from youbot_hil.common.errors import ConfigError
 from youbot_hil.control.cooperation.coordination import cooperative_velocity
 from youbot_hil.control.cooperation.coordinator import (
     AgentEndpoint,
@@ -494,3 +495,19 @@ def test_group_keeps_moving_under_a_junk_flood_on_real_udp_sockets() -> None:
     finally:
         for t in (end, *ends, junk_end):
             t.close()
+
+
+def test_run_lingers_after_a_stop_until_its_time_or_should_stop() -> None:
+    clock, coordinator, _ = lockstep(2, linger_after_stop_s=0.5)
+    coordinator.stop("test")
+    start = clock.now()
+    ticks = coordinator.run(max_ticks=1000)
+    period = coordinator.config.period_s
+    assert 0.5 / period <= ticks <= 0.5 / period + 2  # kept ticking for the linger
+    assert clock.now() - start >= 0.5
+    assert coordinator.last is not None and coordinator.last.action is Action.STOP
+    _, coordinator, _ = lockstep(2, linger_after_stop_s=100.0)
+    coordinator.stop("test")
+    assert coordinator.run(max_ticks=1000, should_stop=lambda: True) == 5  # stop_repeats
+    with pytest.raises(ConfigError, match="linger_after_stop_s"):
+        config(2, linger_after_stop_s=-1.0)

@@ -236,3 +236,29 @@ def test_bad_arguments() -> None:
         Session(GROUP["robot_a"], clock, session_id=0)
     with pytest.raises(WireError, match="no key for peer 2"):
         Session(GROUP["robot_a"], clock).seal(report(), 2)
+
+
+def test_sessions_of_a_peer_are_recorded_and_replays_of_a_replaced_one_counted() -> None:
+    w = World()
+    captured = []
+    for k in range(5):
+        captured.append(w.agent.seal(report(k), 0))
+        w.coord.accept(captured[-1])
+        w.agent.accept(w.coord.seal(command(k), 1))
+        w.base.advance(PERIOD)
+    first = w.coord.sessions(1)
+    assert [r.session for r in first] == [w.agent.session_id]
+    assert first[0].accepted_s is not None and first[0].first_counter == 1
+    assert w.coord.retired_refusals(1) == {}
+    w.agent = w.new_agent()
+    t_first = w.base.now()
+    w.exchange(5)
+    w.exchange(6)
+    log = w.coord.sessions(1)
+    assert [r.session for r in log][-1] == w.agent.session_id and len(log) == 2
+    assert log[1].first_packet_s == pytest.approx(t_first)
+    assert log[1].accepted_s == pytest.approx(t_first + PERIOD)  # one round trip
+    assert log[1].first_counter == 1 and log[1].accepted_counter == 2
+    refused(w.coord, captured[-1], DropReason.OLD_SESSION)
+    assert w.coord.retired_refusals(1) == {"old_session": 1}
+    assert len(w.coord.sessions(1)) == 2  # a replay adds no session
