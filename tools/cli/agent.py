@@ -95,9 +95,7 @@ def compose(
         base_transport = (
             open_transport(cfg.driver) if cfg.driver.transport == "can" else arm_transport
         )
-    opened = (
-        [arm_transport] if base_transport is arm_transport else [arm_transport, base_transport]
-    )
+    opened = [arm_transport] if base_transport is arm_transport else [arm_transport, base_transport]
     arm = Arm(arm_transport, config=cfg.driver.device_config(), specs=cfg.driver.arm_specs())
     base = Base(
         base_transport, config=cfg.driver.device_config(BASE_CONFIG), specs=cfg.driver.base_specs()
