@@ -21,6 +21,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -332,7 +333,7 @@ class Emulator:
 @pytest.fixture(scope="module")
 def net() -> Iterator[tuple[NetNamespace, Emulator]]:
     with NetNamespace() as ns:
-        emu = Emulator(ns)
+        emu = Emulator(ns, "--power-boards")  # the chain as KUKA's driver counts it: 11 slaves
         try:
             yield ns, emu
         finally:
@@ -555,7 +556,7 @@ def test_wrong_working_counter_dropped_frames_and_bad_frames(
 @needs_netns
 def test_arm_alone_and_two_arms(net: tuple[NetNamespace, Emulator]) -> None:
     with NetNamespace() as ns:
-        emu = Emulator(ns, "--arm-only", "--no-power-boards")
+        emu = Emulator(ns, "--arm-only")
         try:
             t = open_transport(ns, layout=ChainLayout(base=False), start=False)
             assert t.chain.positions == {5: 1, 6: 2, 7: 3, 8: 4, 9: 5}
@@ -564,7 +565,7 @@ def test_arm_alone_and_two_arms(net: tuple[NetNamespace, Emulator]) -> None:
         finally:
             emu.close()
     with NetNamespace() as ns:
-        emu = Emulator(ns, "--two-arms")
+        emu = Emulator(ns, "--two-arms", "--power-boards")
         try:
             with ns.entered():
                 m = pysoem_module().Master()
@@ -576,3 +577,33 @@ def test_arm_alone_and_two_arms(net: tuple[NetNamespace, Emulator]) -> None:
             m.close()
         finally:
             emu.close()
+
+
+PROBE = Path(__file__).parent / "scripts" / "soem_youbot_probe.py"
+
+
+@needs_netns
+def test_an_independent_soem_client_finds_and_drives_the_default_chain() -> None:
+    """The default ``youbot-hil sim --ethercat`` chain seen by a script that uses only
+    pysoem: 9 slaves with the youBot controllers' names and identity, 5 + 32 bytes each,
+    OP, a velocity command answered in the inputs within 100 ms, the firmware through the
+    mailbox."""
+    with NetNamespace() as ns:
+        emu = Emulator(ns)
+        try:
+            probe = ns.popen([sys.executable, str(PROBE), MASTER_IF], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)  # fmt: skip
+            out, err = probe.communicate(timeout=120)
+        finally:
+            emu.close()
+    assert probe.returncode == 0, err
+    r = json.loads(out)
+    assert r["slaves"] == 9
+    assert r["names"] == ["TMCM-1632"] * 4 + ["TMCM-1610"] * 5
+    assert [i[0] for i in r["identities"]] == [0x286] * 9  # Trinamic
+    assert [i[1] for i in r["identities"]] == [1632] * 4 + [1610] * 5
+    assert r["sizes"] == [[5, 32]] * 9 and r["iomap_bytes"] == 9 * 37
+    assert r["op"] is True
+    assert r["moved_after_s"] is not None and r["moved_after_s"] < 0.1
+    assert r["velocity_rpm"] != 0
+    assert r["firmware"].startswith("1632V")

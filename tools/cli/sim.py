@@ -32,8 +32,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                        help="serve the emulated EtherCAT chain on this network interface "
                             "(raw socket, CAP_NET_RAW; docs/ethercat-emulator.md)")  # fmt: skip
     p.add_argument("--two-arms", action="store_true", help="EtherCAT: a second arm (nodes 10-14)")
-    p.add_argument("--no-power-boards", action="store_true",
-                   help="EtherCAT: leave out the KR-845/KR-843 power-board slaves")  # fmt: skip
+    p.add_argument("--power-boards", action="store_true",
+                   help="EtherCAT: add the KR-845/KR-843 power boards before the wheels and "
+                        "the arm (11 slaves; default: the 9 motor controllers)")  # fmt: skip
     p.add_argument("--rt-priority", type=cli_args.integer(0, 99), default=0, metavar="N",
                    help="EtherCAT: serve with SCHED_FIFO priority N (0: off)")  # fmt: skip
     p.add_argument("--commands", action="store_true",

@@ -43,7 +43,7 @@ def chain_spec(args: argparse.Namespace) -> ChainSpec:
     """The chain the command-line options describe."""
     arms = 0 if args.base_only else (2 if getattr(args, "two_arms", False) else 1)
     return ChainSpec(base=not args.arm_only, arms=arms,
-                     power_boards=not getattr(args, "no_power_boards", False))  # fmt: skip
+                     power_boards=bool(getattr(args, "power_boards", False)))  # fmt: skip
 
 
 def run(
