@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from conftest import StallWatch, assert_timing_stop, exit_code
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from netns import EMULATOR_IF, MASTER_IF, NetNamespace, unavailable_reason
@@ -607,3 +608,58 @@ def test_an_independent_soem_client_finds_and_drives_the_default_chain() -> None
     assert r["moved_after_s"] is not None and r["moved_after_s"] < 0.1
     assert r["velocity_rpm"] != 0
     assert r["firmware"].startswith("1632V")
+
+
+def _wheels_moved(out: str) -> bool:
+    """True when the 'after stop' table's wheel angles differ from the 'before' table's."""
+
+    def angles(title: str) -> list[float]:
+        block = out.split(title, 1)[1].splitlines()[2:6]
+        return [float(line.split()[1]) for line in block]
+
+    before, after = angles("base before"), angles("base after stop")
+    return any(abs(a - b) > 0.05 for a, b in zip(after, before, strict=True))
+
+
+@needs_netns
+def test_jog_over_ethercat_against_the_emulator(
+    capsys: pytest.CaptureFixture[str], stalls: StallWatch
+) -> None:
+    """``youbot-hil jog --ethercat veth0 base ...`` against ``youbot-hil sim --ethercat veth1``
+    (the CLI end to end, real SOEM): the wheels turn and the jog exits 0."""
+    with NetNamespace() as ns:
+        emu = Emulator(ns)
+        try:
+            with ns.entered():
+                code = exit_code(["jog", "--ethercat", MASTER_IF, "base", "0.2", "0.1", "0.3",
+                                  "--duration", "1"])  # fmt: skip
+        finally:
+            emu.close()
+    out, err = capsys.readouterr()
+    if code == 3:  # a stall beyond a timeout on a loaded machine: a safety stop, and only that
+        assert_timing_stop(stalls, err)
+        return
+    assert code == 0, err
+    assert "on ethercat:veth0" in out and _wheels_moved(out), out
+
+
+@needs_netns
+def test_jog_stops_on_a_lost_link_when_the_emulator_dies(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The same jog with the emulator killed mid-run: a lost-link fault, the fault exit code."""
+    with NetNamespace() as ns:
+        emu = Emulator(ns)
+        killer = threading.Timer(0.5, emu.proc.kill)
+        try:
+            killer.start()
+            with ns.entered():
+                code = exit_code(["jog", "--ethercat", MASTER_IF, "base", "0.2", "0.1", "0.3",
+                                  "--duration", "3"])  # fmt: skip
+        finally:
+            killer.cancel()
+            emu.proc.kill()
+            emu.proc.wait(5)
+    err = capsys.readouterr().err
+    assert code == 3, err
+    assert "EtherCAT link" in err and ("lost" in err or "failing" in err), err

@@ -129,6 +129,13 @@ class Transport(ABC):
             MailboxError: no reply in time, or the controller answered an error status.
         """
 
+    def link_problem(self) -> str | None:
+        """What is wrong with the link itself right now (e.g. an EtherCAT chain whose frames
+        stopped coming back), or None when the transport cannot tell or sees nothing wrong.
+        A device names it when its nodes fall silent, so that the fault says "link lost"
+        rather than only "no status"."""
+        return None
+
     @abstractmethod
     def close(self) -> None:
         """Release the bus. Never raises."""

@@ -570,9 +570,11 @@ class MotorDevice:
             if self._missed[node] >= n_silent:
                 last = self._status_time.get(node)
                 since = "never" if last is None else f"last at t={last:.4f}s"
+                link = self.transport.link_problem()
+                cause = f"; {link}" if link else ""
                 self._enter_fault(
                     StopKind.NODE_SILENT,
-                    f"{spec.name}: no status for {self._missed[node]} cycles ({since})",
+                    f"{spec.name}: no status for {self._missed[node]} cycles ({since}){cause}",
                     node,
                 )
             status = fresh.get(node)

@@ -76,6 +76,9 @@ from youbot_hil.driver.transport import Transport, check_reply
 log = logging.getLogger("youbot_hil.driver.ethercat")
 
 _STOP_BYTES = STOP_COMMAND.pack()
+LINK_FAILING_CYCLES = 10
+"""Incomplete cycles in a row (10 ms at 1 kHz) from which :meth:`EthercatTransport.link_problem`
+reports the link as failing, before it is declared lost."""
 #: Ethernet overhead of one EtherCAT frame with one datagram [bytes]: preamble+SFD 8,
 #: MAC header 14, EtherCAT header 2, datagram header 10, WKC 2, FCS 4, interframe gap 12.
 _FRAME_OVERHEAD = 8 + 14 + 2 + 10 + 2 + 4 + 12
@@ -482,6 +485,20 @@ class EthercatTransport(Transport):
     def link(self) -> LinkState:
         """UP, LOST or CLOSED."""
         return self._link
+
+    def link_problem(self) -> str | None:
+        """ "EtherCAT link lost" while LOST, "EtherCAT link failing" while the last
+        ``LINK_FAILING_CYCLES`` or more cycles in a row were incomplete, else None."""
+        st = self.cycle_stats
+        failures = st.consecutive_failures
+        if self._link is LinkState.LOST:
+            return (f"EtherCAT link lost on {self.interface} ({failures} failed cycles in a "
+                    f"row, wkc {st.last_wkc}/{st.expected_wkc})")  # fmt: skip
+        if failures >= LINK_FAILING_CYCLES:
+            return (f"EtherCAT link failing on {self.interface} ({failures} failed cycles in "
+                    f"a row, wkc {st.last_wkc}/{st.expected_wkc}; lost after "
+                    f"{self._lost_after})")  # fmt: skip
+        return None
 
     @property
     def nodes(self) -> tuple[int, ...]:
