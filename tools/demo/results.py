@@ -242,10 +242,11 @@ def print_table(results: Mapping[str, Any], stream: TextIO) -> None:
                 f"{st['misses']} clock misses)",
             )
         )
+    unit = "process images" if results["run"].get("backend") == "direct" else "CAN frames"
     for name, can in results["can"].items():
         d = can["driver"]
         errors = d["decode_errors"] + d["bus_errors"] + d["send_errors"]
-        rows.append((f"{name} CAN frames sent/recv/errors", f"{d['frames_sent']} / "
+        rows.append((f"{name} {unit} sent/recv/errors", f"{d['frames_sent']} / "
                      f"{d['frames_received']} / {errors}"))  # fmt: skip
     width = max(len(r[0]) for r in rows)
     for name, value in rows:
