@@ -23,6 +23,15 @@ def test_bench_driver_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
         assert math.isfinite(c["step_s"]["p99"]) and c["step_s"]["p99"] > 0
         assert 0.0 <= c["deadline_miss_ratio"] <= 1.0
         assert c["frames_sent"] > 0 and c["frames_received"] > 0
+    e = data["ethercat"]
+    if "skipped" not in e:  # real SOEM against the emulator (root, pysoem: here, and in CI)
+        assert [c["rate_hz"] for c in e["cycles"]] == [250.0, 1000.0]
+        for c in e["cycles"]:
+            assert c["cycles"] == round(0.2 * c["rate_hz"])
+            assert c["exchange"]["cycles"] > 0
+            assert c["exchange"]["wkc"][1] == 27 and 0.0 <= c["deadline_miss_ratio"] <= 1.0
+    else:
+        assert e["skipped"]  # the reason is printed, never silence
     load = data["bus_load"]
     assert load["computed_total"] < 0.5
     assert load["measured_total_at_defaults"] > 0

@@ -106,3 +106,27 @@ def test_bus_urls() -> None:
         parse_bus_url("nosuch:x")
     with pytest.raises(BusError, match="cannot open bus socketcan:nosuchcan9"):
         open_bus("socketcan:nosuchcan9")
+
+
+def _status(bus: can.BusABC, node: int, position: int) -> None:
+    arb, data = cc.encode_status(node, JointStatus(position, 100, 10, 0))
+    bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False))
+
+
+def test_a_late_status_is_not_a_second_answer(bus_pair: tuple[can.BusABC, can.BusABC]) -> None:
+    """Two COMMANDs, two STATUS frames in one receive (the first one came late): one answer
+    per command, no twin. One COMMAND answered twice, differently: a second answer."""
+    host, device = bus_pair
+    t = CanTransport(host)
+    command = {5: JointCommand(ControllerMode.VELOCITY, 1)}
+    t.send_commands(command)
+    t.send_commands(command)
+    _status(device, 5, 1000)
+    _status(device, 5, 1010)
+    t.receive(expect=(5,), timeout=0.5)
+    assert t.report.answers == {5: 1}
+    t.send_commands(command)
+    _status(device, 5, 2000)
+    _status(device, 5, 2500)  # a second controller with node number 5
+    t.receive(expect=(5,), timeout=0.5)
+    assert t.report.answers == {5: 2}

@@ -10,7 +10,10 @@ decode) the ones beyond; it takes at most ``RX_DRAIN_FACTOR * K`` frames off the
 all and leaves the rest queued. Its cost is bounded whatever arrives; a flood shows up in
 ``report.over_budget`` and the device decides. A STATUS that differs from one already
 taken for the same node in the same receive is a second answer (``report.answers``); an
-identical repeat of the frame is not.
+identical repeat of the frame is not, nor is the late STATUS of an earlier COMMAND: each
+COMMAND sent opens one expected answer (at most ``MAX_OUTSTANDING`` per node, so lost
+frames cannot hide a twin for long), and only a STATUS that no COMMAND is waiting for
+counts as a second answer.
 """
 
 from __future__ import annotations
@@ -43,6 +46,8 @@ _NODE_MASK = 0x7F
 #: One receive takes at most this many times its budget of frames off the bus in all
 #: (frames of other nodes on a shared bus included); the rest stay queued.
 RX_DRAIN_FACTOR = 4
+#: Unanswered COMMANDs per node that a STATUS may still answer (one late cycle, and one now).
+MAX_OUTSTANDING = 2
 
 
 class CanTransport(Transport):
@@ -63,6 +68,7 @@ class CanTransport(Transport):
         self._fresh: dict[int, JointStatus] = {}
         self._replies: dict[int, MailboxReply] = {}
         self._pending = ReceiveReport()  # filled by the frames until receive() hands it over
+        self._outstanding: dict[int, int] = {}  # COMMANDs per node not answered yet (capped)
         self._expect: Collection[int] = ()
         self._budget = 0
         self._taken = 0
@@ -82,6 +88,7 @@ class CanTransport(Transport):
         """Send one COMMAND frame per node."""
         for node, command in commands.items():
             self._send(*encode_command(node, command))
+            self._outstanding[node] = min(self._outstanding.get(node, 0) + 1, MAX_OUTSTANDING)
 
     # --- input -------------------------------------------------------------------
     def _handle(self, msg: can.Message) -> None:
@@ -105,9 +112,14 @@ class CanTransport(Transport):
                 last, position=frame.position, velocity=frame.velocity, current=frame.current
             )
             previous = self._fresh.get(node)
-            if previous != status:
+            if previous != status:  # an identical repeat of the frame is no answer
                 answers = self._pending.answers
-                answers[node] = answers.get(node, 0) + 1
+                waiting = self._outstanding.get(node, 0)
+                if waiting > 0:  # the answer to a COMMAND of ours (maybe a late one)
+                    self._outstanding[node] = waiting - 1
+                    answers.setdefault(node, 1)
+                else:  # an answer nobody asked for: a twin controller, another master
+                    answers[node] = answers.get(node, 1) + 1
             self._fresh[node] = status
         elif isinstance(frame, FlagsFrame):
             status = replace(last, flags=frame.flags)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import argparse
 import gc
+import importlib.util
+import subprocess
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -20,6 +22,7 @@ from youbot_hil.driver.bus import open_bus
 from youbot_hil.driver.can_layout import budget
 from youbot_hil.driver.can_transport import CanTransport
 from youbot_hil.driver.devices import Arm, Base, DeviceState
+from youbot_hil.driver.transport import Transport
 from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
 from youbot_hil.tools.bench.codec import codec_throughput
 from youbot_hil.tools.bench.stats import summarize, table, write_json
@@ -127,6 +130,113 @@ def cycle_timing(rate: float, seconds: float, channel: str) -> dict[str, Any]:
     }
 
 
+ETHERCAT_RATES = (250.0, 1000.0)
+"""Arm rates timed over EtherCAT (the exchange itself runs at its own 1 kHz)."""
+
+
+def ethercat_timing(rates: tuple[float, ...], seconds: float) -> dict[str, Any]:
+    """The driver over real SOEM against the emulated youBot chain in its own process, on a
+    veth pair in a private network namespace (root only; the reason otherwise).
+
+    Per arm rate: the device cycle as for CAN (step, jitter, misses); and the transport's
+    1 kHz exchange (cycles, incomplete ones, overruns, measured period and jitter). Both the
+    emulator and the exchange thread run SCHED_FIFO (priority 20), as on the robot.
+    """
+    from youbot_hil.tools.rehearse.veth import (
+        EMULATOR_IF,
+        MASTER_IF,
+        NetNamespace,
+        unavailable_reason,
+    )
+
+    why = unavailable_reason()
+    if why is None and importlib.util.find_spec("pysoem") is None:
+        why = "pysoem is not installed (pip install 'youbot-hil[ethercat]')"
+    if why is not None:
+        return {"skipped": why}
+    from youbot_hil.driver.ethercat import EthercatTransport
+
+    out: dict[str, Any] = {"cycles": []}
+    with NetNamespace("ybbench") as ns:
+        for rate in rates:  # a fresh emulator (a robot just powered on) for every rate
+            emulator = ns.popen([sys.executable, "-m", "youbot_hil.tools", "sim", "--ethercat",
+                                 EMULATOR_IF, "--status-every", "0", "--rt-priority", "20"],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT)  # fmt: skip
+            try:
+                banner = emulator.stdout.readline() if emulator.stdout else ""
+                if "ready" not in banner:
+                    return {"skipped": f"the emulator did not start: {banner.strip()!r}"}
+                with ns.entered():
+                    transport = EthercatTransport(MASTER_IF, rt_priority=20)
+                fig = _device_cycles(transport, rate, seconds)
+                st = transport.cycle_stats
+                fig["exchange"] = {
+                    "cycles": st.cycles,
+                    "incomplete": st.wkc_failures,
+                    "overruns": st.overruns,
+                    "period_mean_us": st.period_mean * 1e6,
+                    "jitter_max_us": st.jitter_max * 1e6,
+                    "jitter_rms_us": st.jitter_rms * 1e6,
+                    "wkc": [st.last_wkc, st.expected_wkc],
+                }
+                out["cycles"].append(fig)
+            finally:
+                emulator.kill()
+                emulator.wait(10)
+    return out
+
+
+def _device_cycles(transport: Transport, rate: float, seconds: float) -> dict[str, Any]:
+    """Arm at ``rate`` and base at 50 Hz on ``transport`` for ``seconds``; the transport is
+    closed at the end. Step = write + read until every node answered (or the timeout)."""
+    period = 1.0 / rate
+    arm = Arm(transport)
+    arm.config = replace(arm.config, period=period)
+    base = Base(transport)
+    every = max(1, round(rate / BASE_RATE))
+    clock = WallClock()
+    steps: list[float] = []
+    jitter: list[float] = []
+    misses = 0
+    try:
+        for dev in (arm, base):
+            dev.configure()
+            dev.cycle(clock.now(), timeout=0.1)
+            dev.enable()
+        t0 = clock.now() + 0.01
+        for k in range(int(seconds * rate)):
+            deadline = t0 + k * period
+            clock.sleep_until(deadline)
+            start = clock.now()
+            jitter.append(start - deadline)
+            if arm.state is DeviceState.ENABLED:
+                arm.set_joint_velocities([0.05, -0.05, 0.05, -0.05, 0.05])
+            devices = (arm, base) if k % every == 0 else (arm,)
+            if k % every == 0 and base.state is DeviceState.ENABLED:
+                base.set_twist(0.05, 0.0, 0.05)
+            for dev in devices:
+                dev.write(start)
+            for dev in devices:
+                dev.read(start, timeout=period * 0.8)
+            end = clock.now()
+            steps.append(end - start)
+            misses += end > deadline + period or any(d.fault is not None for d in devices)
+    finally:
+        for dev in (arm, base):
+            dev.stop()
+            dev.close()
+        transport.close()
+    return {
+        "rate_hz": rate,
+        "cycles": len(steps),
+        "step_s": summarize(steps),
+        "jitter_s": summarize(jitter),
+        "deadline_miss_ratio": misses / max(1, len(steps)),
+        "arm_fault": str(arm.fault) if arm.fault else None,
+        "base_fault": str(base.fault) if base.fault else None,
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``youbot-hil bench driver``."""
     if not 0 < args.seconds <= 60:
@@ -137,11 +247,15 @@ def run(args: argparse.Namespace) -> int:
     for rate in RATES:
         print(f"cycle timing at {rate:.0f} Hz for {args.seconds:.1f} s ...", file=sys.stderr)
         cycles.append(cycle_timing(rate, args.seconds, f"virtual:bench-{rate:.0f}"))
+    print("EtherCAT: real SOEM against the emulated chain (own process, veth in a netns) ...",
+          file=sys.stderr)  # fmt: skip
+    ethercat = ethercat_timing(ETHERCAT_RATES, args.seconds)
     arm, base = budget(5, 250.0), budget(4, BASE_RATE)
     default = next(c for c in cycles if c["rate_hz"] == 250.0)
     result = {
         "codec": codec,
         "cycles": cycles,
+        "ethercat": ethercat,
         "bus_load": {
             "computed_arm_250hz": arm.load,
             "computed_base_50hz": base.load,
@@ -178,6 +292,19 @@ def _print(r: dict[str, Any]) -> None:
     heads = ["arm rate", "cycles", "step med [us]", "step p99 [us]", "jitter p99 [us]",
              "miss ratio", "bus load [%]"]  # fmt: skip
     print(table(heads, rows))
+    e = r.get("ethercat", {})
+    if "skipped" in e:
+        print(f"\nEtherCAT against the emulator: not measured ({e['skipped']})")
+    elif e:
+        erows = [
+            [f"{x['rate_hz']:.0f} Hz", x["cycles"], x["step_s"]["median"] * 1e6,
+             x["step_s"]["p99"] * 1e6, x["deadline_miss_ratio"], x["exchange"]["cycles"],
+             x["exchange"]["incomplete"], x["exchange"]["jitter_max_us"]]
+            for x in e["cycles"]
+        ]  # fmt: skip
+        print("\nEtherCAT (real SOEM, emulated chain in its own process, 1 kHz exchange):")
+        print(table(["arm rate", "cycles", "step med [us]", "step p99 [us]", "miss ratio",
+                     "exchanges", "incomplete", "jitter max [us]"], erows))  # fmt: skip
     for x in r["cycles"]:
         for dev in ("arm", "base"):
             if x[f"{dev}_fault"]:
