@@ -52,82 +52,28 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def cycle_timing(rate: float, seconds: float, channel: str) -> dict[str, Any]:
-    """Arm at ``rate`` and base at 50 Hz against a real-time simulated youBot.
+    """Arm at ``rate`` and base at 50 Hz against a real-time simulated youBot on a CAN bus.
 
-    Per arm cycle: step time (write + read until every node answered), start jitter
-    (start - its absolute deadline), and a deadline miss when a cycle ends after the next
-    deadline, or its read waited the whole timeout for a node (a missing status).
-    The simulated youBot runs in this process, so it shares the interpreter with the driver:
-    the figures are an upper bound of the driver's own cost.
+    The device loop is :func:`_device_cycles`. The simulated youBot runs in this process, so
+    it shares the interpreter with the driver: the figures are an upper bound of the
+    driver's own cost.
     """
-    period = 1.0 / rate
-    sim_bus, host_bus = open_bus(channel), open_bus(channel)
-    sim = SimulatedYoubot(sim_bus, owns_bus=True, tick=min(0.001, period))
-    transport = CanTransport(host_bus)
-    arm = Arm(transport)
-    arm.config = replace(arm.config, period=period)
-    base = Base(transport)
-    every = max(1, round(rate / BASE_RATE))
-    clock = WallClock()
-    steps: list[float] = []
-    jitter: list[float] = []
-    misses = late = 0
+    sim = SimulatedYoubot(open_bus(channel), owns_bus=True, tick=min(0.001, 1.0 / rate))
+    transport = CanTransport(open_bus(channel))
     try:
         sim.start()
-        for dev in (arm, base):
-            dev.configure()
-            dev.cycle(clock.now(), timeout=0.1)
-            dev.enable()
-        n = int(seconds * rate)
-        gc_was = gc.isenabled()
-        gc.disable()
-        t0 = clock.now() + 0.01
-        for k in range(n):
-            deadline = t0 + k * period
-            clock.sleep_until(deadline)
-            start = clock.now()
-            jitter.append(start - deadline)
-            if arm.state is DeviceState.ENABLED:  # a fault (late statuses) is a figure too
-                arm.set_joint_velocities([0.05, -0.05, 0.05, -0.05, 0.05])
-            devices = (arm, base) if k % every == 0 else (arm,)
-            if k % every == 0 and base.state is DeviceState.ENABLED:
-                base.set_twist(0.05, 0.0, 0.05)
-            for dev in devices:
-                dev.write(start)
-            timed_out = False
-            for dev in devices:
-                t_read = clock.now()
-                dev.read(start, timeout=period * 0.8)
-                timed_out |= clock.now() - t_read >= period * 0.8 or dev.fault is not None
-            end = clock.now()
-            steps.append(end - start)
-            late += end > deadline + period
-            misses += end > deadline + period or timed_out
-        if gc_was:
-            gc.enable()
-        elapsed = clock.now() - t0
+        fig = _device_cycles(transport, rate, seconds)
     finally:
-        for dev in (arm, base):
-            dev.stop()
-            dev.close()
-        transport.close()
         sim.close()
     stats = transport.stats
-    measured_load = (stats.bits_sent + stats.bits_received) / elapsed / BITRATE
-    return {
-        "rate_hz": rate,
-        "cycles": len(steps),
-        "step_s": summarize(steps),
-        "jitter_s": summarize(jitter),
-        "deadline_miss_ratio": misses / max(1, len(steps)),
-        "late_cycles": late,
+    fig.update({
         "frames_sent": stats.frames_sent,
         "frames_received": stats.frames_received,
         "decode_errors": stats.decode_errors,
-        "measured_bus_load": measured_load,
-        "arm_fault": str(arm.fault) if arm.fault else None,
-        "base_fault": str(base.fault) if base.fault else None,
-    }
+        "measured_bus_load": (stats.bits_sent + stats.bits_received) / fig.pop("elapsed_s")
+        / BITRATE,
+    })  # fmt: skip
+    return fig
 
 
 ETHERCAT_RATES = (250.0, 1000.0)
@@ -169,6 +115,7 @@ def ethercat_timing(rates: tuple[float, ...], seconds: float) -> dict[str, Any]:
                 with ns.entered():
                     transport = EthercatTransport(MASTER_IF, rt_priority=20)
                 fig = _device_cycles(transport, rate, seconds)
+                del fig["elapsed_s"]
                 st = transport.cycle_stats
                 fig["exchange"] = {
                     "cycles": st.cycles,
@@ -187,8 +134,13 @@ def ethercat_timing(rates: tuple[float, ...], seconds: float) -> dict[str, Any]:
 
 
 def _device_cycles(transport: Transport, rate: float, seconds: float) -> dict[str, Any]:
-    """Arm at ``rate`` and base at 50 Hz on ``transport`` for ``seconds``; the transport is
-    closed at the end. Step = write + read until every node answered (or the timeout)."""
+    """Arm at ``rate`` and base at 50 Hz on ``transport`` for ``seconds``; closes it.
+
+    Per arm cycle: step time (write + read until every node answered), start jitter
+    (start - its absolute deadline), and a deadline miss when a cycle ends after the next
+    deadline, or its read waited the whole timeout for a node (a missing status), or a
+    device faulted. The GC is off while timing. ``elapsed_s`` is the timed span [s].
+    """
     period = 1.0 / rate
     arm = Arm(transport)
     arm.config = replace(arm.config, period=period)
@@ -197,31 +149,40 @@ def _device_cycles(transport: Transport, rate: float, seconds: float) -> dict[st
     clock = WallClock()
     steps: list[float] = []
     jitter: list[float] = []
-    misses = 0
+    misses = late = 0
+    gc_was = gc.isenabled()
     try:
         for dev in (arm, base):
             dev.configure()
             dev.cycle(clock.now(), timeout=0.1)
             dev.enable()
+        gc.disable()
         t0 = clock.now() + 0.01
         for k in range(int(seconds * rate)):
             deadline = t0 + k * period
             clock.sleep_until(deadline)
             start = clock.now()
             jitter.append(start - deadline)
-            if arm.state is DeviceState.ENABLED:
+            if arm.state is DeviceState.ENABLED:  # a fault (late statuses) is a figure too
                 arm.set_joint_velocities([0.05, -0.05, 0.05, -0.05, 0.05])
             devices = (arm, base) if k % every == 0 else (arm,)
             if k % every == 0 and base.state is DeviceState.ENABLED:
                 base.set_twist(0.05, 0.0, 0.05)
             for dev in devices:
                 dev.write(start)
+            timed_out = False
             for dev in devices:
+                t_read = clock.now()
                 dev.read(start, timeout=period * 0.8)
+                timed_out |= clock.now() - t_read >= period * 0.8 or dev.fault is not None
             end = clock.now()
             steps.append(end - start)
-            misses += end > deadline + period or any(d.fault is not None for d in devices)
+            late += end > deadline + period
+            misses += end > deadline + period or timed_out
+        elapsed = clock.now() - t0
     finally:
+        if gc_was:
+            gc.enable()
         for dev in (arm, base):
             dev.stop()
             dev.close()
@@ -232,6 +193,8 @@ def _device_cycles(transport: Transport, rate: float, seconds: float) -> dict[st
         "step_s": summarize(steps),
         "jitter_s": summarize(jitter),
         "deadline_miss_ratio": misses / max(1, len(steps)),
+        "late_cycles": late,
+        "elapsed_s": elapsed,
         "arm_fault": str(arm.fault) if arm.fault else None,
         "base_fault": str(base.fault) if base.fault else None,
     }
