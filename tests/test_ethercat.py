@@ -9,6 +9,7 @@ misconfigured chains, silent mailboxes.
 
 from __future__ import annotations
 
+import math
 import struct
 
 import pytest
@@ -390,4 +391,31 @@ def test_gripper_requests_go_to_the_gripper_module() -> None:
     assert ctrl.requests[-1][:4] == bytes([2, 6, 1, 1])
     t.mailbox(9, get_param(TmclParam.MAX_CURRENT))
     assert ctrl.requests[-1][:4] == bytes([1, 6, 6, 0])
+    t.close()
+
+
+def test_arm_and_base_share_one_transport_at_their_own_rates() -> None:
+    """One chain, one transport, two devices (as `youbot-hil agent` composes them): the arm
+    reads five times as often as the base, and neither takes the other's statuses."""
+    from youbot_hil.driver.devices import Arm, Base, DeviceState
+
+    t = open_transport(StandinMaster(youbot_chain()))
+    arm, base = Arm(t), Base(t)
+    arm.configure()
+    base.configure()
+    now = 0.0
+    for k in range(60):  # 0.24 s: 4 exchanges (1 kHz) per arm tick (250 Hz)
+        run(t, 4)
+        now += 0.004
+        arm.read(now)
+        if k % 5 == 0:
+            base.read(now)
+    assert arm.state is DeviceState.CONFIGURED, arm.fault
+    assert base.state is DeviceState.CONFIGURED, base.fault
+    assert not any(math.isnan(q) for q in base.joint_state.positions)  # statuses arrived
+    base.read(now)
+    assert t.receive(expect=(1, 2, 3, 4)) == {}  # the base's were consumed by the base
+    run(t, 1)
+    assert set(t.receive(expect=(5, 6))) == {5, 6}
+    assert set(t.receive()) == {1, 2, 3, 4, 7, 8, 9}  # the rest stayed for their reader
     t.close()

@@ -387,6 +387,11 @@ class EthercatTransport(Transport):
     ) -> dict[int, JointStatus]:
         """Statuses of the complete cycles since the last call, latest per node.
 
+        With ``expect`` given, only the statuses of those nodes are returned and consumed:
+        one transport serves the arm and the base (one chain, one frame), each device reads
+        at its own rate, and neither takes the other's statuses. Without ``expect``, every
+        node's. ``timeout`` [s]: wait up to this long for every node in ``expect``.
+
         ``budget`` is accepted for the interface and not needed: the exchange thread copies
         one fixed-size input image per slave per cycle, so the work is bounded by the chain.
         Each slave answers in its own place of the frame (no second answer possible), and
@@ -399,7 +404,10 @@ class EthercatTransport(Transport):
                 if remaining <= 0 or not self.running:
                     break
                 self._cond.wait(remaining)
-            fresh, self._fresh = self._fresh, {}
+            if expect:
+                fresh = {n: self._fresh.pop(n) for n in expect if n in self._fresh}
+            else:
+                fresh, self._fresh = self._fresh, {}
         self.report.clear()
         self.report.flags_fresh.update(fresh)
         self.report.parsed = len(fresh)
