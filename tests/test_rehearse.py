@@ -7,8 +7,11 @@ the reason check_permitted gives. The plan and the refusal run everywhere.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
+import io
 import json
 import os
+import re
 import subprocess
 import time
 from pathlib import Path
@@ -17,9 +20,16 @@ from typing import Any
 import pytest
 
 from youbot_hil.tools.cli.main import main
+from youbot_hil.tools.demo.results import print_table
 from youbot_hil.tools.demo.scenario import load_scenario
 from youbot_hil.tools.rehearse import netns
-from youbot_hil.tools.rehearse.plan import clock_offsets, deployment
+from youbot_hil.tools.rehearse.plan import (
+    EMULATOR_IF,
+    MASTER_IF,
+    clock_offsets,
+    deployment,
+    robot_cpus,
+)
 from youbot_hil.tools.rehearse.run import Rehearsal
 
 SKEW_S = 3600.0
@@ -129,3 +139,113 @@ def test_everything_made_is_removed(rehearsal: tuple[dict[str, Any], Path, str])
     listing = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True)
     assert prefix not in listing.stdout
     assert not list(folder.glob("*.key"))  # no key material left behind
+
+
+def test_plan_with_ethercat_starts_each_robot_body_first() -> None:
+    hosts = deployment(load_scenario(), SKEW_S, ethercat=True)
+    robot = hosts[2]
+    assert [s.child for s in robot.steps] == ["body-a", "calibrate-a", "a"]
+    body = robot.steps[0]
+    assert body.phase == 0 and body.ready == "body a:" and not body.one_shot
+    assert body.argv[body.argv.index("--interface") + 1] == EMULATOR_IF
+    assert body.argv[body.argv.index("--rt-priority") + 1] == "20"
+    assert [s.child for s in deployment(load_scenario(), SKEW_S)[2].steps] == ["calibrate-a", "a"]
+
+
+def test_each_robot_host_gets_its_own_cpus_when_there_are_enough() -> None:
+    assert [robot_cpus(k, 2, [0, 1]) for k in range(2)] == [(0,), (1,)]
+    assert [robot_cpus(k, 2, [0, 1, 2, 3]) for k in range(2)] == [(0, 1), (2, 3)]
+    assert robot_cpus(0, 2, [3]) == ()  # one CPU for two robots: no pinning
+    lan = netns.Lan(prefix="ybtest")
+    pinned = netns.Host("robot-a", "ybtest-robot-a", "10.77.0.3", 60.0, (1,))
+    argv = lan.command(pinned, ["python3", "-V"])
+    assert argv[:7] == ["ip", "netns", "exec", "ybtest-robot-a", "taskset", "-c", "1"]
+    assert argv[-2:] == ["python3", "-V"] and "--monotonic=60" in argv
+    loose = dataclasses.replace(pinned, cpus=())
+    assert "taskset" not in lan.command(loose, ["python3"])
+    if len(os.sched_getaffinity(0)) >= 2:
+        hosts = deployment(load_scenario(), SKEW_S, ethercat=True)
+        robots = [h.cpus for h in hosts if h.role == "robot"]
+        assert all(robots) and not set(robots[0]) & set(robots[1])
+        assert all(h.cpus == () for h in hosts if h.role != "robot")
+
+
+def test_ethercat_robot_bus_without_pysoem_says_so_and_exits_2(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    if _permitted() is not None:
+        pytest.skip("namespaces not permitted: the refusal comes first (tested above)")
+    monkeypatch.setitem(__import__("sys").modules, "pysoem", None)  # import pysoem fails
+    assert main(["rehearse", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "pysoem" in err and "in-process" in err
+
+
+@pytest.fixture(scope="module")
+def ethercat_rehearsal(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[dict[str, Any], Path, str]:
+    """6 s of ``rehearse`` (``--robot-bus ethercat``, the default): each robot's agent on
+    real pysoem against its body's emulated chain."""
+    reason = _permitted()
+    if reason is not None:
+        pytest.skip(f"namespaces not permitted here: {reason}")
+    if importlib.util.find_spec("pysoem") is None:
+        pytest.skip("pysoem is not installed (pip install 'youbot-hil[ethercat]')")
+    folder = tmp_path_factory.mktemp("deployment-ethercat")
+    lan = netns.Lan()
+    demo: Rehearsal | None = None
+    try:
+        lan.open()
+        # seven processes and two 1 kHz EtherCAT masters share the cores with pytest
+        demo = Rehearsal(
+            dataclasses.replace(load_scenario(), duration_s=6.0),
+            lan,
+            skew_s=SKEW_S,
+            seed=1,
+            workdir=folder,
+            max_consecutive_misses=100,
+            ethercat=True,
+        )
+        demo.start()
+        demo.run()
+        results = demo.results()
+    finally:
+        if demo is not None:
+            demo.close()
+        lan.close()
+    return results, folder, lan.prefix
+
+
+def test_ethercat_rehearsal_moves_the_group_over_the_emulated_chains(
+    ethercat_rehearsal: tuple[dict[str, Any], Path, str],
+) -> None:
+    results, folder, _ = ethercat_rehearsal
+    assert results["run"]["ethercat"] is True and results["run"]["backend"] == "ethercat"
+    assert results["run"]["end"] == "duration"
+    assert results["faults"] == []
+    assert results["final_object_error_m"] < 2.5 - 0.3  # the body's truth: the group moved
+    assert results["max_grasp_error_m"] < 0.05
+    for name in ("a", "b"):
+        link = results["ethercat"][name]
+        assert link["interface"] == MASTER_IF and link["link"] == "up", link
+        assert link["cycles"] > 1000 and link["connection_losses"] == 0, link
+        assert results["mocap"][name]["fixes"] > 0
+        text = (folder / f"robot-{name}.toml").read_text()
+        assert 'transport = "ethercat"' in text and f'interface = "{MASTER_IF}"' in text
+        out = (folder / f"body-{name}.out").read_text()
+        assert f"on {EMULATOR_IF}; ready" in out and "stopped; frames" in out
+    table = io.StringIO()
+    print_table(results, table)
+    text = table.getvalue()
+    assert re.search(r"^a EtherCAT link, cycles, failed, lost +up, \d+, \d+, 0$", text, re.M)
+    assert re.search(r"^b EtherCAT frames sent/recv/errors +\d+ / \d+ / 0$", text, re.M)
+
+
+def test_ethercat_rehearsal_removes_everything(
+    ethercat_rehearsal: tuple[dict[str, Any], Path, str],
+) -> None:
+    _, folder, prefix = ethercat_rehearsal
+    listing = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True)
+    assert prefix not in listing.stdout
+    assert not list(folder.glob("*.key"))

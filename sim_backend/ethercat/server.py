@@ -20,6 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from youbot_hil.common.errors import BusError
+from youbot_hil.common.threads import prompt_lock_handoff, set_thread_fifo
 from youbot_hil.sim_backend.ethercat.chain import EmulatedChain
 from youbot_hil.sim_backend.ethercat.frame import ETHERTYPE_ECAT
 
@@ -81,14 +82,22 @@ class EthercatServer:
         interface: network interface name (e.g. ``veth1``).
         chain: the emulated slaves.
         clock: monotonic time source [s].
+        rt_priority: SCHED_FIFO priority of the serving thread (0: leave the scheduler);
+            it answers each frame within the master's receive timeout (KUKA's: 0.5 ms).
 
     Raises:
         BusError: the socket cannot be opened or bound (no such interface, no CAP_NET_RAW).
     """
 
-    def __init__(self, interface: str, chain: EmulatedChain,
-                 clock: Callable[[], float] = time.monotonic) -> None:  # fmt: skip
+    def __init__(
+        self,
+        interface: str,
+        chain: EmulatedChain,
+        clock: Callable[[], float] = time.monotonic,
+        rt_priority: int = 0,
+    ) -> None:
         self.interface = interface
+        self.rt_priority = rt_priority
         self.chain = chain
         self.latency = LatencyStats()
         self.firmware_ns = 0  # time spent in the slaves' firmware after the replies [ns]
@@ -145,13 +154,16 @@ class EthercatServer:
             self.firmware_ns += perf() - t1
 
     def start(self) -> None:
-        """Serve in a daemon thread."""
+        """Serve in a daemon thread (at ``rt_priority``; the process's other threads give
+        it the interpreter lock promptly, :func:`prompt_lock_handoff`)."""
         self._stop.clear()
+        prompt_lock_handoff()
         self._thread = threading.Thread(target=self._run, name=f"ecat-emu-{self.interface}",
                                         daemon=True)  # fmt: skip
         self._thread.start()
 
     def _run(self) -> None:
+        set_thread_fifo(self.rt_priority, f"EtherCAT emulator on {self.interface}")
         try:
             self.serve()
         except BaseException as exc:  # recorded for the owner; the thread must not vanish silently

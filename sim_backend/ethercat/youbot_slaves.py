@@ -22,7 +22,7 @@ not published: this emulator uses the board number (1610, 1632, 843, 845).
 from __future__ import annotations
 
 import struct
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from youbot_hil.common.errors import ConfigError, FrameError
@@ -203,9 +203,20 @@ class BuiltChain:
     positions: dict[int, int]  # node -> 1-based chain position
 
 
-def build_chain(spec: ChainSpec, config: ControllerConfig = DEFAULT_CONFIG,
-                now: float = 0.0) -> BuiltChain:  # fmt: skip
-    """The ESCs of ``spec``, each joint with its own :class:`MotorController`."""
+def build_chain(
+    spec: ChainSpec,
+    config: ControllerConfig = DEFAULT_CONFIG,
+    now: float = 0.0,
+    controllers: Mapping[int, MotorController] | None = None,
+) -> BuiltChain:
+    """The ESCs of ``spec``, each joint with its own :class:`MotorController`.
+
+    ``controllers`` (node -> controller): use these as the firmware of those nodes instead
+    of new ones (e.g. a SimulatedYoubot's, ``SimulatedYoubot.controller(node)``, so that
+    the chain drives the simulator's physics); ``config`` and ``now`` then apply only to the
+    nodes not given. A given controller must be of the node's axis (its ``node``).
+    """
+    given = dict(controllers or {})
     escs: list[Esc] = []
     built = BuiltChain(escs, {}, {}, {})
 
@@ -220,8 +231,11 @@ def build_chain(spec: ChainSpec, config: ControllerConfig = DEFAULT_CONFIG,
             node = first_node + i
             angle = DEFAULT_ARM_ANGLES[i] if arm else 0.0
             gripper = GRIPPER if arm and i == len(specs) - 1 else None
-            c = MotorController(js, angle=angle, node=node, config=config, gripper=gripper,
-                                now=now)  # fmt: skip
+            c = given.pop(node, None) or MotorController(
+                js, angle=angle, node=node, config=config, gripper=gripper, now=now
+            )
+            if c.node != node:
+                raise ConfigError(f"EtherCAT chain: controller of node {c.node} given as {node}")
             fw = JointFirmware(c, _board(name))
             esc = Esc(controller_identity(name, _board(name), 2000 + node), fw, len(escs) + 1)
             escs.append(esc)
@@ -235,4 +249,6 @@ def build_chain(spec: ChainSpec, config: ControllerConfig = DEFAULT_CONFIG,
     for arm in range(spec.arms):
         add_board("KR-843")
         add_joints(spec.joint_name, ARM_JOINTS, 5 + 5 * arm, arm=True)
+    if given:
+        raise ConfigError(f"EtherCAT chain: nodes {sorted(given)} given but not on the chain")
     return built

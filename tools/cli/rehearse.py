@@ -3,7 +3,8 @@
 One network namespace per host (coordinator, Motive, one per robot) on a private bridge,
 each host on its own monotonic clock (``--clock-skew S``: host k of n runs S*(k+1)/n ahead);
 every process started with the deployment's commands and files (tools/rehearse/plan.py),
-each robot's ``tool_offset`` from ``youbot-hil calibrate grasp``. Prints the demo's results
+each robot's ``tool_offset`` from ``youbot-hil calibrate grasp``; each robot host's internal
+bus is its emulated EtherCAT chain (``--robot-bus``). Prints the demo's results
 table; ``--json`` has the demo's keys plus ``hosts`` and ``calibration``. Needs root (network
 and time namespaces); without it: a message and exit 2. Exit codes as ``demo``.
 """
@@ -43,12 +44,20 @@ def configure(p: argparse.ArgumentParser) -> None:
         default=None,
         help="the deployment folder (default: a temporary one, kept on failure)",
     )
+    p.add_argument(
+        "--robot-bus", choices=("ethercat", "in-process"), default="ethercat",
+        help="each robot host's internal bus: 'ethercat' (default: the robot's emulated "
+             "EtherCAT chain on a veth pair in its namespace, in its own process, the agent "
+             "on real pysoem, as deploy/robot_*.toml configure it) or 'in-process' (the "
+             "simulated robot inside the agent's process; no pysoem needed)",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Rehearse, print the table, write the JSON; the demo's exit codes."""
+    from youbot_hil.common.optional import require
     from youbot_hil.control import jit
     from youbot_hil.tools.demo.results import print_table, write_json
     from youbot_hil.tools.demo.scenario import load_scenario
@@ -56,6 +65,8 @@ def run(args: argparse.Namespace) -> int:
     from youbot_hil.tools.rehearse.run import run_rehearsal
 
     check_permitted()  # before anything slow: no namespaces, no rehearsal (exit 2)
+    if args.robot_bus == "ethercat":
+        require("pysoem", "rehearse --robot-bus ethercat (the default; in-process needs none)")
     scenario = load_scenario(args.scenario)
     if not args.quiet:
         print("rehearse: loading the control kernels (compiling them once if not cached)",

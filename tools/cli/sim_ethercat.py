@@ -18,7 +18,6 @@ import argparse
 import contextlib
 import gc
 import json
-import os
 import signal
 import sys
 import threading
@@ -59,8 +58,7 @@ def run(
     config = ControllerConfig(timeout_ms=args.timeout_ms, initialized=not args.uninitialized)
     faults = EthercatFaults.parse(args.fault)
     chain = EmulatedChain(build_chain(spec, config, now=time.monotonic()), faults, args.seed)
-    server = EthercatServer(args.ethercat, chain)
-    _set_realtime(args.rt_priority)
+    server = EthercatServer(args.ethercat, chain, rt_priority=args.rt_priority)
     gc.collect()
     gc.freeze()  # the set-up objects never need collecting: fewer pauses while serving
     done = threading.Event()
@@ -87,16 +85,6 @@ def run(
     if server.error is not None:
         return status.USAGE
     return status.INTERRUPTED if signal.SIGINT in signals else status.OK
-
-
-def _set_realtime(priority: int) -> None:
-    """SCHED_FIFO ``priority`` for the whole process (0: leave the scheduler alone)."""
-    if priority <= 0:
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as exc:
-        print(f"youbot-hil sim: SCHED_FIFO {priority} not permitted ({exc})", flush=True)
 
 
 class _State:

@@ -242,12 +242,18 @@ def print_table(results: Mapping[str, Any], stream: TextIO) -> None:
                 f"{st['misses']} clock misses)",
             )
         )
-    unit = "process images" if results["run"].get("backend") == "direct" else "CAN frames"
+    backend = results["run"].get("backend")
+    unit = {"direct": "process images", "ethercat": "EtherCAT frames"}.get(backend, "CAN frames")
     for name, can in results["can"].items():
         d = can["driver"]
         errors = d["decode_errors"] + d["bus_errors"] + d["send_errors"]
         rows.append((f"{name} {unit} sent/recv/errors", f"{d['frames_sent']} / "
                      f"{d['frames_received']} / {errors}"))  # fmt: skip
+    for name, link in (results.get("ethercat") or {}).items():
+        if link:
+            rows.append((f"{name} EtherCAT link, cycles, failed, lost",
+                         f"{link['link']}, {link['cycles']}, {link['wkc_failures']}, "
+                         f"{link['connection_losses']}"))  # fmt: skip
     width = max(len(r[0]) for r in rows)
     for name, value in rows:
         stream.write(f"{name:<{width}}  {_fmt(value)}\n")

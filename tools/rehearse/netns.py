@@ -86,12 +86,14 @@ def check_permitted() -> None:
 
 @dataclass(frozen=True)
 class Host:
-    """One simulated computer: its namespace, its LAN address and its clock offset [s]."""
+    """One simulated computer: its namespace, its LAN address, its clock offset [s] and the
+    CPUs its processes run on (empty: any)."""
 
     name: str
     netns: str
     address: str
     clock_offset_s: float
+    cpus: tuple[int, ...] = ()
 
 
 @dataclass
@@ -119,8 +121,9 @@ class Lan:
         _ip("-n", self.lan, "addr", "add", f"{BRIDGE_ADDRESS}/24", "dev", "br0")
         _ip("-n", self.lan, "link", "set", "br0", "up")
 
-    def add_host(self, name: str, clock_offset_s: float) -> Host:
-        """A new host on the LAN: namespace, veth to the bridge, address, multicast route."""
+    def add_host(self, name: str, clock_offset_s: float, cpus: tuple[int, ...] = ()) -> Host:
+        """A new host on the LAN: namespace, veth to the bridge, address, multicast route;
+        its processes run on ``cpus`` (empty: on any CPU)."""
         index = len(self.hosts) + 1
         ns = f"{self.prefix}-{name}"
         self._add(ns)
@@ -134,14 +137,23 @@ class Lan:
         _ip("-n", ns, "addr", "add", f"{address}/24", "dev", "eth0")
         _ip("-n", ns, "link", "set", "eth0", "up")
         _ip("-n", ns, "route", "add", "224.0.0.0/4", "dev", "eth0")
-        host = Host(name, ns, address, clock_offset_s)
+        host = Host(name, ns, address, clock_offset_s, cpus)
         self.hosts.append(host)
         return host
 
+    def add_veth(self, host: Host, a: str, b: str) -> None:
+        """A veth pair ``a``/``b`` (up, no address) inside ``host``'s namespace: a private
+        wire within one host (its robot's EtherCAT chain); it goes with the namespace."""
+        _ip("-n", host.netns, "link", "add", a, "type", "veth", "peer", "name", b)
+        for ifname in (a, b):
+            _ip("-n", host.netns, "link", "set", ifname, "up")
+
     def command(self, host: Host, argv: list[str]) -> list[str]:
-        """``argv`` run in ``host``'s network namespace on its own monotonic clock."""
+        """``argv`` run in ``host``'s network namespace on its own monotonic clock (and on
+        its CPUs, when it has some)."""
         off = str(round(host.clock_offset_s))  # whole seconds
-        return ["ip", "netns", "exec", host.netns, "unshare", "--time",
+        pin = ["taskset", "-c", ",".join(map(str, host.cpus))] if host.cpus else []
+        return ["ip", "netns", "exec", host.netns, *pin, "unshare", "--time",
                 f"--monotonic={off}", f"--boottime={off}", *argv]  # fmt: skip
 
     def udp_socket(self, port: int = 0) -> socket.socket:

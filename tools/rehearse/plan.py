@@ -15,6 +15,8 @@ rehearsal bridge only).
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from youbot_hil.common.errors import ConfigError
@@ -25,6 +27,10 @@ AGENT_PORT = 47101  # docs: [agent] listen = "0.0.0.0:47101" (here: the host's L
 TRUTH_PORT = 47200  # the simulated cameras: simulator truth -> simulated Motive (no real twin)
 OBJECT_RIGID_BODY_ID = 100  # Motive rigid body "object" ([group] object_rigid_body_id)
 CALIBRATION_SAMPLES = 50  # MoCap frames averaged by `calibrate grasp` in the rehearsal
+BODY_PORT = 47300  # --ethercat: the body process hears its agent's ticks here (loopback)
+MASTER_IF = "ecat0"  # --ethercat: the agent's EtherCAT NIC on its robot host
+EMULATOR_IF = "ecat1"  # --ethercat: the emulated chain's end of the robot host's veth pair
+ETHERCAT_RT_PRIORITY = 20  # SCHED_FIFO of the EtherCAT master thread and of the emulator
 
 
 @dataclass(frozen=True)
@@ -64,6 +70,7 @@ class HostPlan:
         robot: the robot's name (robot hosts), else None.
         clock_offset_s: its monotonic (and boot) clock minus the machine's [s].
         steps: its commands, in order.
+        cpus: the CPUs its processes run on (empty: any; see :func:`robot_cpus`).
     """
 
     name: str
@@ -71,6 +78,7 @@ class HostPlan:
     robot: str | None
     clock_offset_s: float
     steps: tuple[Step, ...]
+    cpus: tuple[int, ...] = ()
 
 
 def clock_offsets(n: int, skew_s: float) -> list[float]:
@@ -82,8 +90,25 @@ def clock_offsets(n: int, skew_s: float) -> list[float]:
     return [float(round(skew_s * (k + 1) / n)) for k in range(n)]
 
 
-def deployment(scenario: Scenario, skew_s: float) -> list[HostPlan]:
-    """The hosts of ``scenario``'s deployment: coordinator, Motive, one per robot."""
+def robot_cpus(k: int, robots: int, available: Sequence[int] | None = None) -> tuple[int, ...]:
+    """The CPUs of robot host ``k`` of ``robots``: with as many CPUs as robots or more, each
+    robot host gets its own share (on a 2-core machine: robot a CPU 0, robot b CPU 1), as
+    each real robot has its own onboard computer; its agent, its 1 kHz EtherCAT master and
+    its emulated chain then compete with each other only, not with the other robot's.
+    Fewer CPUs than robots: no pinning (empty). ``available``: default the CPUs this
+    process may use."""
+    cpus = sorted(os.sched_getaffinity(0)) if available is None else list(available)
+    if robots < 1 or len(cpus) < robots:
+        return ()
+    share = len(cpus) // robots
+    return tuple(cpus[k * share : (k + 1) * share])
+
+
+def deployment(scenario: Scenario, skew_s: float, ethercat: bool = False) -> list[HostPlan]:
+    """The hosts of ``scenario``'s deployment: coordinator, Motive, one per robot.
+
+    ``ethercat``: each robot host first starts its body (the robot's emulated EtherCAT chain
+    on its veth ``ecat1``, tools/demo/processes/body.py); its agent drives it on ``ecat0``."""
     n = 2 + len(scenario.robots)
     offsets = clock_offsets(n, skew_s)
     tools = ("-m", "youbot_hil.tools")
@@ -113,6 +138,17 @@ def deployment(scenario: Scenario, skew_s: float) -> list[HostPlan]:
              "--spec", f"{{dir}}/sim-{robot.name}.json"),
             (toml, f"robot_{robot.name}.key", f"sim-{robot.name}.json"), phase=2,
         )  # fmt: skip
+        steps: tuple[Step, ...] = (calibrate, agent)
+        if ethercat:
+            body = Step(
+                f"body-{robot.name}",
+                ("-m", "youbot_hil.tools.demo.processes.body", "--spec",
+                 f"{{dir}}/sim-{robot.name}.json", "--interface", EMULATOR_IF,
+                 "--rt-priority", str(ETHERCAT_RT_PRIORITY)),
+                (f"sim-{robot.name}.json",), ready=f"body {robot.name}:",
+            )  # fmt: skip
+            steps = (body, *steps)
+        cpus = robot_cpus(k, len(scenario.robots)) if ethercat else ()
         hosts.append(HostPlan(f"robot-{robot.name}", "robot", robot.name, offsets[2 + k],
-                              (calibrate, agent)))  # fmt: skip
+                              steps, cpus))  # fmt: skip
     return hosts

@@ -45,7 +45,11 @@ from youbot_hil.tools.demo.scenario import Scenario
 from youbot_hil.tools.rehearse import netns
 from youbot_hil.tools.rehearse.plan import (
     AGENT_PORT,
+    BODY_PORT,
     COORDINATOR_PORT,
+    EMULATOR_IF,
+    ETHERCAT_RT_PRIORITY,
+    MASTER_IF,
     OBJECT_RIGID_BODY_ID,
     TRUTH_PORT,
     HostPlan,
@@ -65,6 +69,7 @@ class Rehearsal(ProcessDemo):
         lan: the namespaces (opened by the caller; closed by the caller).
         progress, workdir, max_consecutive_misses: as ProcessDemo (the process demo's
             deadline budget by default).
+        ethercat: each robot's internal bus is its emulated EtherCAT chain (plan.deployment).
     """
 
     def __init__(
@@ -76,13 +81,21 @@ class Rehearsal(ProcessDemo):
         progress: TextIO | None = None,
         workdir: Path | None = None,
         max_consecutive_misses: int = MAX_CONSECUTIVE_MISSES,
+        ethercat: bool = False,
     ) -> None:
         super().__init__(scenario, seed=seed, progress=progress, workdir=workdir,
                          max_consecutive_misses=max_consecutive_misses)  # fmt: skip
         self._verbose = progress is not None
         self.lan = lan
-        self.plan: list[HostPlan] = deployment(scenario, skew_s)
-        self.hosts = {h.name: lan.add_host(h.name, h.clock_offset_s) for h in self.plan}
+        self.ethercat = ethercat
+        if ethercat:
+            self.backend = "ethercat"
+        self.plan: list[HostPlan] = deployment(scenario, skew_s, ethercat)
+        self.hosts = {h.name: lan.add_host(h.name, h.clock_offset_s, h.cpus) for h in self.plan}
+        if ethercat:
+            for h in self.plan:
+                if h.role == "robot":
+                    lan.add_veth(self.hosts[h.name], MASTER_IF, EMULATOR_IF)
         self._status.close()
         self._status = lan.udp_socket()
         self.ran: dict[str, list[list[str]]] = {h.name: [] for h in self.plan}
@@ -127,8 +140,20 @@ class Rehearsal(ProcessDemo):
                 line = f'server_address = "{self._address("mocap")}"'
             elif line == "unicast = true":
                 line = f'local_address = "{own}"\nmulticast_group = "{MULTICAST_GROUP}"'
+            elif self.ethercat and line.startswith(("transport =", "bus =")):
+                line = ("" if line.startswith("bus =") else
+                        f'transport = "ethercat"\ninterface = "{MASTER_IF}"\n'
+                        f"rt_priority = {ETHERCAT_RT_PRIORITY}")  # fmt: skip
             out.append(line)
         path.write_text("\n".join(out) + "\n", encoding="utf-8")
+        return path
+
+    def _robot_spec(self, i: int, robot: Any, truth: tuple[str, int]) -> Path:
+        path = super()._robot_spec(i, robot, truth)
+        if self.ethercat:  # the body process's loopback port on the robot's host
+            spec = json.loads(path.read_text(encoding="utf-8"))
+            spec["body"] = ["127.0.0.1", BODY_PORT]
+            path.write_text(json.dumps(spec), encoding="utf-8")
         return path
 
     def _mocap_spec(self) -> Path:
@@ -213,6 +238,12 @@ class Rehearsal(ProcessDemo):
         """The demo's results plus ``hosts`` and ``calibration``."""
         out = super().results()
         out["run"]["mode"] = "rehearse"
+        out["run"]["ethercat"] = self.ethercat
+        if self.ethercat:  # each agent's EtherCAT link as its process saw it at the end
+            out["ethercat"] = {
+                r.name: (_read_summary(self.dir / f"summary-{r.name}.json") or {}).get("ethercat")
+                for r in self.scenario.robots
+            }
         out["hosts"] = [
             {"name": h.name, "role": h.role, "netns": self.hosts[h.name].netns,
              "address": self.hosts[h.name].address, "clock_offset_s": h.clock_offset_s,
@@ -227,6 +258,14 @@ class Rehearsal(ProcessDemo):
             for name, off in self.calibration.items()
         }  # fmt: skip
         return out
+
+
+def _read_summary(path: Path) -> dict[str, Any] | None:
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) else None
 
 
 def run_rehearsal(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any]:
@@ -249,7 +288,8 @@ def run_rehearsal(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any
         demo = Rehearsal(scenario, lan, skew_s=args.clock_skew, seed=args.seed,
                          progress=None if args.quiet else sys.stderr,
                          workdir=getattr(args, "workdir", None),
-                         max_consecutive_misses=misses)  # fmt: skip
+                         max_consecutive_misses=misses,
+                         ethercat=getattr(args, "robot_bus", "ethercat") == "ethercat")  # fmt: skip
         started = time.monotonic()
         demo.start()
         demo.run(args.duration)

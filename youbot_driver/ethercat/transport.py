@@ -22,13 +22,13 @@ from __future__ import annotations
 import collections
 import contextlib
 import logging
-import os
 import threading
 import time
 from collections.abc import Collection, Iterable, Mapping
 from enum import Enum
 
 from youbot_hil.common.errors import BusError, ConfigError, EtherCATError, FrameError, MailboxError
+from youbot_hil.common.threads import prompt_lock_handoff, set_thread_fifo
 from youbot_hil.driver.ethercat.chain import (
     ChainLayout,
     ChainMap,
@@ -312,6 +312,7 @@ class EthercatTransport(Transport):
         if self._thread is not None and self._thread.is_alive():
             return
         self._stop.clear()
+        prompt_lock_handoff()  # the control loop in this process must not hold it for 5 ms
         self._thread = threading.Thread(
             target=self._run, name=f"ethercat-{self.interface}", daemon=True
         )
@@ -330,7 +331,7 @@ class EthercatTransport(Transport):
         return self._thread is not None and self._thread.is_alive()
 
     def _run(self) -> None:
-        _set_realtime(self._rt_priority)
+        set_thread_fifo(self._rt_priority, f"EtherCAT thread on {self.interface}")
         period = self._period
         deadline = time.monotonic()
         while not self._stop.is_set():
@@ -596,13 +597,3 @@ def _check_args(interface: str, period: float, rx_us: int, lost: int, every: int
         raise ConfigError(f"EtherCAT receive timeout {rx_us!r} us outside 50..100000")
     if lost < 1 or every < 1:
         raise ConfigError(f"lost_after {lost} and recovery_every {every} must be >= 1")
-
-
-def _set_realtime(priority: int) -> None:
-    if priority <= 0:
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError) as exc:
-        log.warning("EtherCAT thread: SCHED_FIFO %d not permitted (%s); needs CAP_SYS_NICE "
-                    "or LimitRTPRIO (docs/onboard-install.md)", priority, exc)  # fmt: skip

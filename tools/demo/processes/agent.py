@@ -42,6 +42,7 @@ import numpy as np
 import pinocchio as pin
 
 from youbot_hil.common.clock import WallClock
+from youbot_hil.common.errors import ConfigError
 from youbot_hil.control.agent.config import load_agent_config
 from youbot_hil.control.agent.runtime import Agent, AgentFault, AgentParams, AgentState
 from youbot_hil.control.model.youbot import YoubotModel
@@ -141,7 +142,106 @@ class AgentTelemetry:
         self.part.close()
 
 
-class SimHost:
+class GroundTruth:
+    """The robot's truth as the world sees it: the MoCap truth datagram (every arm tick),
+    the samples (every base tick) and the status datagram (every STATUS_EVERY ticks).
+
+    Shared by :class:`SimHost` (the simulator in the agent's process) and the EtherCAT body
+    process (tools/demo/processes/body.py: the simulator behind the emulated chain), which
+    passes the agent's state as the agent last reported it.
+
+    Args:
+        sim: the simulated youBot (read under its own lock).
+        spec: the robot's spec (truth, status, samples).
+        name, agent_id: the robot's.
+    """
+
+    def __init__(self, sim: SimulatedYoubot, spec: dict[str, Any], name: str,
+                 agent_id: int) -> None:  # fmt: skip
+        self.sim, self.name, self.agent_id = sim, name, agent_id
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.truth = (str(spec["truth"][0]), int(spec["truth"][1]))
+        self.status = (str(spec["status"][0]), int(spec["status"][1]))
+        # open for the whole run, closed in close()
+        self.samples: TextIO = Path(spec["samples"]).open("w", encoding="utf-8")  # noqa: SIM115
+        self._ticks = 0
+        self._rows = 0
+
+    def send_truth(self, now: float) -> None:
+        """The cameras see the base at ``now`` [s]."""
+        pose = self.sim.base_pose()
+        sample = TruthSample(self.agent_id, now, pose.x, pose.y, pose.yaw)
+        self._send(encode_truth(sample), self.truth)
+
+    def tick(self, now: float, slow: bool, state: str, activation: float, records: int) -> None:
+        """One arm tick at ``now`` [s]: truth; a sample on a base tick; status every
+        STATUS_EVERY ticks. ``state``, ``activation``, ``records``: the agent's."""
+        self.send_truth(now)
+        if slow:
+            self._sample(now, state, activation)
+        if self._ticks % STATUS_EVERY == 0:
+            doc = {"name": self.name, "t": now, "q": self._q(), "state": state,
+                   "records": records}  # fmt: skip
+            self._send(json.dumps(doc).encode(), self.status)
+        self._ticks += 1
+
+    def _q(self) -> list[float]:
+        pose = self.sim.base_pose()
+        return [*self.sim.joint_angles(), pose.x, pose.y, pose.yaw]
+
+    def _sample(self, now: float, state: str, activation: float) -> None:
+        row = {
+            "t": now,
+            "q": self._q(),
+            "qd": list(self.sim.joint_velocities()),
+            "wd": list(self.sim.wheel_velocities()),
+            "act": activation,
+            "state": state,
+        }
+        self.samples.write(json.dumps(row) + "\n")
+        self._rows += 1
+        if self._rows % FLUSH_EVERY == 0:
+            self.samples.flush()
+
+    def flush(self) -> None:
+        """Write out the samples so far."""
+        self.samples.flush()
+
+    def _send(self, data: bytes, addr: tuple[str, int]) -> None:
+        # the receiver may be gone; the agent's own watchdogs decide what that means
+        with contextlib.suppress(OSError):
+            self.sock.sendto(data, addr)
+
+    def close(self) -> None:
+        """Flush and close (never raises)."""
+        with contextlib.suppress(OSError, ValueError):
+            self.samples.close()
+        self.sock.close()
+
+
+class AgentTicks:
+    """What every host of an agent does before a tick, whoever simulates the robot: the
+    first tick's time, ACTIVE's time and the spec's NaN report."""
+
+    def __init__(self, agent: Agent, spec: dict[str, Any]) -> None:
+        self.agent = agent
+        self.nan_at: float | None = spec.get("nan_report_at_s")
+        self.active_since: float | None = None
+        self.first_tick_s: float | None = None
+
+    def note(self, now: float) -> None:
+        """Called before each tick at ``now`` [s]."""
+        if self.first_tick_s is None:
+            self.first_tick_s = now
+        if self.active_since is None and self.agent.state is AgentState.ACTIVE:
+            self.active_since = now
+        due = self.nan_at is not None and self.active_since is not None
+        if due and now - float(self.active_since or 0.0) >= float(self.nan_at or 0.0):
+            self.agent.inject_nan_report()
+            self.nan_at = None
+
+
+class SimHost(AgentTicks):
     """Steps the simulator, sends its truth, writes samples and status (``before_tick``)."""
 
     def __init__(
@@ -151,81 +251,23 @@ class SimHost:
         spec: dict[str, Any],
         telemetry: AgentTelemetry | None = None,
     ) -> None:
-        self.sim, self.agent, self.spec = sim, agent, spec
+        super().__init__(agent, spec)
+        self.sim = sim
         self.tel = telemetry
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.truth = (str(spec["truth"][0]), int(spec["truth"][1]))
-        self.status = (str(spec["status"][0]), int(spec["status"][1]))
-        # open for the whole run, closed in close()
-        self.samples: TextIO = Path(spec["samples"]).open("w", encoding="utf-8")  # noqa: SIM115
-        self.nan_at: float | None = spec.get("nan_report_at_s")
-        self.active_since: float | None = None
-        self.first_tick_s: float | None = None
-        self._ticks = 0
-        self._rows = 0
+        self.truth = GroundTruth(sim, spec, agent.params.name, agent.params.agent_id)
 
     def before_tick(self, now: float, slow: bool) -> None:
         """Step the robot to ``now`` [s], let the cameras see it, record."""
-        if self.first_tick_s is None:
-            self.first_tick_s = now
         self.sim.step(now)
-        pose = self.sim.base_pose()
-        sample = TruthSample(self.agent.params.agent_id, now, pose.x, pose.y, pose.yaw)
-        self._send(encode_truth(sample), self.truth)
-        self._faults(now)
-        if slow:
-            self._sample(now)
-            if self.tel is not None:
-                self.tel.base_tick(now)
-        if self._ticks % STATUS_EVERY == 0:
-            self._status(now)
-        self._ticks += 1
-
-    def _faults(self, now: float) -> None:
-        if self.active_since is None and self.agent.state is AgentState.ACTIVE:
-            self.active_since = now
-        due = self.nan_at is not None and self.active_since is not None
-        if due and now - float(self.active_since or 0.0) >= float(self.nan_at or 0.0):
-            self.agent.inject_nan_report()
-            self.nan_at = None
-
-    def _q(self) -> list[float]:
-        pose = self.sim.base_pose()
-        return [*self.sim.joint_angles(), pose.x, pose.y, pose.yaw]
-
-    def _sample(self, now: float) -> None:
-        row = {
-            "t": now,
-            "q": self._q(),
-            "qd": list(self.sim.joint_velocities()),
-            "wd": list(self.sim.wheel_velocities()),
-            "act": self.agent.sample.avoidance_activation,
-            "state": self.agent.state.value,
-        }
-        self.samples.write(json.dumps(row) + "\n")
-        self._rows += 1
-        if self._rows % FLUSH_EVERY == 0:
-            self.samples.flush()
-
-    def _status(self, now: float) -> None:
-        doc = {
-            "name": self.agent.params.name,
-            "t": now,
-            "q": self._q(),
-            "state": self.agent.state.value,
-            "records": len(self.agent.records),
-        }
-        self._send(json.dumps(doc).encode(), self.status)
-
-    def _send(self, data: bytes, addr: tuple[str, int]) -> None:
-        # the receiver may be gone; the agent's own watchdogs decide what that means
-        with contextlib.suppress(OSError):
-            self.sock.sendto(data, addr)
+        self.note(now)
+        a = self.agent
+        self.truth.tick(now, slow, a.state.value, a.sample.avoidance_activation, len(a.records))
+        if slow and self.tel is not None:
+            self.tel.base_tick(now)
 
     def close(self) -> None:
         """Flush and close (never raises)."""
-        self.samples.close()
-        self.sock.close()
+        self.truth.close()
         if self.tel is not None:
             self.tel.close()
 
@@ -252,8 +294,53 @@ def _telemetry(spec: dict[str, Any], params: AgentParams) -> AgentTelemetry | No
     return AgentTelemetry(PartTelemetry(PartSpec.from_json(doc)), params, sizes)
 
 
+class BodyLink(AgentTicks):
+    """``before_tick`` of an agent whose robot is behind its EtherCAT chain (spec ``backend``
+    "ethercat"; the body process, tools/demo/processes/body.py, simulates it and records
+    its truth): each tick tells the body the agent's view (:func:`encode_view`) at ``body``."""
+
+    def __init__(self, agent: Agent, spec: dict[str, Any]) -> None:
+        super().__init__(agent, spec)
+        self.body = (str(spec["body"][0]), int(spec["body"][1]))
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def before_tick(self, now: float, slow: bool) -> None:
+        """Record the tick and tell the body."""
+        self.note(now)
+        a = self.agent
+        data = encode_view(now, slow, a.state.value, a.sample.avoidance_activation,
+                           len(a.records))  # fmt: skip
+        with contextlib.suppress(OSError):  # the body's own end decides what a gap means
+            self.sock.sendto(data, self.body)
+
+    def close(self) -> None:
+        """Close the socket (never raises)."""
+        self.sock.close()
+
+
+def encode_view(now: float, slow: bool, state: str, activation: float, records: int) -> bytes:
+    """One tick of the agent as the body process records it (JSON)."""
+    doc = {"t": now, "slow": slow, "state": state, "act": activation, "records": records}
+    return json.dumps(doc).encode()
+
+
+def _ethercat_summary(parts: Any) -> dict[str, Any]:
+    transport = parts.agent.arm.transport
+    link = getattr(transport, "link", None)
+    cycles = getattr(transport, "cycle_stats", None)
+    return {
+        "interface": str(getattr(transport, "interface", "")),
+        "link": link.value if link is not None else "none",
+        "cycles": int(getattr(cycles, "cycles", 0)),
+        "wkc_failures": int(getattr(cycles, "wkc_failures", 0)),
+        "connection_losses": int(getattr(cycles, "connection_losses", 0)),
+    }
+
+
 def run(config: Path, spec: dict[str, Any]) -> int:
     """Compose, warm up, run; write the summary. Exit 1 when the agent faulted."""
+    if spec.get("backend") == "ethercat":
+        return run_ethercat(config, spec)
     cfg = load_agent_config(config)
     warm_s = warm_up()
     tel = _telemetry(spec, cfg.params)
@@ -298,6 +385,50 @@ def run(config: Path, spec: dict[str, Any]) -> int:
         "first_tick_s": host.first_tick_s,
         "active_since_s": host.active_since,
     }
+    return _finish(agent, spec, summary, warm_s)
+
+
+def run_ethercat(config: Path, spec: dict[str, Any]) -> int:
+    """The agent on its configured driver (EtherCAT: the body process's emulated chain);
+    the summary adds ``ethercat`` (interface, link state at the end, cycle counters)."""
+    cfg = load_agent_config(config)
+    if spec.get("telemetry"):
+        raise ConfigError("the EtherCAT body records no telemetry part (run without --rerun)")
+    warm_s = warm_up()
+    clock = WallClock()
+    parts = compose(cfg, clock)
+    agent = parts.agent
+    host = BodyLink(agent, spec)
+    stop: list[int] = []
+    signal.signal(signal.SIGTERM, lambda signum, _f: stop.append(signum))
+    t_prepare = time.perf_counter()
+    try:
+        agent.prepare()
+        prepare_s = time.perf_counter() - t_prepare
+        agent.run(
+            should_stop=lambda: bool(stop),
+            linger_s=float(spec.get("linger_s", 0.5)),
+            before_tick=host.before_tick,
+        )
+    except KeyboardInterrupt:
+        agent.stop("interrupted")
+        prepare_s = time.perf_counter() - t_prepare
+    finally:
+        ethercat = _ethercat_summary(parts)
+        parts.close()
+        host.close()
+    summary = {
+        **agent_summary(agent, None),
+        "ethercat": ethercat,
+        "warmup_s": warm_s,
+        "prepare_s": prepare_s,
+        "first_tick_s": host.first_tick_s,
+        "active_since_s": host.active_since,
+    }
+    return _finish(agent, spec, summary, warm_s)
+
+
+def _finish(agent: Agent, spec: dict[str, Any], summary: dict[str, Any], warm_s: float) -> int:
     out = Path(spec["summary"])
     tmp = out.with_suffix(".tmp")
     tmp.write_text(json.dumps(summary), encoding="utf-8")

@@ -1,0 +1,40 @@
+"""Real-time helpers for a Python thread that must answer on time beside other threads.
+
+Two things decide when such a thread (the EtherCAT exchange, the emulated chain's serving
+thread) runs: the kernel scheduler (SCHED_FIFO) and the interpreter lock. CPython lets a
+waiting thread take the lock from a running one only after the switch interval (5 ms by
+default), longer than one EtherCAT cycle (1 ms) or the receive timeout (0.5 ms). A process
+that starts such a thread lowers the interval to :data:`RT_SWITCH_INTERVAL_S`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+
+log = logging.getLogger(__name__)
+
+RT_SWITCH_INTERVAL_S = 0.0002
+"""Interpreter switch interval [s] while a real-time thread runs: a fraction of the 0.5 ms
+EtherCAT receive timeout, so the thread waits at most this long for the lock."""
+
+
+def prompt_lock_handoff(interval_s: float = RT_SWITCH_INTERVAL_S) -> None:
+    """Lower the interpreter's switch interval to ``interval_s`` [s] (never raises it)."""
+    if sys.getswitchinterval() > interval_s:
+        sys.setswitchinterval(interval_s)
+
+
+def set_thread_fifo(priority: int, who: str) -> bool:
+    """SCHED_FIFO ``priority`` for the calling thread (0: leave it); False when refused
+    (logged as a warning naming ``who`` and what grants it)."""
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        log.warning("%s: SCHED_FIFO %d not permitted (%s); needs CAP_SYS_NICE or LimitRTPRIO "
+                    "(docs/onboard-install.md)", who, priority, exc)  # fmt: skip
+        return False
+    return True
