@@ -249,3 +249,53 @@ def test_ethercat_rehearsal_removes_everything(
     listing = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True)
     assert prefix not in listing.stdout
     assert not list(folder.glob("*.key"))
+
+
+def _flags(argv: list[str] | tuple[str, ...]) -> set[str]:
+    return {a for a in argv if a.startswith("--")}
+
+
+def _words(argv: list[str] | tuple[str, ...]) -> list[str]:
+    """The subcommand: the words before the first flag."""
+    words = []
+    for a in argv:
+        if a.startswith("--"):
+            break
+        words.append(a)
+    return words
+
+
+def test_rehearsal_runs_the_procedures_commands() -> None:
+    """Each rehearsal command that has a twin in deploy/procedure.toml (the commands of
+    docs/bring-up.md) runs the same subcommand with at least its flags; the extra flags are
+    the rehearsal's own instruments (named here). The agent: the unit's ExecStart."""
+    from youbot_hil.tools.cli import agent as cli_agent
+    from youbot_hil.tools.demo.processes import agent as process_agent
+    from youbot_hil.tools.procedure import load_procedure
+
+    root = Path(__file__).resolve().parents[1]
+    steps = load_procedure(root / "deploy" / "procedure.toml")
+    procedure = {s.id: (s.command or "").split() for s in steps}
+    unit = (root / "deploy" / "youbot-hil-agent.service").read_text(encoding="utf-8")
+    exec_start = re.search(r"^ExecStart=\S+/youbot-hil (.*)$", unit, re.M)
+    assert exec_start is not None
+    hosts = {h.name: h for h in deployment(load_scenario(), SKEW_S, ethercat=True)}
+    coordinator = hosts["coordinator"].steps[0].argv
+    calibrate, agent = (s.argv for s in hosts["robot-a"].steps[1:])
+    twins = [  # (rehearsal argv after the module, the procedure's words, the extra flags)
+        (coordinator[2:], procedure["coordinator-start"][1:], {"--summary"}),
+        (calibrate[2:], procedure["calibrate"][1:], {"--samples"}),
+    ]
+    for ours, theirs, extra in twins:
+        assert _words(ours) == _words(theirs)  # the same subcommand
+        assert _flags(ours) - _flags(theirs) == extra and _flags(theirs) <= _flags(ours)
+    # the agent: the unit runs `youbot-hil agent --config`; the rehearsal's agent process
+    # composes the agent with that command's own function from the same robot TOML
+    assert exec_start.group(1).split()[:2] == ["agent", "--config"]
+    assert agent[:2] == ("-m", "youbot_hil.tools.demo.processes.agent") and "--config" in agent
+    assert process_agent.compose is cli_agent.compose
+    # in the procedure's order on the robot: calibration before the agent
+    order = list(procedure)
+    assert order.index("calibrate") < order.index("agent-start")
+    phases = {s.child: s.phase for s in hosts["robot-a"].steps}
+    assert phases["calibrate-a"] < phases["a"]
