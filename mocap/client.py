@@ -63,6 +63,7 @@ RESYNC_SILENCE = 0.05
 RESYNC_AFTER_ERRORS = 10
 #: Least time between two resync NAT_CONNECTs, and how long one is awaited [s].
 RESYNC_PERIOD = 1.0
+CONNECT_RETRY_S = 0.5  # NAT_CONNECT repeated this often while connect() waits [s]
 #: Bad-input log lines: one summary per this period [s].
 LOG_PERIOD = 1.0
 #: Most time one :meth:`NatNetClient.poll` spends draining its sockets [s].
@@ -294,10 +295,13 @@ class NatNetClient:
 
     def connect(self, timeout: float = 2.0) -> ServerInfo:
         """Open, send NAT_CONNECT and wait for server info (and model defs if names are
-        mapped); raises MocapTimeout if the server does not answer within ``timeout`` [s]."""
+        mapped); raises MocapTimeout if the server does not answer within ``timeout`` [s].
+        The request is repeated every CONNECT_RETRY_S while waiting (UDP: a request sent
+        before Motive listens is lost)."""
         self.open()
         self._send_connect()
-        self._wait(lambda: self.server_info is not None, timeout, "server info")
+        self._wait(lambda: self.server_info is not None, timeout, "server info",
+                   retry=self._send_connect)  # fmt: skip
         if self._pending_names:
             self.request_model_definitions(timeout)
         return self.server_info  # type: ignore[return-value]
@@ -320,15 +324,22 @@ class NatNetClient:
             raise MocapError("mocap: no model definitions received")
         return self.model_definitions
 
-    def _wait(self, done: Callable[[], bool], timeout: float, what: str) -> None:
-        deadline = time.monotonic() + timeout
+    def _wait(self, done: Callable[[], bool], timeout: float, what: str,
+              retry: Callable[[], None] | None = None) -> None:  # fmt: skip
+        start = time.monotonic()
+        deadline, again = start + timeout, start + CONNECT_RETRY_S
         while not done():
-            left = deadline - time.monotonic()
+            now = time.monotonic()
+            left = deadline - now
             if left <= 0:
                 raise MocapTimeout(
                     f"mocap: no {what} from {self.config.server_address}:"
                     f"{self.config.command_port} within {timeout} s"
                 )
+            if retry is not None and now >= again:
+                with contextlib.suppress(OSError):  # nobody listening yet: try again later
+                    retry()
+                again = now + CONNECT_RETRY_S
             self.poll(min(left, 0.05))
 
     def poll(self, timeout: float = 0.0) -> list[RigidBodyPose]:

@@ -281,6 +281,50 @@ def test_disagreeing_object_poses_stop() -> None:
     assert coordinator.faults[0].code is FaultCode.POSE_DISAGREEMENT
 
 
+def test_both_estimates_off_the_objects_mocap_pose_stop_the_group() -> None:
+    """Both agents agree with each other (the pairwise check passes) but are 0.1 m from the
+    object's own MoCap pose: OBJECT_DISAGREEMENT, naming the first agent compared."""
+    clock, coordinator, agents = lockstep(2)
+    tick(clock, coordinator, agents)
+    off = START + np.array([0.1, 0.0, 0.0])
+    coordinator.take_object_pose(START, (0.0, 0.0, 0.0, 1.0), clock.now())
+    for agent in agents:
+        agent.report(1, position=off)
+    assert coordinator.step().stop
+    fault = coordinator.faults[0]
+    assert (fault.code, fault.agent_id) == (FaultCode.OBJECT_DISAGREEMENT, 1)
+    assert "0.100 m" in fault.reason and "MoCap" in fault.reason
+
+
+def test_estimates_near_the_objects_mocap_pose_pass_and_are_counted() -> None:
+    clock, coordinator, agents = lockstep(2)
+    tick(clock, coordinator, agents)
+    for _ in range(5):
+        coordinator.take_object_pose(START + np.array([0.01, 0.0, 0.0]), (0, 0, 0, 1),
+                                     clock.now())  # fmt: skip
+        tick(clock, coordinator, agents)
+    assert coordinator.action is Action.TRANSPORT and not coordinator.faults
+    check = coordinator.object_check
+    assert check.poses == 5 and check.checks == 10  # two agents per tick
+    assert check.max_error_m == pytest.approx(0.01) and check.max_error_rad == 0.0
+
+
+def test_a_stale_or_broken_object_pose_is_not_compared() -> None:
+    """An object pose older than the pairing window (occluded object) checks nothing and
+    stops nothing; non-finite poses are not taken."""
+    clock, coordinator, agents = lockstep(2)
+    tick(clock, coordinator, agents)
+    coordinator.take_object_pose(START + np.array([1.0, 0.0, 0.0]), (0, 0, 0, 1), clock.now())
+    coordinator.take_object_pose((math.nan, 0.0, 0.0), (0, 0, 0, 1), clock.now())
+    coordinator.take_object_pose(START, (0.0, 0.0, 0.0, 0.0), clock.now())
+    assert coordinator.object_check.poses == 1
+    clock.advance(0.1)  # 5 base periods: far past the window
+    for _ in range(3):
+        tick(clock, coordinator, agents)
+    assert not coordinator.faults and coordinator.object_check.checks == 0
+    assert coordinator.object_check.skipped_ticks >= 1
+
+
 def test_a_silent_agents_frozen_estimate_is_not_a_disagreement() -> None:
     """Agent 2 goes silent while agent 1's object estimate moves on: the stop is LOST_AGENT
     after the report timeout, never POSE_DISAGREEMENT from comparing a stale estimate."""

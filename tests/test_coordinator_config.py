@@ -86,6 +86,47 @@ def test_bad_configs_name_the_problem(
         load_coordinator_config(write(tmp_path, edit(GOOD)))
 
 
+def test_mocap_table_tracks_the_groups_object(tmp_path: Path) -> None:
+    text = (
+        GOOD
+        + """
+[group]
+object_rigid_body_id = 3
+
+[mocap]
+server_address = "10.0.0.5"
+local_address = "10.0.0.1"
+
+[mocap.transform]
+up = "z"
+"""
+    )
+    text = text.replace("report_timeout_ticks = 2", "report_timeout_ticks = 2\n"
+                        "max_object_error_m = 0.04\nmax_object_error_rad = 0.06")  # fmt: skip
+    setup = load_coordinator_config(write(tmp_path, text))
+    assert setup.mocap is not None
+    assert [(b.robot, b.rigid_body_id) for b in setup.mocap.bodies] == [("object", 3)]
+    assert setup.mocap.server_address == "10.0.0.5"
+    assert (setup.config.max_object_error_m, setup.config.max_object_error_rad) == (0.04, 0.06)
+    assert load_coordinator_config(write(tmp_path, GOOD)).mocap is None  # optional
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ('[mocap]\nserver_address = "10.0.0.5"\n', "needs [group] object_rigid_body_id"),
+        ('[group]\nobject_rigid_body_id = 3\n[mocap]\n[[mocap.bodies]]\nrobot = "a"\nid = 1\n',
+         "tracks only the object"),
+        ('[group]\nobject_rigid_body_id = 3\n[mocap]\nserver_address = "motive"\n',
+         "server_address"),
+    ],
+)  # fmt: skip
+def test_bad_mocap_tables_name_the_problem(tmp_path: Path, extra: str, message: str) -> None:
+    with pytest.raises(ConfigError) as err:
+        load_coordinator_config(write(tmp_path, GOOD + extra))
+    assert message in str(err.value)
+
+
 def test_missing_config_file(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="cannot read"):
         load_coordinator_config(tmp_path / "none.toml")

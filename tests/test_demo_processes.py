@@ -4,17 +4,30 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import struct
+import time
 from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from rerun.chunk import RrdReader
 
 from youbot_hil.common.errors import MocapError
+from youbot_hil.tools.demo import world
+from youbot_hil.tools.demo.processes.mocap import TruthInbox
 from youbot_hil.tools.demo.processes.run import ProcessDemo
 from youbot_hil.tools.demo.processes.telemetry import PartSpec, TimeOrigin, part_path, write_origin
 from youbot_hil.tools.demo.scenario import FaultSpec, Scenario, load_scenario
-from youbot_hil.tools.demo.truth import TruthSample, decode_truth, encode_truth
+from youbot_hil.tools.demo.truth import (
+    HeldObject,
+    TruthSample,
+    decode_held,
+    decode_truth,
+    encode_held,
+    encode_truth,
+)
 from youbot_hil.tools.telemetry import TelemetryOutputs
 
 RESULT_KEYS = {
@@ -162,6 +175,50 @@ def test_truth_datagram_round_trip_and_refusals() -> None:
         decode_truth(b"XXXX" + data[4:])
     with pytest.raises(MocapError, match="non-finite"):
         decode_truth(encode_truth(TruthSample(2, 0.0, float("nan"), 0.0, 0.0)))
+
+
+def test_held_object_datagram_exact_bytes_and_refusals() -> None:
+    h = HeldObject(100, 2, 1.5, (1.0, -0.5, 0.45), (0.0, 0.0, 0.0, 1.0))
+    data = encode_held(h)
+    expected = (b"YBGO" + struct.pack("<HH", 100, 2)
+                + struct.pack("<8d", 1.5, 1.0, -0.5, 0.45, 0.0, 0.0, 0.0, 1.0))  # fmt: skip
+    assert data == expected and len(data) == 72
+    assert decode_held(data) == h
+    with pytest.raises(MocapError, match="bytes"):
+        decode_held(data[:-1])
+    with pytest.raises(MocapError, match="magic"):
+        decode_held(b"YBGT" + data[4:])
+    with pytest.raises(MocapError, match="no rotation"):
+        decode_held(encode_held(h._replace(quaternion=(0.0, 0.0, 0.0, 0.0))))
+
+
+@given(
+    st.integers(0, 65535), st.integers(0, 65535), st.floats(-1e6, 1e6),
+    st.tuples(*[st.floats(-100.0, 100.0)] * 3),
+    st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(lambda q: sum(v * v for v in q) >= 0.25),
+)  # fmt: skip
+def test_held_object_round_trip(body: int, robot: int, t: float,
+                                p: tuple[float, float, float],
+                                q: tuple[float, float, float, float]) -> None:  # fmt: skip
+    h = HeldObject(body, robot, t, p, q)
+    assert decode_held(encode_held(h)) == h
+
+
+def test_motive_shows_the_object_between_the_grasps() -> None:
+    inbox = TruthInbox("127.0.0.1", 0)
+    try:
+        a = HeldObject(100, 1, 0.0, (1.0, 0.0, 0.45), (0.0, 0.0, 0.0, 1.0))
+        b = HeldObject(100, 2, 0.0, (1.02, 0.0, 0.45), (0.0, 0.0, 0.0, -1.0))  # same rotation
+        for h in (a, b):
+            inbox.sock.sendto(encode_held(h), inbox.sock.getsockname())
+        deadline = time.monotonic() + 5.0
+        while inbox.received < 2 and time.monotonic() < deadline:
+            inbox.drain()
+        p, q = world.MOCAP_TRANSFORM.apply(*inbox.latest[100])
+        assert p == pytest.approx((1.01, 0.0, 0.45), abs=1e-9)
+        assert abs(q[3]) == pytest.approx(1.0)
+    finally:
+        inbox.sock.close()
 
 
 def test_children_log_nothing_until_t0_then_time_from_it(tmp_path: Path) -> None:

@@ -240,3 +240,36 @@ def test_connect_times_out_without_server() -> None:
         pytest.raises(MocapTimeout, match="server info"),
     ):
         client.connect(timeout=0.2)
+
+
+def test_connect_repeats_its_request_until_motive_listens() -> None:
+    """Motive starts after the client asked (the first NAT_CONNECT is lost on a closed
+    port): the request is repeated while connect() waits, so the client connects."""
+    import socket
+    import threading
+
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    server = SimMocapServer([SimBody(5, "robot_a", (0.5, 0.3, -1.0))], WallClock())
+    started: list[SimMocapSocketServer] = []
+    stop = threading.Event()
+
+    def late_motive() -> None:
+        time.sleep(0.7)  # longer than one retry period: the first request found nobody
+        with SimMocapSocketServer(server, "127.0.0.1", port, 0) as sockets:
+            started.append(sockets)
+            while not stop.is_set():
+                sockets.serve_once(0.01)
+
+    thread = threading.Thread(target=late_motive, daemon=True)
+    thread.start()
+    config = ClientConfig(multicast_group=None, command_port=port)
+    try:
+        with NatNetClient(config, WallClock()) as client:
+            info = client.connect(timeout=10.0)
+            assert info.natnet_version == Version(4, 1, 0, 0) and started
+    finally:
+        stop.set()
+        thread.join(5.0)

@@ -105,6 +105,9 @@ def test_rehearsal_runs_the_deployment_without_faults(
     for name in ("a", "b"):
         assert results["mocap"][name]["fixes"] > 0  # NatNet multicast over the bridge
         assert results["wire"][name]["accepted"] > 0  # the signed link across hosts
+    check = results["object_check"]  # the coordinator tracked the object's rigid body
+    assert check["poses"] > 0 and check["checks"] > 0
+    assert check["max_error_m"] < 0.03 and check["max_error_rad"] < 0.05  # the limits
 
 
 def test_hosts_have_their_own_namespace_address_and_clock(
@@ -231,6 +234,7 @@ def test_ethercat_rehearsal_moves_the_group_over_the_emulated_chains(
         assert link["interface"] == MASTER_IF and link["link"] == "up", link
         assert link["cycles"] > 1000 and link["connection_losses"] == 0, link
         assert results["mocap"][name]["fixes"] > 0
+        assert results["object_check"]["checks"] > 0
         text = (folder / f"robot-{name}.toml").read_text()
         assert 'transport = "ethercat"' in text and f'interface = "{MASTER_IF}"' in text
         out = (folder / f"body-{name}.out").read_text()

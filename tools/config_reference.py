@@ -54,7 +54,7 @@ KINDS: tuple[FileKind, ...] = (
         "Coordinator config (the coordinator host)",
         "`youbot-hil coordinator --config FILE [--check]`",
         "`deploy/coordinator.toml` (installed as `/etc/youbot-hil/coordinator.toml`)",
-        coordinator_config.SECTIONS,
+        (*coordinator_config.SECTIONS, client_config.SECTION, transform.TRANSFORM),
     ),
     FileKind(
         "Demo scenario",

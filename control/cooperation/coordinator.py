@@ -19,6 +19,11 @@ Every base tick (default 50 Hz) :meth:`Coordinator.step`:
 
 The object pose is the agents' own estimate, carried in each AgentReport (position and
 quaternion in the world frame); the coordinator fuses them (mean) and checks they agree.
+Where the object carries its own MoCap rigid body (``[group] object_rigid_body_id`` and a
+``[mocap]`` table in the coordinator's file), the caller feeds its pose
+(:meth:`Coordinator.take_object_pose`) and each agent's estimate is also checked against it
+(OBJECT_DISAGREEMENT; docs/mocap-trust.md): the pairwise check cannot see both robots wrong
+the same way, this one can.
 
 The same class runs in lockstep (a VirtualClock and a LoopbackNetwork, the caller calling
 ``step()`` once per base tick after the agents' reports were sent) and as its own process
@@ -29,7 +34,7 @@ from __future__ import annotations
 
 import enum
 import logging
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -78,6 +83,7 @@ class FaultCode(enum.IntEnum):
     SOLVER = 6
     OPERATOR = 7
     GOAL_REACHED = 8  # not a fault: the normal end of the mission
+    OBJECT_DISAGREEMENT = 9  # an agent's object estimate is far from the object's MoCap pose
 
 
 @dataclass(frozen=True)
@@ -137,6 +143,12 @@ class CoordinatorConfig:
         mu_0: floor of the cooperation weights (eq. 12).
         auto_start: begin TRANSPORT as soon as every agent reports READY.
         stop_repeats: stop commands sent before ``run`` returns (lost packets).
+        max_object_error_m / max_object_error_rad: with the object's own MoCap pose
+            (:meth:`Coordinator.take_object_pose`), the largest distance [m] / rotation
+            angle [rad] between it and any agent's object estimate received within
+            PAIR_WINDOW_TICKS of it. Defaults: the grasp tolerance: an estimate further from
+            the object than the grasp absorbs means that robot's gripper is not where the
+            object is (a slipped grasp, a wrong tool_offset, a base pose gone wrong).
         linger_after_stop_s: after a stop latches, ``run`` keeps ticking this long [s] on
             the coordinator's clock (at least ``stop_repeats`` ticks), sending the stop and
             answering the agents (a restarted agent's handshake; its session is recorded),
@@ -152,6 +164,8 @@ class CoordinatorConfig:
     freshness_window_s: float = DEFAULT_FRESHNESS_S
     max_pose_spread_m: float = GRASP_TOLERANCE_M
     max_pose_spread_rad: float = GRASP_TOLERANCE_RAD
+    max_object_error_m: float = GRASP_TOLERANCE_M
+    max_object_error_rad: float = GRASP_TOLERANCE_RAD
     mu_0: float = MU_0
     auto_start: bool = True
     stop_repeats: int = 5
@@ -169,10 +183,12 @@ class CoordinatorConfig:
             raise ConfigError("report_timeout_ticks must be >= 1 (one tick of slack)")
         if not 0 < self.freshness_window_s <= 10:
             raise ConfigError(f"freshness_window_s {self.freshness_window_s} must be in (0, 10]")
-        spreads = (self.max_pose_spread_m, self.max_pose_spread_rad)
+        spreads = (self.max_pose_spread_m, self.max_pose_spread_rad, self.max_object_error_m,
+                   self.max_object_error_rad)  # fmt: skip
         if not (min(spreads) > 0 and self.mu_0 > 0 and self.stop_repeats >= 1):
             raise ConfigError(
-                "max_pose_spread_m, max_pose_spread_rad and mu_0 must be > 0, stop_repeats >= 1"
+                "max_pose_spread_m/_rad, max_object_error_m/_rad and mu_0 must be > 0, "
+                "stop_repeats >= 1"
             )
         if not 0.0 <= self.linger_after_stop_s <= 86_400.0:
             raise ConfigError(
@@ -239,6 +255,30 @@ class TickRecord:
 
 
 @dataclass
+class ObjectCheck:
+    """The cross-check of the agents' object estimates against the object's MoCap pose.
+
+    Attributes:
+        poses: object poses taken (:meth:`Coordinator.take_object_pose`).
+        checks: estimate comparisons made (one per agent report compared).
+        max_error_m / max_error_rad: the largest distance [m] / angle [rad] seen.
+        skipped_ticks: TRANSPORT ticks without an object pose fresh enough to compare.
+    """
+
+    poses: int = 0
+    checks: int = 0
+    max_error_m: float = 0.0
+    max_error_rad: float = 0.0
+    skipped_ticks: int = 0
+
+    def as_dict(self) -> dict[str, float | int]:
+        """JSON-ready."""
+        return {"poses": self.poses, "checks": self.checks, "max_error_m": self.max_error_m,
+                "max_error_rad": self.max_error_rad,
+                "skipped_ticks": self.skipped_ticks}  # fmt: skip
+
+
+@dataclass
 class Coordinator:
     """The group's coordinator. See the module docstring for one tick.
 
@@ -262,6 +302,7 @@ class Coordinator:
     finished: bool = False
     last: TickRecord | None = None
     unexpected: int = 0  # authenticated packets from non-agents or of the wrong type
+    object_check: ObjectCheck = field(default_factory=ObjectCheck)
 
     def __post_init__(self) -> None:
         cfg = self.config
@@ -274,6 +315,24 @@ class Coordinator:
         self._configured = {a.agent_id for a in cfg.agents if a.address is not None}
         # (agent, session) -> (tick of its first packet, tick of its acceptance or None)
         self._session_ticks: dict[tuple[int, int], tuple[int, int | None]] = {}
+        # the object's MoCap pose: position [m], quaternion (x, y, z, w), our clock [s]
+        self._object: tuple[FloatArray, FloatArray, float] | None = None
+
+    def take_object_pose(
+        self, position: Sequence[float], quaternion: Sequence[float], now: float
+    ) -> None:
+        """The object's own MoCap pose (world frame: position [m], quaternion x, y, z, w),
+        received at ``now`` [s, our clock]; compared with the agents' estimates at the next
+        TRANSPORT tick. Non-finite values are ignored (counted as no pose)."""
+        p, q = np.asarray(position, dtype=float), np.asarray(quaternion, dtype=float)
+        if p.shape != (3,) or q.shape != (4,) or not (np.all(np.isfinite(p)) and
+                                                        np.all(np.isfinite(q))):  # fmt: skip
+            return
+        norm = float(np.linalg.norm(q))
+        if norm < 0.5:
+            return
+        self._object = (p, q / norm, now)
+        self.object_check.poses += 1
 
     @property
     def stats(self) -> WireStats:
@@ -317,10 +376,12 @@ class Coordinator:
         max_ticks: int | None = None,
         should_stop: Callable[[], bool] | None = None,
         after_tick: Callable[[TickRecord], None] | None = None,
+        before_tick: Callable[[float], None] | None = None,
     ) -> int:
         """Tick on absolute deadlines until the mission ends; returns the ticks run.
 
-        ``after_tick(record)`` sees every tick's record (telemetry, summaries).
+        ``after_tick(record)`` sees every tick's record (telemetry, summaries);
+        ``before_tick(now)`` runs before each tick (the object's MoCap poses are taken there).
 
         After a stop latches (fault, goal, ``should_stop()``), sends ``stop_repeats`` more
         stop commands and, when ``linger_after_stop_s`` > 0, keeps ticking (stop commands,
@@ -338,6 +399,8 @@ class Coordinator:
                 ended = True
                 if not self.stopped:
                     self.stop("operator stop")
+            if before_tick is not None:
+                before_tick(self.clock.now())
             self.step()
             if after_tick is not None and self.last is not None:
                 after_tick(self.last)
@@ -469,6 +532,37 @@ class Coordinator:
         return pose_disagreement([r.object_position for r in recent],
                                  [r.object_quaternion for r in recent])  # fmt: skip
 
+    def _object_disagrees(self, now: float) -> bool:
+        """Compare the object's MoCap pose with every agent's estimate received within
+        PAIR_WINDOW_TICKS of it (nearly the same instant); fault OBJECT_DISAGREEMENT when one
+        is further than the limits. No pose that recent: nothing compared (counted)."""
+        if self._object is None:
+            return False
+        position, quaternion, stamp = self._object
+        cfg, check = self.config, self.object_check
+        window = PAIR_WINDOW_TICKS / cfg.base_rate_hz
+        if now - stamp > window:
+            check.skipped_ticks += 1
+            return False
+        for agent in self.agents.values():
+            r = agent.report
+            if r is None or abs(agent.report_stamp_s - stamp) > window:
+                continue
+            apart_m, apart_rad = pose_disagreement([position, r.object_position],
+                                                   [quaternion, r.object_quaternion])  # fmt: skip
+            check.checks += 1
+            check.max_error_m = max(check.max_error_m, apart_m)
+            check.max_error_rad = max(check.max_error_rad, apart_rad)
+            if apart_m > cfg.max_object_error_m or apart_rad > cfg.max_object_error_rad:
+                why = (
+                    f"object estimate {apart_m:.3f} m / {apart_rad:.3f} rad from the object's "
+                    f"MoCap pose (limits {cfg.max_object_error_m} m / "
+                    f"{cfg.max_object_error_rad} rad)"
+                )
+                self._fault(now, agent.agent_id, FaultCode.OBJECT_DISAGREEMENT, why)
+                return True
+        return False
+
     def _mission(self, now: float) -> tuple[FloatArray, FloatArray, dict[int, float]]:
         zero = np.zeros(6)
         reports = self._fresh_reports(now)
@@ -500,6 +594,8 @@ class Coordinator:
                 f"(limits {cfg.max_pose_spread_m} m / {cfg.max_pose_spread_rad} rad)"
             )
             self._fault(now, None, FaultCode.POSE_DISAGREEMENT, why)
+            return zero, zero, {}
+        if self._object_disagrees(now):
             return zero, zero, {}
         if goal_reached(p, q, mission):
             self._fault(now, None, FaultCode.GOAL_REACHED, "goal reached")

@@ -23,6 +23,8 @@ Format (paths relative to the config file)::
     max_ticks = 0                 # optional: stop after this many ticks (0: no limit)
     linger_after_stop_s = 0.0     # optional: keep answering the agents this long after a
                                   # coordinated stop [s] (a restarted agent is taken at once)
+    max_object_error_m = 0.03     # optional: an agent's object estimate from the object's
+    max_object_error_rad = 0.05   # own MoCap pose ([mocap] below) [m], [rad]
 
     [mission]
     goal_position = [2.0, 0.0, 0.45]       # [m], world
@@ -32,10 +34,19 @@ Format (paths relative to the config file)::
     [[agent]]
     id = 1
     address = "127.0.0.1:47101"   # optional: else answer where its packets come from
+
+    [group]
+    object_rigid_body_id = 3      # optional: the carried object's Motive rigid body
+
+    [mocap]                       # optional (with object_rigid_body_id): the coordinator
+    server_address = "10.0.0.5"   # tracks the object itself and checks every agent's object
+    local_address = "10.0.0.1"    # estimate against it (youbot_hil.mocap.client_config.SECTION,
+                                  # [mocap.transform]; no [[mocap.bodies]])
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -52,6 +63,7 @@ from youbot_hil.control.cooperation.coordinator import (
 from youbot_hil.control.cooperation.mission import MissionConfig
 from youbot_hil.control.link.keys import MAX_KEY_ID
 from youbot_hil.control.link.udp import Address, parse_address
+from youbot_hil.mocap.client_config import BodyMapping, ClientConfig
 
 DEFAULT_LISTEN = "127.0.0.1"
 """Loopback: agents on other computers reach it only once ``listen`` is the LAN address."""
@@ -78,6 +90,13 @@ COORDINATOR = Section(
         Key("max_pose_spread_rad", "float", GRASP_TOLERANCE_RAD, "rad", 0.001, 0.5,
             safety=True,
             doc="two agents' object orientations further apart than this: the group stops"),
+        Key("max_object_error_m", "float", GRASP_TOLERANCE_M, "m", 0.001, 0.2, safety=True,
+            doc="with [mocap]: an agent's object position this far from the object's own "
+                "MoCap pose stops the group (default: the grasp tolerance)"),
+        Key("max_object_error_rad", "float", GRASP_TOLERANCE_RAD, "rad", 0.001, 0.5,
+            safety=True,
+            doc="with [mocap]: an agent's object orientation this far from the object's "
+                "MoCap pose stops the group"),
         Key("mu_0", "float", 0.001, "", 1e-9, 1.0, doc="velocity fusion regularisation"),
         Key("auto_start", "bool", True, doc="start the transport once every agent is ready"),
         Key("max_ticks", "int", 0, "ticks", 0, 100_000_000, doc="stop after this many (0: none)"),
@@ -128,11 +147,15 @@ GROUP = Section(
     "group",
     (
         Key("object_rigid_body_id", "int", None, "", 0, 65535,
-            doc="Motive streaming id of the carried object (read by calibrate grasp --group)"),
+            doc="Motive streaming id of the carried object (calibrate grasp --group; with "
+                "[mocap], the coordinator's object cross-check)"),
     ),
     doc="the group's shared MoCap facts",
 )  # fmt: skip
-"""The ``[group]`` table (not used by the coordinator's loop)."""
+"""The ``[group]`` table."""
+
+OBJECT = "object"
+"""The object's name among the coordinator's MoCap bodies."""
 
 SECTIONS = (COORDINATOR, MISSION, AGENT, GROUP)
 
@@ -145,6 +168,8 @@ class CoordinatorSetup:
     listen: Address
     key_file: Path
     max_ticks: int | None
+    mocap: ClientConfig | None = None
+    """The NatNet client that tracks the object (its one body: OBJECT), or None."""
 
 
 _PASSED_THROUGH = (
@@ -156,6 +181,8 @@ _PASSED_THROUGH = (
     "mu_0",
     "auto_start",
     "linger_after_stop_s",
+    "max_object_error_m",
+    "max_object_error_rad",
 )
 
 
@@ -182,8 +209,10 @@ def parse_coordinator_config(
     """
     problems = Problems(source)
     parts = check_sections(doc, {"coordinator": COORDINATOR, "mission": MISSION,
-                                 "agent": AGENT, "group": GROUP}, problems)  # fmt: skip
-    GROUP.check(parts.get("group", {}), problems)
+                                 "agent": AGENT, "group": GROUP, "mocap": None},
+                           problems)  # fmt: skip
+    group = GROUP.check(parts.get("group", {}), problems) or {}
+    mocap = _object_tracking(parts, group, problems)
     if "coordinator" not in parts:
         problems.add("[coordinator] section is required (key_file)")
     if "mission" not in parts:
@@ -214,7 +243,30 @@ def parse_coordinator_config(
         listen=(c.get("listen", DEFAULT_LISTEN), c.get("port", DEFAULT_PORT)),
         key_file=(base_dir / c["key_file"]).resolve(),
         max_ticks=max_ticks if max_ticks > 0 else None,
+        mocap=mocap,
     )
+
+
+def _object_tracking(
+    parts: dict[str, Any], group: dict[str, Any], problems: Problems
+) -> ClientConfig | None:
+    """The ``[mocap]`` table as the object's tracker (its body: ``[group]
+    object_rigid_body_id``), None without it; problems recorded."""
+    if "mocap" not in parts:
+        return None
+    table = parts["mocap"]
+    if isinstance(table, dict) and "bodies" in table:
+        problems.add("[mocap] of the coordinator tracks only the object ([group] "
+                     "object_rigid_body_id): remove its [[mocap.bodies]]")  # fmt: skip
+        return None
+    body = group.get("object_rigid_body_id")
+    if body is None:
+        problems.add("[mocap] needs [group] object_rigid_body_id (the object it tracks)")
+        return None
+    cfg = ClientConfig.checked(table, problems)
+    if cfg is None:
+        return None
+    return dataclasses.replace(cfg, bodies=(BodyMapping(OBJECT, rigid_body_id=int(body)),))
 
 
 def load_coordinator_config(path: str | Path) -> CoordinatorSetup:

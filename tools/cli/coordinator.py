@@ -24,6 +24,7 @@ from the t0 in that file; nothing is logged before it appears) and ``--telemetry
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import signal
 import sys
@@ -40,15 +41,21 @@ from youbot_hil.control.cooperation.coordinator import (
     check_group_keys,
 )
 from youbot_hil.control.cooperation.coordinator_config import (
+    OBJECT,
     CoordinatorSetup,
     load_coordinator_config,
 )
 from youbot_hil.control.link.keys import load_node_keys
 from youbot_hil.control.link.udp import UdpTransport
+from youbot_hil.mocap.client import NatNetClient
+from youbot_hil.mocap.client_config import ClientConfig
 from youbot_hil.tools.cli import status
 from youbot_hil.tools.cli.check import run_check
 from youbot_hil.tools.demo.processes.telemetry import PartSpec, PartTelemetry
 from youbot_hil.tools.telemetry import add_rerun_arguments
+
+CONNECT_TIMEOUT_S = 5.0
+"""How long the coordinator waits for Motive's answer when it tracks the object [s]."""
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -140,8 +147,13 @@ def describe(setup: CoordinatorSetup) -> str:
         for a in setup.config.agents
     )
     host, port = setup.listen
+    tracking = ""
+    if setup.mocap is not None:
+        body = setup.mocap.bodies[0].rigid_body_id
+        tracking = f", object rigid body {body} from MoCap {setup.mocap.server_address}"
     return (f"coordinator listening on {host}:{port}, agents {agents}, goal "
-            f"{list(setup.config.mission.goal_position)} m, key file {setup.key_file}")  # fmt: skip
+            f"{list(setup.config.mission.goal_position)} m{tracking}, key file "
+            f"{setup.key_file}")  # fmt: skip
 
 
 def run(args: argparse.Namespace) -> int:
@@ -163,7 +175,13 @@ def run(args: argparse.Namespace) -> int:
         interrupted.append(signum)
 
     previous = signal.signal(signal.SIGTERM, on_signal)
-    coordinator = Coordinator(setup.config, keys, transport, WallClock())
+    clock = WallClock()
+    coordinator = Coordinator(setup.config, keys, transport, clock)
+    try:
+        tracker = ObjectTracker.open(setup.mocap, clock, coordinator) if setup.mocap else None
+    except BaseException:
+        transport.close()
+        raise
     ticks: list[dict[str, Any]] = []
     tel = CoordinatorTelemetry(part, names, coordinator) if part is not None else None
 
@@ -175,7 +193,8 @@ def run(args: argparse.Namespace) -> int:
 
     ctrl_c = False
     try:
-        coordinator.run(setup.max_ticks, should_stop=lambda: bool(interrupted), after_tick=record)
+        coordinator.run(setup.max_ticks, should_stop=lambda: bool(interrupted), after_tick=record,
+                        before_tick=None if tracker is None else tracker.poll)  # fmt: skip
     except KeyboardInterrupt:
         ctrl_c = True
         coordinator.stop("interrupted")
@@ -183,8 +202,10 @@ def run(args: argparse.Namespace) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
         transport.close()
+        if tracker is not None:
+            tracker.close()
         if args.summary is not None:
-            _write_summary(args.summary, coordinator, ticks)
+            _write_summary(args.summary, coordinator, ticks, tracker)
         if part is not None:
             part.close()
     code = _report(coordinator)
@@ -227,7 +248,46 @@ def _sessions(coordinator: Coordinator) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _write_summary(path: Path, coordinator: Coordinator, ticks: list[dict[str, Any]]) -> None:
+class ObjectTracker:
+    """The object's own MoCap pose for the coordinator's cross-check: a NatNet client
+    (the ``[mocap]`` table; its one body, the ``[group]`` object) polled before each tick.
+
+    Args:
+        client: connected client; coordinator: takes the poses.
+    """
+
+    def __init__(self, client: NatNetClient, coordinator: Coordinator) -> None:
+        self.client, self.coordinator = client, coordinator
+
+    @classmethod
+    def open(cls, cfg: ClientConfig, clock: WallClock, coordinator: Coordinator) -> ObjectTracker:
+        """Connect to Motive (MocapError naming it when it does not answer)."""
+        client = NatNetClient(cfg, clock)
+        try:
+            client.connect(CONNECT_TIMEOUT_S)
+        except BaseException:
+            client.close()
+            raise
+        body = cfg.bodies[0]
+        print(f"tracking the object: Motive {cfg.server_address}, rigid body "
+              f"{body.rigid_body_id}", flush=True)  # fmt: skip
+        return cls(client, coordinator)
+
+    def poll(self, _now: float) -> None:
+        """Take every object pose that arrived (times: this host's clock at receipt)."""
+        for pose in self.client.poll(0.0):
+            if pose.robot == OBJECT:
+                self.coordinator.take_object_pose(pose.position, pose.orientation,
+                                                  pose.received_at)  # fmt: skip
+
+    def close(self) -> None:
+        """Close the client (never raises)."""
+        with contextlib.suppress(Exception):
+            self.client.close()
+
+
+def _write_summary(path: Path, coordinator: Coordinator, ticks: list[dict[str, Any]],
+                   tracker: ObjectTracker | None = None) -> None:  # fmt: skip
     cause = coordinator.stop_cause
     doc = {
         "finished": coordinator.finished,
@@ -239,6 +299,7 @@ def _write_summary(path: Path, coordinator: Coordinator, ticks: list[dict[str, A
         "unexpected": coordinator.unexpected,
         "period_s": coordinator.config.period_s,
         "sessions": _sessions(coordinator),
+        "object_check": coordinator.object_check.as_dict() if tracker is not None else None,
         "ticks": ticks,
     }
     tmp = path.with_suffix(".tmp")

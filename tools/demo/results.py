@@ -249,6 +249,11 @@ def print_table(results: Mapping[str, Any], stream: TextIO) -> None:
         errors = d["decode_errors"] + d["bus_errors"] + d["send_errors"]
         rows.append((f"{name} {unit} sent/recv/errors", f"{d['frames_sent']} / "
                      f"{d['frames_received']} / {errors}"))  # fmt: skip
+    check = results.get("object_check")
+    if check:
+        rows.append(("object estimates vs MoCap object: checks, max [m]/[rad]",
+                     f"{check['checks']}, {_fmt(check['max_error_m'])}/"
+                     f"{_fmt(check['max_error_rad'])}"))  # fmt: skip
     for name, link in (results.get("ethercat") or {}).items():
         if link:
             rows.append((f"{name} EtherCAT link, cycles, failed, lost",

@@ -120,6 +120,12 @@ class Rehearsal(ProcessDemo):
         text = path.read_text(encoding="utf-8")
         text = text.replace('listen = "127.0.0.1"', f'listen = "{self._address("coordinator")}"')
         text = text.replace("port = 0", f"port = {COORDINATOR_PORT}")
+        # the object's own rigid body: the coordinator tracks it and checks the agents
+        text += (f"\n[group]\nobject_rigid_body_id = {OBJECT_RIGID_BODY_ID}\n\n[mocap]\n"
+                 f'server_address = "{self._address("mocap")}"\n'
+                 f'local_address = "{self._address("coordinator")}"\n'
+                 f'multicast_group = "{MULTICAST_GROUP}"\n\n[mocap.transform]\n'
+                 f'up = "{world.MOCAP_UP}"\n')  # fmt: skip
         path.write_text(text, encoding="utf-8")
         return path
 
@@ -150,10 +156,13 @@ class Rehearsal(ProcessDemo):
 
     def _robot_spec(self, i: int, robot: Any, truth: tuple[str, int]) -> Path:
         path = super()._robot_spec(i, robot, truth)
+        spec = json.loads(path.read_text(encoding="utf-8"))
+        # the cameras see the object where this robot truly holds it (the scenario's grasp)
+        spec["object"] = {"id": OBJECT_RIGID_BODY_ID,
+                          "tool_offset": list(self.layout.tool_offsets[robot.name])}  # fmt: skip
         if self.ethercat:  # the body process's loopback port on the robot's host
-            spec = json.loads(path.read_text(encoding="utf-8"))
             spec["body"] = ["127.0.0.1", BODY_PORT]
-            path.write_text(json.dumps(spec), encoding="utf-8")
+        path.write_text(json.dumps(spec), encoding="utf-8")
         return path
 
     def _mocap_spec(self) -> Path:
@@ -244,6 +253,8 @@ class Rehearsal(ProcessDemo):
                 r.name: (_read_summary(self.dir / f"summary-{r.name}.json") or {}).get("ethercat")
                 for r in self.scenario.robots
             }
+        coord = _read_summary(self.dir / "coordinator.json") or {}
+        out["object_check"] = coord.get("object_check")
         out["hosts"] = [
             {"name": h.name, "role": h.role, "netns": self.hosts[h.name].netns,
              "address": self.hosts[h.name].address, "clock_offset_s": h.clock_offset_s,

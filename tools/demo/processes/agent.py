@@ -54,7 +54,7 @@ from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
 from youbot_hil.tools.cli.agent import compose, warm_up
 from youbot_hil.tools.demo.processes.telemetry import PartSpec, PartTelemetry
 from youbot_hil.tools.demo.results import agent_summary
-from youbot_hil.tools.demo.truth import TruthSample, encode_truth
+from youbot_hil.tools.demo.truth import HeldObject, TruthSample, encode_held, encode_truth
 
 STATUS_EVERY = 25  # arm ticks between status datagrams (10 Hz at 250 Hz)
 FLUSH_EVERY = 25  # samples between flushes of the samples file
@@ -166,6 +166,13 @@ class GroundTruth:
         self.samples: TextIO = Path(spec["samples"]).open("w", encoding="utf-8")  # noqa: SIM115
         self._ticks = 0
         self._rows = 0
+        # spec "object" {"id", "tool_offset"}: where this robot's gripper truly holds it
+        held = spec.get("object")
+        self.object_id = int(held["id"]) if held else None
+        self.object_model = (
+            YoubotModel(tool_offset=pin.XYZQUATToSE3(np.asarray(held["tool_offset"], float)))
+            if held else None
+        )  # fmt: skip
 
     def send_truth(self, now: float) -> None:
         """The cameras see the base at ``now`` [s]."""
@@ -178,12 +185,23 @@ class GroundTruth:
         STATUS_EVERY ticks. ``state``, ``activation``, ``records``: the agent's."""
         self.send_truth(now)
         if slow:
+            self._send_held(now)
             self._sample(now, state, activation)
         if self._ticks % STATUS_EVERY == 0:
             doc = {"name": self.name, "t": now, "q": self._q(), "state": state,
                    "records": records}  # fmt: skip
             self._send(json.dumps(doc).encode(), self.status)
         self._ticks += 1
+
+    def _send_held(self, now: float) -> None:
+        """Where the gripper holds the object at ``now`` [s] (spec "object"; else nothing)."""
+        if self.object_model is None or self.object_id is None:
+            return
+        self.object_model.update(np.asarray(self._q(), dtype=float))
+        v = pin.SE3ToXYZQUAT(self.object_model.tool_placement())
+        held = HeldObject(self.object_id, self.agent_id, now, (v[0], v[1], v[2]),
+                          (v[3], v[4], v[5], v[6]))  # fmt: skip
+        self._send(encode_held(held), self.truth)
 
     def _q(self) -> list[float]:
         pose = self.sim.base_pose()

@@ -24,6 +24,8 @@ import socket
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from youbot_hil.common.clock import WallClock
 from youbot_hil.common.errors import MocapError
 from youbot_hil.mocap.transform import Quat, Vec3
@@ -34,7 +36,7 @@ from youbot_hil.sim_backend.mocap_server import (
     SimMocapSocketServer,
 )
 from youbot_hil.tools.demo import world
-from youbot_hil.tools.demo.truth import decode_truth
+from youbot_hil.tools.demo.truth import HELD_MAGIC, HeldObject, decode_held, decode_truth
 
 
 class TruthInbox:
@@ -45,6 +47,8 @@ class TruthInbox:
         self.sock.bind((host, port))
         self.sock.setblocking(False)
         self.latest: dict[int, tuple[Vec3, Quat]] = {}
+        # object body id -> robot id -> where that robot holds it (world frame)
+        self.held: dict[int, dict[int, tuple[Vec3, Quat]]] = {}
         self.received = 0
         self.rejected = 0
 
@@ -52,18 +56,36 @@ class TruthInbox:
         """Take every waiting sample."""
         while True:
             try:
-                data = self.sock.recv(64)
+                data = self.sock.recv(128)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:
                 return
             try:
-                s = decode_truth(data)
+                if data[:4] == HELD_MAGIC:
+                    self._take_held(decode_held(data))
+                else:
+                    s = decode_truth(data)
+                    self.latest[s.body_id] = world.body_pose(s.x, s.y, s.yaw)
             except MocapError:
                 self.rejected += 1
                 continue
             self.received += 1
-            self.latest[s.body_id] = world.body_pose(s.x, s.y, s.yaw)
+
+    def _take_held(self, h: HeldObject) -> None:
+        """The object sits between the grasps: the mean of the robots' latest (Motive frame)."""
+        grasps = self.held.setdefault(h.body_id, {})
+        grasps[h.robot_id] = (h.position, h.quaternion)
+        positions = np.array([g[0] for g in grasps.values()])
+        quats = np.array([g[1] for g in grasps.values()])
+        quats[np.sum(quats * quats[0], axis=1) < 0] *= -1.0  # one hemisphere
+        q = quats.mean(axis=0)
+        q /= np.linalg.norm(q)
+        p = positions.mean(axis=0)
+        self.latest[h.body_id] = world.MOCAP_TRANSFORM.inverse_apply(
+            (float(p[0]), float(p[1]), float(p[2])),
+            (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+        )
 
     def source(self, _t: float) -> dict[int, tuple[Vec3, Quat]]:
         """The pose source of the simulated Motive."""
