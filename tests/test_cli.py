@@ -85,6 +85,8 @@ def test_one_command_configures_only_itself() -> None:
         ["keygen", "--group", "a,b", "--out", "k", "--key-id", "-3"],
         ["bench", "control", "--iterations", "0"],
         ["bench", "driver", "--seconds", "nan"],
+        ["agent", "--config", "deploy/robot_a.toml", "--status-to", "127.0.0.1:port"],
+        ["agent", "--config", "deploy/robot_a.toml", "--status-to", "127.0.0.1:70000"],
     ],
 )
 def test_bad_numbers_are_refused_with_the_range(

@@ -152,6 +152,8 @@ def test_plan_with_ethercat_starts_each_robot_body_first() -> None:
     assert body.phase == 0 and body.ready == "body a:" and not body.one_shot
     assert body.argv[body.argv.index("--interface") + 1] == EMULATOR_IF
     assert body.argv[body.argv.index("--rt-priority") + 1] == "20"
+    agent = robot.steps[2].argv
+    assert agent[:3] == ("-m", "youbot_hil.tools", "agent") and "--spec" not in agent
     assert [s.child for s in deployment(load_scenario(), SKEW_S)[2].steps] == ["calibrate-a", "a"]
 
 
@@ -293,10 +295,15 @@ def test_rehearsal_runs_the_procedures_commands() -> None:
     for ours, theirs, extra in twins:
         assert _words(ours) == _words(theirs)  # the same subcommand
         assert _flags(ours) - _flags(theirs) == extra and _flags(theirs) <= _flags(ours)
-    # the agent: the unit runs `youbot-hil agent --config`; the rehearsal's agent process
-    # composes the agent with that command's own function from the same robot TOML
-    assert exec_start.group(1).split()[:2] == ["agent", "--config"]
-    assert agent[:2] == ("-m", "youbot_hil.tools.demo.processes.agent") and "--config" in agent
+    # the agent: the robot's own command, as the systemd unit runs it, plus the instruments
+    unit_words = exec_start.group(1).split()
+    assert _words(list(agent[2:])) == _words(unit_words) == ["agent"]
+    assert _flags(agent) - _flags(unit_words) == {"--summary", "--status-to"}
+    assert _flags(unit_words) <= _flags(agent)
+    # in-process (--robot-bus in-process): the demo's agent process composes the agent with
+    # that command's own function from the same robot TOML
+    in_process = deployment(load_scenario(), SKEW_S)[2].steps[1].argv
+    assert in_process[:2] == ("-m", "youbot_hil.tools.demo.processes.agent")
     assert process_agent.compose is cli_agent.compose
     # in the procedure's order on the robot: calibration before the agent
     order = list(procedure)

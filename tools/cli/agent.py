@@ -6,15 +6,24 @@ compiled control kernels (before any motor is enabled); configures the devices, 
 the optional real-time settings (a clear message when refused), then runs the dual-rate loop
 until the group stops, ``--duration`` passes or SIGINT/SIGTERM (an operator stop,
 reported to the coordinator). Exit 0 unless the agent faulted.
+
+``--summary FILE`` writes the run's summary at exit (JSON: state, fault records, both
+loops' timing, link, MoCap and driver counters, the EtherCAT link, warm-up and prepare
+times); ``--status-to HOST:PORT`` sends one JSON status datagram per base tick (a
+monitoring station; the rehearsal's simulated robot records it with its samples).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import signal
+import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from youbot_hil.common.clock import Clock, WallClock
 from youbot_hil.common.errors import ConfigError
@@ -24,7 +33,7 @@ from youbot_hil.control.agent.realtime import apply_realtime
 from youbot_hil.control.agent.runtime import Agent, AgentState
 from youbot_hil.control.link.agent_link import CoordinatorLink
 from youbot_hil.control.link.keys import NodeKeys, Role, load_node_keys
-from youbot_hil.control.link.udp import UdpTransport
+from youbot_hil.control.link.udp import UdpTransport, parse_address
 from youbot_hil.driver.config import open_transport
 from youbot_hil.driver.devices import BASE_CONFIG, Arm, Base
 from youbot_hil.driver.transport import Transport
@@ -47,7 +56,75 @@ def configure(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="validate the config and its key file (no bus, no socket); list every problem",
     )
+    p.add_argument(
+        "--summary", type=Path, default=None, metavar="FILE",
+        help="at exit write the run's summary here (JSON: state, fault records, loop timing, "
+             "link, MoCap and driver counters, the EtherCAT link)",
+    )  # fmt: skip
+    p.add_argument(
+        "--status-to", type=_address, default=None, metavar="HOST:PORT",
+        help="send one JSON status datagram per base tick to HOST:PORT over UDP (time [s, "
+             "this host's monotonic clock], state, avoidance activation, fault records so "
+             "far): for a monitoring station or a simulated robot",
+    )  # fmt: skip
     p.set_defaults(func=run)
+
+
+def _address(text: str) -> tuple[str, int]:
+    try:
+        return parse_address(text)
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
+def encode_status(now: float, state: str, activation: float, records: int) -> bytes:
+    """One ``--status-to`` datagram (JSON): ``t`` [s], ``slow`` (always true: a base tick),
+    ``state``, ``act`` (obstacle-avoidance activation), ``records`` (fault records so far)."""
+    doc = {"t": now, "slow": True, "state": state, "act": activation, "records": records}
+    return json.dumps(doc).encode()
+
+
+class RunMonitor:
+    """``before_tick`` of the command's loop: when the loop started and when the group
+    started moving (for ``--summary``), and the ``--status-to`` datagram on base ticks."""
+
+    def __init__(self, agent: Agent, status_to: tuple[str, int] | None) -> None:
+        self.agent, self.status_to = agent, status_to
+        self.first_tick_s: float | None = None
+        self.active_since_s: float | None = None
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if status_to else None
+
+    def before_tick(self, now: float, slow: bool) -> None:
+        """Record; on a base tick send the status (a lost datagram is not an error)."""
+        a = self.agent
+        if self.first_tick_s is None:
+            self.first_tick_s = now
+        if self.active_since_s is None and a.state is AgentState.ACTIVE:
+            self.active_since_s = now
+        if slow and self.sock is not None and self.status_to is not None:
+            data = encode_status(now, a.state.value, a.sample.avoidance_activation,
+                                 len(a.records))  # fmt: skip
+            with contextlib.suppress(OSError):
+                self.sock.sendto(data, self.status_to)
+
+    def close(self) -> None:
+        """Close the socket (never raises)."""
+        if self.sock is not None:
+            self.sock.close()
+
+
+def transport_summary(parts: AgentParts) -> dict[str, Any] | None:
+    """The EtherCAT link as the agent saw it at the end (interface, state, cycle counters);
+    None on CAN."""
+    from youbot_hil.driver.ethercat import EthercatTransport
+
+    t = parts.agent.arm.transport
+    if not isinstance(t, EthercatTransport):
+        return None
+    st = t.cycle_stats
+    return {"interface": t.interface, "link": t.link.value, "cycles": st.cycles,
+            "wkc_failures": st.wkc_failures,
+            "connection_losses": st.connection_losses}  # fmt: skip
 
 
 @dataclass
@@ -156,19 +233,40 @@ def run(args: argparse.Namespace) -> int:
     report, gc_control = apply_realtime(cfg.realtime)
     for line in report.lines():
         print(line, flush=True)
+    monitor = RunMonitor(agent, args.status_to)
     ctrl_c = False
+    t_prepare = time.perf_counter()
+    prepare_s: float | None = None
     try:
         agent.prepare()
-        agent.run(args.duration, should_stop=lambda: bool(stop), gc_control=gc_control)
+        prepare_s = time.perf_counter() - t_prepare
+        agent.run(args.duration, should_stop=lambda: bool(stop), gc_control=gc_control,
+                  before_tick=monitor.before_tick)  # fmt: skip
     except KeyboardInterrupt:
         ctrl_c = True
         agent.stop("interrupted")
     finally:
         gc_control.restore()
         signal.signal(signal.SIGTERM, previous)
+        link = transport_summary(parts)
         parts.close()
+        monitor.close()
+        if args.summary is not None:
+            _write_summary(args.summary, agent, {
+                "ethercat": link, "warmup_s": warm_s, "prepare_s": prepare_s,
+                "first_tick_s": monitor.first_tick_s, "active_since_s": monitor.active_since_s,
+            })  # fmt: skip
     for record in agent.records:
         print(f"t={record.time_s:.3f} s {record.code.name}: {record.reason}", flush=True)
     if ctrl_c:
         return status.INTERRUPTED
     return status.FAULT if agent.state is AgentState.FAULT else status.OK
+
+
+def _write_summary(path: Path, agent: Agent, extra: dict[str, Any]) -> None:
+    """The run's summary (tools.demo.results.agent_summary plus ``extra``), atomically."""
+    from youbot_hil.tools.demo.results import agent_summary
+
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps({**agent_summary(agent, None), **extra}), encoding="utf-8")
+    tmp.replace(path)

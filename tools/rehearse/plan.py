@@ -27,7 +27,7 @@ AGENT_PORT = 47101  # docs: [agent] listen = "0.0.0.0:47101" (here: the host's L
 TRUTH_PORT = 47200  # the simulated cameras: simulator truth -> simulated Motive (no real twin)
 OBJECT_RIGID_BODY_ID = 100  # Motive rigid body "object" ([group] object_rigid_body_id)
 CALIBRATION_SAMPLES = 50  # MoCap frames averaged by `calibrate grasp` in the rehearsal
-BODY_PORT = 47300  # --ethercat: the body process hears its agent's ticks here (loopback)
+BODY_PORT = 47300  # ethercat: the body hears its agent's --status-to here (loopback)
 MASTER_IF = "ecat0"  # --ethercat: the agent's EtherCAT NIC on its robot host
 EMULATOR_IF = "ecat1"  # --ethercat: the emulated chain's end of the robot host's veth pair
 ETHERCAT_RT_PRIORITY = 20  # SCHED_FIFO of the EtherCAT master thread and of the emulator
@@ -132,12 +132,21 @@ def deployment(scenario: Scenario, skew_s: float, ethercat: bool = False) -> lis
              "--joints", ",".join(f"{v!r}" for v in robot.arm), "--write"),
             (toml,), one_shot=True, phase=1,
         )  # fmt: skip
-        agent = Step(
-            robot.name,
-            ("-m", "youbot_hil.tools.demo.processes.agent", "--config", f"{{dir}}/{toml}",
-             "--spec", f"{{dir}}/sim-{robot.name}.json"),
-            (toml, f"robot_{robot.name}.key", f"sim-{robot.name}.json"), phase=2,
-        )  # fmt: skip
+        if ethercat:  # the robot's own command, as its systemd unit runs it
+            agent = Step(
+                robot.name,
+                (*tools, "agent", "--config", f"{{dir}}/{toml}", "--summary",
+                 f"{{dir}}/summary-{robot.name}.json", "--status-to",
+                 f"127.0.0.1:{BODY_PORT}"),
+                (toml, f"robot_{robot.name}.key"), phase=2,
+            )  # fmt: skip
+        else:  # the simulated robot inside the agent's process
+            agent = Step(
+                robot.name,
+                ("-m", "youbot_hil.tools.demo.processes.agent", "--config", f"{{dir}}/{toml}",
+                 "--spec", f"{{dir}}/sim-{robot.name}.json"),
+                (toml, f"robot_{robot.name}.key", f"sim-{robot.name}.json"), phase=2,
+            )  # fmt: skip
         steps: tuple[Step, ...] = (calibrate, agent)
         if ethercat:
             body = Step(

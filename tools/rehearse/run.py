@@ -34,6 +34,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, TextIO
 
+from youbot_hil.common.errors import ConfigError
 from youbot_hil.common.toml import read_toml
 from youbot_hil.tools.demo import world
 from youbot_hil.tools.demo.processes.run import (
@@ -90,6 +91,11 @@ class Rehearsal(ProcessDemo):
         self.ethercat = ethercat
         if ethercat:
             self.backend = "ethercat"
+            injected = sorted({f.kind for f in scenario.faults if f.kind == "nan_report"})
+            if injected:  # the robot's own agent command injects nothing
+                raise ConfigError(f"scenario fault {injected[0]!r} is injected by the process "
+                                  "demo's agent process: rehearse it with --robot-bus "
+                                  "in-process")  # fmt: skip
         self.plan: list[HostPlan] = deployment(scenario, skew_s, ethercat)
         self.hosts = {h.name: lan.add_host(h.name, h.clock_offset_s, h.cpus) for h in self.plan}
         if ethercat:
@@ -190,7 +196,8 @@ class Rehearsal(ProcessDemo):
             toml = self._robot_toml(robot, COORDINATOR_PORT, 1510)
             self._robot_spec(i, robot, truth)
             step = next(s for h in self.plan for s in h.steps if s.child == robot.name)
-            self._agent_argv[robot.name] = step.command(folder)[:-2]  # without --spec FILE
+            argv = step.command(folder)  # in-process: without --spec FILE (a new one each run)
+            self._agent_argv[robot.name] = argv if self.ethercat else argv[:-2]
             if robot.name in relayed:  # the relay runs on the robot's host
                 self._relay_toml(toml, robot.name)
         steps = [(s.phase, k, host, s) for k, host in enumerate(self.plan) for s in host.steps]
@@ -203,6 +210,16 @@ class Rehearsal(ProcessDemo):
                 if host.robot is not None:
                     self._read_calibration(host.robot)
                 del self.children[step.child]  # done: not watched as a crash
+
+    def _respawn(self, name: str) -> None:
+        """As the process demo's; on the emulated chain the robot's body kept running (the
+        robot stands where it stopped), so the agent's own command runs again unchanged."""
+        if not self.ethercat:
+            super()._respawn(name)
+            return
+        self._spawn(name, self._agent_argv[name])
+        if self.watch.t0 is not None:
+            self._go_realtime(only=name)
 
     def _relay_toml(self, toml: Path, robot: str) -> None:
         """Start robot ``robot``'s relay on its own host (namespace address) towards the

@@ -42,7 +42,6 @@ import numpy as np
 import pinocchio as pin
 
 from youbot_hil.common.clock import WallClock
-from youbot_hil.common.errors import ConfigError
 from youbot_hil.control.agent.config import load_agent_config
 from youbot_hil.control.agent.runtime import Agent, AgentFault, AgentParams, AgentState
 from youbot_hil.control.model.youbot import YoubotModel
@@ -56,7 +55,7 @@ from youbot_hil.tools.demo.processes.telemetry import PartSpec, PartTelemetry
 from youbot_hil.tools.demo.results import agent_summary
 from youbot_hil.tools.demo.truth import HeldObject, TruthSample, encode_held, encode_truth
 
-STATUS_EVERY = 25  # arm ticks between status datagrams (10 Hz at 250 Hz)
+STATUS_PERIOD_S = 0.1  # between status datagrams [s] (10 Hz)
 FLUSH_EVERY = 25  # samples between flushes of the samples file
 
 
@@ -144,7 +143,7 @@ class AgentTelemetry:
 
 class GroundTruth:
     """The robot's truth as the world sees it: the MoCap truth datagram (every arm tick),
-    the samples (every base tick) and the status datagram (every STATUS_EVERY ticks).
+    the samples (every base tick) and the status datagram (every STATUS_PERIOD_S).
 
     Shared by :class:`SimHost` (the simulator in the agent's process) and the EtherCAT body
     process (tools/demo/processes/body.py: the simulator behind the emulated chain), which
@@ -164,7 +163,7 @@ class GroundTruth:
         self.status = (str(spec["status"][0]), int(spec["status"][1]))
         # open for the whole run, closed in close()
         self.samples: TextIO = Path(spec["samples"]).open("w", encoding="utf-8")  # noqa: SIM115
-        self._ticks = 0
+        self._last_status: float | None = None
         self._rows = 0
         # spec "object" {"id", "tool_offset"}: where this robot's gripper truly holds it
         held = spec.get("object")
@@ -182,16 +181,16 @@ class GroundTruth:
 
     def tick(self, now: float, slow: bool, state: str, activation: float, records: int) -> None:
         """One arm tick at ``now`` [s]: truth; a sample on a base tick; status every
-        STATUS_EVERY ticks. ``state``, ``activation``, ``records``: the agent's."""
+        STATUS_PERIOD_S. ``state``, ``activation``, ``records``: the agent's."""
         self.send_truth(now)
         if slow:
             self._send_held(now)
             self._sample(now, state, activation)
-        if self._ticks % STATUS_EVERY == 0:
+        if self._last_status is None or now - self._last_status >= STATUS_PERIOD_S:
+            self._last_status = now
             doc = {"name": self.name, "t": now, "q": self._q(), "state": state,
                    "records": records}  # fmt: skip
             self._send(json.dumps(doc).encode(), self.status)
-        self._ticks += 1
 
     def _send_held(self, now: float) -> None:
         """Where the gripper holds the object at ``now`` [s] (spec "object"; else nothing)."""
@@ -312,53 +311,8 @@ def _telemetry(spec: dict[str, Any], params: AgentParams) -> AgentTelemetry | No
     return AgentTelemetry(PartTelemetry(PartSpec.from_json(doc)), params, sizes)
 
 
-class BodyLink(AgentTicks):
-    """``before_tick`` of an agent whose robot is behind its EtherCAT chain (spec ``backend``
-    "ethercat"; the body process, tools/demo/processes/body.py, simulates it and records
-    its truth): each tick tells the body the agent's view (:func:`encode_view`) at ``body``."""
-
-    def __init__(self, agent: Agent, spec: dict[str, Any]) -> None:
-        super().__init__(agent, spec)
-        self.body = (str(spec["body"][0]), int(spec["body"][1]))
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-
-    def before_tick(self, now: float, slow: bool) -> None:
-        """Record the tick and tell the body."""
-        self.note(now)
-        a = self.agent
-        data = encode_view(now, slow, a.state.value, a.sample.avoidance_activation,
-                           len(a.records))  # fmt: skip
-        with contextlib.suppress(OSError):  # the body's own end decides what a gap means
-            self.sock.sendto(data, self.body)
-
-    def close(self) -> None:
-        """Close the socket (never raises)."""
-        self.sock.close()
-
-
-def encode_view(now: float, slow: bool, state: str, activation: float, records: int) -> bytes:
-    """One tick of the agent as the body process records it (JSON)."""
-    doc = {"t": now, "slow": slow, "state": state, "act": activation, "records": records}
-    return json.dumps(doc).encode()
-
-
-def _ethercat_summary(parts: Any) -> dict[str, Any]:
-    transport = parts.agent.arm.transport
-    link = getattr(transport, "link", None)
-    cycles = getattr(transport, "cycle_stats", None)
-    return {
-        "interface": str(getattr(transport, "interface", "")),
-        "link": link.value if link is not None else "none",
-        "cycles": int(getattr(cycles, "cycles", 0)),
-        "wkc_failures": int(getattr(cycles, "wkc_failures", 0)),
-        "connection_losses": int(getattr(cycles, "connection_losses", 0)),
-    }
-
-
 def run(config: Path, spec: dict[str, Any]) -> int:
     """Compose, warm up, run; write the summary. Exit 1 when the agent faulted."""
-    if spec.get("backend") == "ethercat":
-        return run_ethercat(config, spec)
     cfg = load_agent_config(config)
     warm_s = warm_up()
     tel = _telemetry(spec, cfg.params)
@@ -398,46 +352,6 @@ def run(config: Path, spec: dict[str, Any]) -> int:
         host.close()
     summary = {
         **agent_summary(agent, sim.stats.as_dict()),
-        "warmup_s": warm_s,
-        "prepare_s": prepare_s,
-        "first_tick_s": host.first_tick_s,
-        "active_since_s": host.active_since,
-    }
-    return _finish(agent, spec, summary, warm_s)
-
-
-def run_ethercat(config: Path, spec: dict[str, Any]) -> int:
-    """The agent on its configured driver (EtherCAT: the body process's emulated chain);
-    the summary adds ``ethercat`` (interface, link state at the end, cycle counters)."""
-    cfg = load_agent_config(config)
-    if spec.get("telemetry"):
-        raise ConfigError("the EtherCAT body records no telemetry part (run without --rerun)")
-    warm_s = warm_up()
-    clock = WallClock()
-    parts = compose(cfg, clock)
-    agent = parts.agent
-    host = BodyLink(agent, spec)
-    stop: list[int] = []
-    signal.signal(signal.SIGTERM, lambda signum, _f: stop.append(signum))
-    t_prepare = time.perf_counter()
-    try:
-        agent.prepare()
-        prepare_s = time.perf_counter() - t_prepare
-        agent.run(
-            should_stop=lambda: bool(stop),
-            linger_s=float(spec.get("linger_s", 0.5)),
-            before_tick=host.before_tick,
-        )
-    except KeyboardInterrupt:
-        agent.stop("interrupted")
-        prepare_s = time.perf_counter() - t_prepare
-    finally:
-        ethercat = _ethercat_summary(parts)
-        parts.close()
-        host.close()
-    summary = {
-        **agent_summary(agent, None),
-        "ethercat": ethercat,
         "warmup_s": warm_s,
         "prepare_s": prepare_s,
         "first_tick_s": host.first_tick_s,

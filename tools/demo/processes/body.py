@@ -1,4 +1,5 @@
-"""One robot's body behind its EtherCAT chain: ``youbot-hil rehearse --ethercat``'s emulator.
+"""One robot's body behind its EtherCAT chain: the robot of each ``youbot-hil rehearse``
+robot host (``--robot-bus ethercat``, the default).
 
 ``python -m youbot_hil.tools.demo.processes.body --spec sim.json --interface ecat1
 [--rt-priority 20]``
@@ -6,17 +7,17 @@
 The process owns the robot's SimulatedYoubot and serves its EtherCAT chain (the youBot's
 slaves, sim_backend.ethercat) on ``--interface``: the chain's joint firmware *are* the
 simulator's controllers (``build_chain(..., controllers=...)``), so what the agent's
-EthercatTransport (pysoem, in the agent's own process on the other end of the veth) commands
+EthercatTransport (pysoem, in ``youbot-hil agent`` on the other end of the veth) commands
 moves the simulated robot. The serving thread advances the controllers; the main thread
 integrates the base pose (``SimulatedYoubot.step``) and records under the same lock, so the
 pose always follows the wheels the chain turned.
 
-What the world sees comes from here, as SimHost does it in the agent's process
-(tools/demo/processes/agent.py: :class:`GroundTruth`): the MoCap truth datagram every arm
-tick, the samples every base tick and the status datagram. The agent's own state (for the
-samples and the status) comes from the agent as one small datagram per tick on
-``spec["body"]`` (agent.encode_view). Between the agent's ticks (before it starts, after it
-stopped) the truth still goes out every IDLE_S.
+What the world sees comes from here, as SimHost does it in the process demo's agent process
+(tools/demo/processes/agent.py: :class:`GroundTruth`): the MoCap truth datagram every IDLE_S,
+where the gripper holds the object and a sample every base tick, the status datagram. The
+agent's own state (for the samples and the status) comes from the agent's
+``--status-to`` datagram on ``spec["body"]`` (one per base tick, tools/cli/agent.py:
+``encode_status``).
 
 Prints ``body NAME: ... ready`` once serving; SIGTERM/SIGINT stop it (samples flushed).
 """
@@ -131,11 +132,15 @@ def _loop(sim: SimulatedYoubot, truth: GroundTruth, views: socket.socket,
                 data = views.recv(512)
             except BlockingIOError:
                 break
-            doc = json.loads(data)
+            try:
+                doc = json.loads(data)
+                view = (float(doc["t"]), bool(doc["slow"]), str(doc["state"]),
+                        float(doc["act"]), int(doc["records"]))  # fmt: skip
+            except (ValueError, KeyError, TypeError):
+                continue  # not the agent's status datagram: nothing recorded from it
             with lock:
                 sim.step(now)
-                truth.tick(float(doc["t"]), bool(doc["slow"]), str(doc["state"]),
-                           float(doc["act"]), int(doc["records"]))  # fmt: skip
+                truth.tick(*view)
             last_view, flushed = now, False
 
 
