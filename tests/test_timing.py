@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import pytest
 
 from youbot_hil.common.errors import ConfigError
@@ -49,5 +51,67 @@ def test_a_blown_deadline_budget_stops_the_agent_and_says_why() -> None:
         record = agent.records[-1]
         assert record.code is AgentFault.DEADLINE
         assert f"budget {budget}" in record.reason
+    finally:
+        demo.close()
+
+
+def test_a_suspended_tick_does_not_count_what_ran_meanwhile() -> None:
+    """The split base tick: its step time is its two parts, not the fast tick between.
+    Bounds from the sleeps themselves (they hold on a loaded machine: a late wake-up only
+    lengthens what is measured, never the excluded gap)."""
+    import time
+
+    t = LoopTimer("base", 0.02)
+    start = time.perf_counter()
+    t.begin(0.0, 0.0)
+    time.sleep(0.01)
+    t.suspend()
+    gap0 = time.perf_counter()
+    time.sleep(0.05)  # another loop's tick: not this tick's time
+    gap = time.perf_counter() - gap0
+    t.resume()
+    time.sleep(0.01)
+    t.end(0.0)
+    total = time.perf_counter() - start
+    assert 0.02 <= t.last_step_s <= total - gap + 1e-6
+    assert t.stats().ticks == 1
+
+
+def test_the_wall_clock_loop_splits_the_base_tick_around_the_next_fast_tick() -> None:
+    """Agent.run: the sensing and report half of a base tick after its fast tick, TPIK1 and
+    the base command after the next one (one arm period later); lockstep runs it whole."""
+    demo = LockstepDemo(load_scenario(), seed=0)
+    try:
+        demo.start()
+        member = demo.members[0]
+        agent = member.agent
+        calls: list[tuple[float, str]] = []
+        slow = agent._slow
+
+        def recording(now: float, part: str = "both") -> None:
+            calls.append((round(now, 6), part))
+            slow(now, part)
+
+        agent._slow = recording  # type: ignore[method-assign]
+
+        def world(now: float, _slow: bool) -> None:
+            member.rig.sim.step(now)
+            for data in demo.mocap.step(now):
+                agent.take_mocap(data, now)
+
+        t0 = demo.clock.now()
+        agent.run(duration_s=0.1, before_tick=world)
+        period = 1.0 / agent.params.arm_rate_hz
+        ratio = agent.params.ratio
+        reports = [t for t, part in calls if part == "report"]
+        bases = [t for t, part in calls if part == "base"]
+        assert len(reports) >= 4 and "both" not in {p for _, p in calls}
+        assert reports[0] == pytest.approx(t0)
+        for r, b in zip(reports, bases, strict=False):
+            assert b == pytest.approx(r + period)  # the next fast tick's time
+        assert [b - a for a, b in itertools.pairwise(reports)] == pytest.approx(
+            [ratio * period] * (len(reports) - 1)
+        )
+        assert agent.slow_timer.stats().ticks == len(bases)
     finally:
         demo.close()

@@ -565,7 +565,16 @@ class Agent:
             self.slow_timer.end(self.clock.now())
             self.slow_ticks += 1
 
-    def _slow(self, now: float) -> None:
+    def _slow(self, now: float, part: str = "both") -> None:
+        """The base tick; ``part``: "both" (one piece: lockstep, or rates without a fast
+        tick in between), or its two halves on the wall clock (:meth:`run`): "report"
+        (sense, the cooperation report) and, after the next fast tick, "base" (TPIK1 and
+        the base command)."""
+        if part == "base":
+            if self.moving_allowed:
+                self._control(now, "base")
+            self.base.write(now)
+            return
         self.base.read(now)
         if not any(math.isnan(p) for p in self.base.joint_state.positions):
             self._odometry(now)
@@ -577,9 +586,27 @@ class Agent:
         if command is not None:
             self._on_command(now, command)
         if self.moving_allowed:
-            self._control(now)
+            self._control(now, part)
         self._send_report(now)
-        self.base.write(now)
+        if part == "both":
+            self.base.write(now)
+
+    def _slow_begin(self, now: float, deadline: float) -> None:
+        """First half of a split base tick: sense and report; its timer is suspended."""
+        self.slow_timer.begin(deadline, now)
+        try:
+            self._slow(now, "report")
+        finally:
+            self.slow_timer.suspend()
+
+    def _slow_finish(self, now: float) -> None:
+        """Second half, after the next fast tick: TPIK1 and the base command."""
+        self.slow_timer.resume()
+        try:
+            self._slow(now, "base")
+        finally:
+            self.slow_timer.end(self.clock.now())
+            self.slow_ticks += 1
 
     def _on_command(self, now: float, command: CoordinatorCommand) -> None:
         if self.stopped or self.state is AgentState.INIT:
@@ -595,12 +622,20 @@ class Agent:
         else:
             self._x_command = None
 
-    def _control(self, now: float) -> None:
+    def _control(self, now: float, part: str = "both") -> None:
+        """``part`` "both": the cooperation report (non-cooperative TPIK1) and the base
+        command (TPIK1 with x_tilde) at one configuration; "report" or "base": one of them
+        (the split base tick), each at the configuration of its own time."""
         try:
             q = self._configuration(now)
             if q is None:
                 raise MocapTimeout("no arm state")
-            self._noncooperative(now, q)
+            if part != "base":
+                self._noncooperative(now, q)
+                if part == "report":
+                    return
+            else:
+                self.ctrl.model.update(q)  # the fast tick in between moved the model
             self._x_tilde = self._tracked(q)
             if self.state is AgentState.ACTIVE and self._x_tilde is not None:
                 r = self.ctrl.tpik1(q, now, x_tilde=self._x_tilde)
@@ -725,9 +760,17 @@ class Agent:
 
         A release that is already past when the loop gets to it is skipped (counted as a
         miss); more than ``max_consecutive_misses`` in a row is a DEADLINE fault.
+
+        The base tick runs in two halves so that no arm period carries all of it: after its
+        fast tick, the sensing and the cooperation report (the non-cooperative TPIK1); after
+        the next fast tick, TPIK1 with the coordinator's velocity and the base command, at
+        that tick's configuration (one arm period, 4 ms, later). Its timer counts both
+        halves (not the fast tick between). Lockstep (:meth:`slow_tick`) runs it whole.
         """
         period = 1.0 / self.params.arm_rate_hz
         ratio = self.params.ratio
+        split = ratio > 1  # the base tick in two halves around the next fast tick
+        pending = False  # the second half is due
         t0 = self.clock.now()
         k = 0
         while True:
@@ -742,7 +785,15 @@ class Agent:
             if before_tick is not None:
                 before_tick(now, k % ratio == 0)
             self.fast_tick(now, deadline)
-            if k % ratio == 0:
+            if pending:
+                pending = False
+                self._slow_finish(now)
+                if gc_control is not None:
+                    gc_control.collect_young()
+            if k % ratio == 0 and split:
+                self._slow_begin(now, deadline)
+                pending = True
+            elif k % ratio == 0:
                 self.slow_tick(now, deadline)
                 if gc_control is not None:
                     gc_control.collect_young()

@@ -109,6 +109,7 @@ class LoopTimer:
         self._deadline = 0.0
         self._t0 = 0.0
         self._c0 = 0.0
+        self._held = (0.0, 0.0)  # step and CPU time of a suspended tick's parts so far [s]
         self.cpu_overruns = 0
         self._cpu: deque[float] = deque(maxlen=WINDOW)
         self._cpu_sum = 0.0
@@ -123,10 +124,24 @@ class LoopTimer:
         self._t0 = time.perf_counter()
         self._c0 = time.thread_time()
 
+    def suspend(self) -> None:
+        """The tick pauses (another loop's tick runs before its next part): the time so far
+        is kept; :meth:`resume` continues it, :meth:`end` ends it."""
+        step, cpu = self._held
+        self._held = (step + time.perf_counter() - self._t0, cpu + time.thread_time() - self._c0)
+
+    def resume(self) -> None:
+        """The suspended tick continues (its step and CPU time count again)."""
+        self._t0 = time.perf_counter()
+        self._c0 = time.thread_time()
+
     def end(self, now: float) -> bool:
-        """The tick ends at ``now`` [s] (loop clock); returns True when it missed."""
-        step = time.perf_counter() - self._t0
-        cpu = time.thread_time() - self._c0
+        """The tick ends at ``now`` [s] (loop clock); returns True when it missed. The step
+        and CPU time are those of its parts (without what ran while it was suspended)."""
+        held_step, held_cpu = self._held
+        self._held = (0.0, 0.0)
+        step = held_step + time.perf_counter() - self._t0
+        cpu = held_cpu + time.thread_time() - self._c0
         self._cpu.append(cpu)
         self._cpu_sum += cpu
         self._cpu_max = max(self._cpu_max, cpu)
