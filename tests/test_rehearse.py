@@ -93,25 +93,23 @@ def test_without_namespaces_it_says_so_and_exits_2(
     assert "needs root" in capsys.readouterr().err
 
 
-@pytest.fixture(scope="module")
-def rehearsal(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path, str]:
+def _rehearse(
+    tmp_path_factory: pytest.TempPathFactory, folder_name: str, ethercat: bool
+) -> tuple[dict[str, Any], Path, str]:
+    """6 s of the seed scenario rehearsed; (results, deployment folder, namespace prefix).
+    Skips where namespaces are not permitted. The processes share two cores with pytest:
+    test_demo_processes' deadline budget (100)."""
     reason = _permitted()
     if reason is not None:
         pytest.skip(f"namespaces not permitted here: {reason}")
-    folder = tmp_path_factory.mktemp("deployment")
+    folder = tmp_path_factory.mktemp(folder_name)
     lan = netns.Lan()
     demo: Rehearsal | None = None
     try:
         lan.open()
-        # five processes share two cores with pytest: test_demo_processes' deadline budget
-        demo = Rehearsal(
-            dataclasses.replace(load_scenario(), duration_s=6.0),
-            lan,
-            skew_s=SKEW_S,
-            seed=1,
-            workdir=folder,
-            max_consecutive_misses=100,
-        )
+        demo = Rehearsal(dataclasses.replace(load_scenario(), duration_s=6.0), lan,
+                         skew_s=SKEW_S, seed=1, workdir=folder, max_consecutive_misses=100,
+                         ethercat=ethercat)  # fmt: skip
         demo.start()
         demo.run()
         results = demo.results()
@@ -120,6 +118,12 @@ def rehearsal(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any],
             demo.close()
         lan.close()
     return results, folder, lan.prefix
+
+
+@pytest.fixture(scope="module")
+def rehearsal(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path, str]:
+    """``rehearse --robot-bus in-process``."""
+    return _rehearse(tmp_path_factory, "deployment", ethercat=False)
 
 
 def test_rehearsal_runs_the_deployment_without_faults(
@@ -221,34 +225,9 @@ def ethercat_rehearsal(
 ) -> tuple[dict[str, Any], Path, str]:
     """6 s of ``rehearse`` (``--robot-bus ethercat``, the default): each robot's agent on
     real pysoem against its body's emulated chain."""
-    reason = _permitted()
-    if reason is not None:
-        pytest.skip(f"namespaces not permitted here: {reason}")
     if importlib.util.find_spec("pysoem") is None:
         pytest.skip("pysoem is not installed (pip install 'youbot-hil[ethercat]')")
-    folder = tmp_path_factory.mktemp("deployment-ethercat")
-    lan = netns.Lan()
-    demo: Rehearsal | None = None
-    try:
-        lan.open()
-        # seven processes and two 1 kHz EtherCAT masters share the cores with pytest
-        demo = Rehearsal(
-            dataclasses.replace(load_scenario(), duration_s=6.0),
-            lan,
-            skew_s=SKEW_S,
-            seed=1,
-            workdir=folder,
-            max_consecutive_misses=100,
-            ethercat=True,
-        )
-        demo.start()
-        demo.run()
-        results = demo.results()
-    finally:
-        if demo is not None:
-            demo.close()
-        lan.close()
-    return results, folder, lan.prefix
+    return _rehearse(tmp_path_factory, "deployment-ethercat", ethercat=True)
 
 
 def test_ethercat_rehearsal_moves_the_group_over_the_emulated_chains(

@@ -41,6 +41,7 @@ from youbot_hil.tools.demo.processes.run import (
     MAX_CONSECUTIVE_MISSES,
     ProcessDemo,
     ProcessDemoError,
+    read_json,
 )
 from youbot_hil.tools.demo.scenario import Scenario
 from youbot_hil.tools.rehearse import netns
@@ -267,10 +268,10 @@ class Rehearsal(ProcessDemo):
         out["run"]["ethercat"] = self.ethercat
         if self.ethercat:  # each agent's EtherCAT link as its process saw it at the end
             out["ethercat"] = {
-                r.name: (_read_summary(self.dir / f"summary-{r.name}.json") or {}).get("ethercat")
+                r.name: (read_json(self.dir / f"summary-{r.name}.json") or {}).get("ethercat")
                 for r in self.scenario.robots
             }
-        coord = _read_summary(self.dir / "coordinator.json") or {}
+        coord = read_json(self.dir / "coordinator.json") or {}
         out["object_check"] = coord.get("object_check")
         out["hosts"] = [
             {"name": h.name, "role": h.role, "netns": self.hosts[h.name].netns,
@@ -286,14 +287,6 @@ class Rehearsal(ProcessDemo):
             for name, off in self.calibration.items()
         }  # fmt: skip
         return out
-
-
-def _read_summary(path: Path) -> dict[str, Any] | None:
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return doc if isinstance(doc, dict) else None
 
 
 def run_rehearsal(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any]:

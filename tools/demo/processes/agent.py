@@ -50,7 +50,7 @@ from youbot_hil.driver.mecanum import Pose2D
 from youbot_hil.sim_backend.direct import DirectTransport
 from youbot_hil.sim_backend.faults import FaultConfig
 from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
-from youbot_hil.tools.cli.agent import compose, warm_up
+from youbot_hil.tools.cli.agent import RunMonitor, compose, warm_up
 from youbot_hil.tools.demo.processes.telemetry import PartSpec, PartTelemetry
 from youbot_hil.tools.demo.results import agent_summary
 from youbot_hil.tools.demo.truth import HeldObject, TruthSample, encode_held, encode_truth
@@ -183,20 +183,23 @@ class GroundTruth:
         """One arm tick at ``now`` [s]: truth; a sample on a base tick; status every
         STATUS_PERIOD_S. ``state``, ``activation``, ``records``: the agent's."""
         self.send_truth(now)
+        status_due = self._last_status is None or now - self._last_status >= STATUS_PERIOD_S
+        q = self._q() if slow or status_due else []
         if slow:
-            self._send_held(now)
-            self._sample(now, state, activation)
-        if self._last_status is None or now - self._last_status >= STATUS_PERIOD_S:
+            self._send_held(now, q)
+            self._sample(now, q, state, activation)
+        if status_due:
             self._last_status = now
-            doc = {"name": self.name, "t": now, "q": self._q(), "state": state,
+            doc = {"name": self.name, "t": now, "q": q, "state": state,
                    "records": records}  # fmt: skip
             self._send(json.dumps(doc).encode(), self.status)
 
-    def _send_held(self, now: float) -> None:
-        """Where the gripper holds the object at ``now`` [s] (spec "object"; else nothing)."""
+    def _send_held(self, now: float, q: list[float]) -> None:
+        """Where the gripper holds the object at ``now`` [s] in configuration ``q`` (spec
+        "object"; else nothing)."""
         if self.object_model is None or self.object_id is None:
             return
-        self.object_model.update(np.asarray(self._q(), dtype=float))
+        self.object_model.update(np.asarray(q, dtype=float))
         v = pin.SE3ToXYZQUAT(self.object_model.tool_placement())
         held = HeldObject(self.object_id, self.agent_id, now, (v[0], v[1], v[2]),
                           (v[3], v[4], v[5], v[6]))  # fmt: skip
@@ -206,10 +209,10 @@ class GroundTruth:
         pose = self.sim.base_pose()
         return [*self.sim.joint_angles(), pose.x, pose.y, pose.yaw]
 
-    def _sample(self, now: float, state: str, activation: float) -> None:
+    def _sample(self, now: float, q: list[float], state: str, activation: float) -> None:
         row = {
             "t": now,
-            "q": self._q(),
+            "q": q,
             "qd": list(self.sim.joint_velocities()),
             "wd": list(self.sim.wheel_velocities()),
             "act": activation,
@@ -236,30 +239,10 @@ class GroundTruth:
         self.sock.close()
 
 
-class AgentTicks:
-    """What every host of an agent does before a tick, whoever simulates the robot: the
-    first tick's time, ACTIVE's time and the spec's NaN report."""
-
-    def __init__(self, agent: Agent, spec: dict[str, Any]) -> None:
-        self.agent = agent
-        self.nan_at: float | None = spec.get("nan_report_at_s")
-        self.active_since: float | None = None
-        self.first_tick_s: float | None = None
-
-    def note(self, now: float) -> None:
-        """Called before each tick at ``now`` [s]."""
-        if self.first_tick_s is None:
-            self.first_tick_s = now
-        if self.active_since is None and self.agent.state is AgentState.ACTIVE:
-            self.active_since = now
-        due = self.nan_at is not None and self.active_since is not None
-        if due and now - float(self.active_since or 0.0) >= float(self.nan_at or 0.0):
-            self.agent.inject_nan_report()
-            self.nan_at = None
-
-
-class SimHost(AgentTicks):
-    """Steps the simulator, sends its truth, writes samples and status (``before_tick``)."""
+class SimHost:
+    """Steps the simulator, sends its truth, writes samples and status (``before_tick``);
+    the loop's start and ACTIVE times as ``youbot-hil agent`` records them (RunMonitor);
+    the spec's NaN report once the agent has been ACTIVE ``nan_report_at_s``."""
 
     def __init__(
         self,
@@ -268,15 +251,20 @@ class SimHost(AgentTicks):
         spec: dict[str, Any],
         telemetry: AgentTelemetry | None = None,
     ) -> None:
-        super().__init__(agent, spec)
-        self.sim = sim
+        self.sim, self.agent = sim, agent
         self.tel = telemetry
+        self.monitor = RunMonitor(agent, None)
+        self.nan_at: float | None = spec.get("nan_report_at_s")
         self.truth = GroundTruth(sim, spec, agent.params.name, agent.params.agent_id)
 
     def before_tick(self, now: float, slow: bool) -> None:
         """Step the robot to ``now`` [s], let the cameras see it, record."""
         self.sim.step(now)
-        self.note(now)
+        self.monitor.before_tick(now, slow)
+        active = self.monitor.active_since_s
+        if self.nan_at is not None and active is not None and now - active >= self.nan_at:
+            self.agent.inject_nan_report()
+            self.nan_at = None
         a = self.agent
         self.truth.tick(now, slow, a.state.value, a.sample.avoidance_activation, len(a.records))
         if slow and self.tel is not None:
@@ -354,8 +342,8 @@ def run(config: Path, spec: dict[str, Any]) -> int:
         **agent_summary(agent, sim.stats.as_dict()),
         "warmup_s": warm_s,
         "prepare_s": prepare_s,
-        "first_tick_s": host.first_tick_s,
-        "active_since_s": host.active_since,
+        "first_tick_s": host.monitor.first_tick_s,
+        "active_since_s": host.monitor.active_since_s,
     }
     return _finish(agent, spec, summary, warm_s)
 

@@ -619,11 +619,11 @@ class ProcessDemo:
         t0 = w.t0 or 0.0
         names = [r.name for r in self.scenario.robots]
         ids = {r.agent_id: r.name for r in self.scenario.robots}
-        coord = _read_json(self.dir / "coordinator.json")
+        coord = read_json(self.dir / "coordinator.json")
         summaries: dict[str, dict[str, Any]] = {}
         faults: list[dict[str, Any]] = []
         for name in names:
-            s = _read_json(self.dir / f"summary-{name}.json")
+            s = read_json(self.dir / f"summary-{name}.json")
             if s is None:
                 s = _missing_summary(name)
             summaries[name] = shift_times(s, t0 + self._offset(name))
@@ -749,7 +749,8 @@ def _rel(v: float | None, t0: float) -> float | None:
     return None if v is None else v - t0
 
 
-def _read_json(path: Path) -> dict[str, Any] | None:
+def read_json(path: Path) -> dict[str, Any] | None:
+    """A JSON object written by a child (summary), or None when missing or unreadable."""
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
