@@ -27,6 +27,7 @@ import logging
 import math
 import select
 import socket
+import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -152,6 +153,8 @@ class ClientStats:
     decode_seconds_max: float = 0.0
     #: polls cut short by POLL_BUDGET (datagrams left for the next poll)
     poll_budget_cuts: int = 0
+    #: in-order frames not decoded because a newer one waited in the same poll
+    superseded: int = 0
     last_error: str = ""
     per_robot: dict[str, int] = field(default_factory=dict)
 
@@ -223,6 +226,10 @@ class NatNetClient:
         self._modeldef_asked = False  # request_model_definitions() awaits an answer
         #: Called with (frame, received_at) for every in-order frame, mapped or not.
         self.frame_listeners: list[Callable[[FrameOfData, float], None]] = []
+        #: Decode every waiting frame (True), or of the frames waiting in one poll only the
+        #: newest (False, the default: a control loop needs the latest pose, and a backlog
+        #: after a pause is cleared in one poll instead of POLL_BUDGET per poll).
+        self.every_frame = False
         for body in config.bodies:
             if body.rigid_body_id is not None:
                 self._by_id[body.rigid_body_id] = body.robot
@@ -363,17 +370,44 @@ class NatNetClient:
         return poses
 
     def _drain(self, sock: socket.socket, end: float) -> list[RigidBodyPose]:
-        poses: list[RigidBodyPose] = []
+        waiting: list[tuple[bytes, float, tuple[str, int]]] = []
         while time.thread_time() < end:
             try:
                 data, source = sock.recvfrom(RECV_BUFFER)
             except (BlockingIOError, InterruptedError):
-                return poses
+                break
             except OSError as exc:  # e.g. ICMP port unreachable on unicast
                 self._count_error(f"socket: {exc}")
-                return poses
-            poses += self.handle_datagram(data, self.clock.now(), (str(source[0]), source[1]))
+                break
+            waiting.append((data, self.clock.now(), (str(source[0]), source[1])))
+        newest = -1 if self.every_frame else self._newest_frame(waiting)
+        poses: list[RigidBodyPose] = []
+        for i, (data, received_at, source) in enumerate(waiting):
+            if i < newest and _is_frame(data) and self._from_server(source):
+                self._supersede(data, received_at)
+            else:
+                poses += self.handle_datagram(data, received_at, source)
         return poses
+
+    def _newest_frame(self, waiting: list[tuple[bytes, float, tuple[str, int]]]) -> int:
+        """Index of the last frame of data from the server in ``waiting`` (-1: none)."""
+        for i in range(len(waiting) - 1, -1, -1):
+            data, _, source = waiting[i]
+            if _is_frame(data) and self._from_server(source):
+                return i
+        return -1
+
+    def _supersede(self, data: bytes, received_at: float) -> None:
+        """A frame with a newer one behind it: only its number is read (the order and the
+        gap checks stay exact); its poses are never decoded."""
+        self.stats.datagrams += 1
+        if self.version is None:
+            self.stats.dropped_before_server_info += 1
+        elif len(data) < _FRAME_NUMBER_END:
+            self._count_error(f"frame of {len(data)} bytes has no frame number")
+        elif self._frame_in_order(_FRAME_NUMBER.unpack_from(data, 4)[0], received_at):
+            self._last_frame_at = received_at
+            self.stats.superseded += 1
 
     def _keepalive(self) -> None:
         if not self.config.unicast or self.server_info is None:
@@ -395,8 +429,7 @@ class NatNetClient:
             self.stats.wrong_source += 1
             self.bad_input.bad("wrong source", f"from {source[0]}:{source[1]}")
             return []
-        is_frame = len(data) >= 2 and data[0] == MessageId.FRAMEOFDATA and data[1] == 0
-        if is_frame and self.version is None:
+        if _is_frame(data) and self.version is None:
             self.stats.dropped_before_server_info += 1
             return []
         is_modeldef = len(data) >= 2 and data[0] == MessageId.MODELDEF and data[1] == 0
@@ -587,3 +620,12 @@ class NatNetClient:
     def _check_robot(self, robot: str) -> None:
         if robot not in self.robots:
             raise MocapError(f"mocap: unknown robot {robot!r}; configured: {list(self.robots)}")
+
+
+_FRAME_NUMBER = struct.Struct("<i")  # after the message id and size (u16 each), every version
+_FRAME_NUMBER_END = 4 + _FRAME_NUMBER.size
+
+
+def _is_frame(data: bytes) -> bool:
+    """True for a frame-of-data datagram (message id 7, little endian)."""
+    return len(data) >= 2 and data[0] == MessageId.FRAMEOFDATA and data[1] == 0

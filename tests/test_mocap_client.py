@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import socket
 import time
 
 import pytest
@@ -273,3 +274,60 @@ def test_connect_repeats_its_request_until_motive_listens() -> None:
     finally:
         stop.set()
         thread.join(5.0)
+
+
+def _connected_over_loopback(
+    every_frame: bool,
+) -> tuple[NatNetClient, socket.socket, tuple[str, int]]:
+    """A client connected to a stand-in Motive socket in this thread (the replies of
+    SimMocapServer); returns the client, the Motive socket and the client's address."""
+    motive = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    motive.bind(("127.0.0.1", 0))
+    server = SimMocapServer([SimBody(1, "robot_a", (0.0, 0.0, 0.0))], VirtualClock())
+    config = ClientConfig(
+        multicast_group=None, command_port=motive.getsockname()[1],
+        bodies=(BodyMapping("a", 1),), transform=MocapTransform.y_up(),
+    )  # fmt: skip
+    client = NatNetClient(config, WallClock())
+    client.every_frame = every_frame
+    client.open()
+    client.resync()  # NAT_CONNECT to the stand-in
+    motive.settimeout(5.0)
+    request, peer = motive.recvfrom(65536)
+    for reply in server.handle_command(request, peer):
+        motive.sendto(reply, peer)
+    deadline = time.monotonic() + 5.0
+    while client.version is None and time.monotonic() < deadline:
+        client.poll(0.05)
+    assert client.version is not None
+    return client, motive, peer
+
+
+@pytest.mark.parametrize("every_frame", [False, True])
+def test_a_backlog_is_cleared_in_one_poll_decoding_only_the_newest_frame(
+    every_frame: bool,
+) -> None:
+    """Frames that queued while the loop was busy: one poll takes them all; by default only
+    the newest is decoded (its pose is the one a controller needs), the others are counted
+    superseded and their numbers still checked, so no gap or reordering goes unseen."""
+    client, motive, peer = _connected_over_loopback(every_frame)
+    try:
+        for n in range(100, 160):
+            body = RigidBody(1, (0.001 * n, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+            motive.sendto(encode_frame_packet(FrameOfData(n, (body,))), peer)
+        time.sleep(0.05)  # all 60 datagrams are in the client's socket
+        poses = client.poll(0.0)
+        assert [p.frame_number for p in poses] == (list(range(100, 160)) if every_frame else [159])
+        assert client.stats.superseded == (0 if every_frame else 59)
+        assert client.stats.missed_frames == 0 and client.stats.decode_errors == 0
+        assert client.fresh_pose("a").position[0] == pytest.approx(0.159)
+        # a gap and a frame from the past, both behind a newer frame: still counted
+        for n in (165, 150, 166):
+            body = RigidBody(1, (0.001 * n, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+            motive.sendto(encode_frame_packet(FrameOfData(n, (body,))), peer)
+        time.sleep(0.05)
+        assert [p.frame_number for p in client.poll(0.0)] == ([165, 166] if every_frame else [166])
+        assert client.stats.missed_frames == 5 and client.stats.out_of_order == 1
+    finally:
+        client.close()
+        motive.close()

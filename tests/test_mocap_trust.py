@@ -77,7 +77,10 @@ def test_a_second_sender_on_loopback_is_dropped_by_the_real_socket_path() -> Non
         poses = c.poll(1.0)
         while c.stats.datagrams < 101:  # a poll spends at most POLL_BUDGET of CPU time
             poses += c.poll(0.5)
-        assert c.stats.wrong_source == 50 and len(poses) == 50
+        # every real frame was taken (decoded, or superseded by a newer real one), the
+        # newest is the pose, and no forged frame got in, not even as "newer"
+        assert c.stats.wrong_source == 50 and len(poses) + c.stats.superseded == 50
+        assert poses[-1].frame_number == 149 and c.stats.frame_jumps == 0
         assert all(p.position[0] == 0.0 for p in poses)
     finally:
         c.close()

@@ -130,6 +130,7 @@ def run_echo(args: argparse.Namespace) -> int:
     client = NatNetClient(config, WallClock())
     echo = _Echo()
     client.frame_listeners.append(echo.frame)
+    client.every_frame = True  # the echo shows every frame, not the newest per poll
     info = client.connect(timeout=3.0)
     print(f"mocap-echo: {info.application_name} {info.server_version}, NatNet "
           f"{info.natnet_version}", flush=True)  # fmt: skip
