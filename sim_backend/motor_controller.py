@@ -44,7 +44,13 @@ from youbot_hil.driver.can_codec import (
     encode_targets,
 )
 from youbot_hil.driver.can_layout import EXTENDED_EVERY, FLAGS_EVERY
-from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
+from youbot_hil.driver.process_image import (
+    ControllerMode,
+    JointCommand,
+    JointStatus,
+    StatusFlag,
+    pack_status,
+)
 from youbot_hil.driver.specs import TWO_PI, GripperSpec, JointSpec, iround
 from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest, TmclCommand, TmclParam, TmclStatus
 
@@ -432,17 +438,26 @@ class MotorController:
 
     def status(self) -> JointStatus:
         """The input process image now (what the controller reports)."""
+        return JointStatus(*self._status_fields())
+
+    def status_image(self) -> bytes:
+        """:meth:`status` packed (the 32 bytes of the input image), built directly."""
+        return pack_status(*self._status_fields())
+
+    def _status_fields(self) -> tuple[int, int, int, int, int, int, int, int]:
+        """position, current, velocity, flags, target position, target current, target
+        velocity, ramp velocity: the fields of :class:`JointStatus` in order."""
         stuck = self.stuck_encoder
         rpm = 0 if stuck else iround(self._vel)
-        return JointStatus(
-            position=self._stuck_at if stuck else self._encoder(),
-            current=iround(self._current * 1000.0),
-            velocity=rpm,
-            flags=self.flags(),
-            target_position=_wrap32(iround(self._target_pos) - self._offset),
-            target_current=self._target_current,
-            target_velocity=self._target_vel,
-            ramp_velocity=rpm,
+        return (
+            self._stuck_at if stuck else self._encoder(),
+            iround(self._current * 1000.0),
+            rpm,
+            self.flags(),
+            _wrap32(iround(self._target_pos) - self._offset),
+            self._target_current,
+            self._target_vel,
+            rpm,
         )
 
     def _reply(self) -> list[RawFrame]:

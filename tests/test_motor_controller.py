@@ -384,3 +384,31 @@ def test_bad_initial_angle_is_refused() -> None:
         MotorController(J1, angle=math.nan)
     with pytest.raises(ConfigError):
         ControllerConfig(timeout_ms=-1)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    mode=st.sampled_from(
+        [
+            ControllerMode.VELOCITY,
+            ControllerMode.POSITION,
+            ControllerMode.CURRENT,
+            ControllerMode.MOTOR_STOP,
+        ]
+    ),
+    value=st.integers(-20_000, 20_000),
+    duration=st.floats(0.0, 0.5),
+    stuck=st.booleans(),
+)
+def test_status_image_is_the_packed_status(
+    mode: ControllerMode, value: int, duration: float, stuck: bool
+) -> None:
+    """The EtherCAT firmware's fast path (status_image) and the object (status().pack())
+    give the same 32 bytes in every state: one image, two ways to build it."""
+    ctrl = MotorController(J1, angle=0.3)
+    ctrl.take(JointCommand(mode, value), 0.0)
+    ctrl.advance(duration)
+    ctrl.set_stuck_encoder(stuck)
+    ctrl.advance(duration + 0.2)  # past the 100 ms timeout too: the latched flag
+    assert ctrl.status_image() == ctrl.status().pack()
+    assert len(ctrl.status_image()) == 32

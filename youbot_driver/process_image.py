@@ -112,6 +112,16 @@ def _mode(raw: int) -> ControllerMode:
 STOP_COMMAND = JointCommand(ControllerMode.VELOCITY, 0)
 
 
+def pack_status(
+    position: int, current: int, velocity: int, flags: int, target_position: int,
+    target_current: int, target_velocity: int, ramp_velocity: int,
+) -> bytes:  # fmt: skip
+    """The 32-byte input image of these fields (as :class:`JointStatus`, whose ``pack`` this
+    is), without building the object: for a simulated firmware answering every cycle."""
+    return _STATUS.pack(position, current, velocity, flags, target_position, target_current,
+                        target_velocity, ramp_velocity)  # fmt: skip
+
+
 @dataclass(frozen=True, slots=True)
 class JointStatus:
     """Input image: what the controller reports, in controller units.
@@ -138,7 +148,7 @@ class JointStatus:
 
     def pack(self) -> bytes:
         """The 32-byte input image."""
-        return _STATUS.pack(
+        return pack_status(
             self.position, self.current, self.velocity, self.flags,
             self.target_position, self.target_current, self.target_velocity,
             self.ramp_velocity,

@@ -59,6 +59,8 @@ REG_DC = 0x0900
 N_FMMU = 3
 N_SM = 4
 TICK = 0.001  # [s] firmware period when nothing arrives
+_MAX_PLANS = 64  # logical datagram plans kept per ESC (a master uses a handful)
+_Plan = tuple[list[tuple[int, int, int, bool]], bool, bool]  # copies, reads, writes
 
 INIT = 0x01
 PREOP = 0x02
@@ -190,6 +192,7 @@ class Esc:
         _U16.pack_into(mem, REG_EEP_CONTROL, EEP_STATUS_READY_R64)
         self.station = 0
         self.sms, self.maps = [], []
+        self._plans: dict[tuple[int, int, int, int], _Plan] = {}
         self._outputs_sm = self._inputs_sm = None
         self.outputs_at = None
         self.pending_outputs = self.pending_mailbox = False
@@ -292,6 +295,7 @@ class Esc:
                 mem[REG_SM + 8 * i + 5] = 0  # a disabled SM forgets its buffer state
             sms.append(SyncManager(i, start, length, control, bool(activate & 0x01)))
         self.sms = sms
+        self._plans.clear()
         self._outputs_sm = next((s for s in sms if s.enabled and not s.mailbox and s.ecat_writes),
                                 None)  # fmt: skip
         self._inputs_sm = next((s for s in sms if s.enabled and not s.mailbox
@@ -353,40 +357,58 @@ class Esc:
             if active & 0x01 and length and kind in (1, 2):
                 maps.append((log, log + length, phys, kind == 2, i))
         self.maps = maps
+        self._plans.clear()
 
     def logical(self, command: int, laddr: int, buf: bytearray, off: int, n: int,
                 now: float) -> int:  # fmt: skip
-        """Serve an LRD (10), LWR (11) or LRW (12) on ``buf[off:off+n]``; the WKC increment."""
-        read = write = False
-        lend = laddr + n
+        """Serve an LRD (10), LWR (11) or LRW (12) on ``buf[off:off+n]``; the WKC increment.
+
+        The copies a datagram makes depend only on its command, address and length, the
+        FMMUs, the sync managers and the AL state, so they are planned once per such
+        combination (the cyclic frame repeats one) and replayed.
+        """
+        state = self.mem[REG_AL_STATUS] & 0x0F
+        key = (command, laddr, n, state)
+        plan = self._plans.get(key)
+        if plan is None:
+            if len(self._plans) >= _MAX_PLANS:
+                self._plans.clear()
+            plan = self._plans[key] = self._plan(command, laddr, n)
+        copies, read, write = plan
         mem = self.mem
-        for log, log_end, phys, is_write, _i in self.maps:
-            if log >= lend or log_end <= laddr:
-                continue
-            lo, hi = max(log, laddr), min(log_end, lend)
-            p = phys + lo - log
-            q = off + lo - laddr
-            size = hi - lo
+        for q, p, size, is_write in copies:
             if is_write:
-                if command == 10:
-                    continue
-                if not self._fits(self._outputs_sm, p, size):
-                    continue
-                mem[p : p + size] = buf[q : q + size]
-                write = True
+                mem[p : p + size] = buf[off + q : off + q + size]
             else:
-                if command == 11:
-                    continue
-                if not self._fits(self._inputs_sm, p, size):
-                    continue
-                buf[q : q + size] = mem[p : p + size]
-                read = True
+                buf[off + q : off + q + size] = mem[p : p + size]
         if write:
             self.pending_outputs = True
             self.outputs_at = now
         if command == 12:
             return (1 if read else 0) + (2 if write else 0)
         return 1 if (read or write) else 0
+
+    def _plan(self, command: int, laddr: int, n: int) -> _Plan:
+        """The copies (offset in the datagram, physical address, size, write?) of a logical
+        datagram in the current configuration, and whether it reads and writes."""
+        copies: list[tuple[int, int, int, bool]] = []
+        read = write = False
+        lend = laddr + n
+        for log, log_end, phys, is_write, _i in self.maps:
+            if log >= lend or log_end <= laddr:
+                continue
+            lo, hi = max(log, laddr), min(log_end, lend)
+            p, q, size = phys + lo - log, lo - laddr, hi - lo
+            if is_write:
+                if command == 10 or not self._fits(self._outputs_sm, p, size):
+                    continue
+                write = True
+            else:
+                if command == 11 or not self._fits(self._inputs_sm, p, size):
+                    continue
+                read = True
+            copies.append((q, p, size, is_write))
+        return copies, read, write
 
     def _fits(self, sm: SyncManager | None, p: int, size: int) -> bool:
         return sm is not None and sm.start <= p and p + size <= sm.end and self._sm_usable(sm)

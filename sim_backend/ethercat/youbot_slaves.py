@@ -122,27 +122,38 @@ class JointFirmware:
         self.bad_requests = 0
         self.mailbox_requests = 0
         self.commands = 0
+        self._last_outputs = b""  # the output image last decoded, and what it decoded to
+        self._command: JointCommand | None = None
 
     def check_transition(self, esc: Esc, current: int, requested: int) -> int:
         """Every valid change is accepted (the ESC has checked the sync managers)."""
         return 0
 
     def on_outputs(self, esc: Esc, outputs: bytes, now: float) -> bytes:
-        """One cycle's command: apply it (re-arms the controller's timeout), publish status."""
-        try:
-            command = JointCommand.unpack(outputs)
-        except FrameError:
+        """One cycle's command: apply it (re-arms the controller's timeout), publish status.
+
+        The master repeats a command every cycle (1 kHz) while the control loop changes it
+        at its own rate, so the image is decoded only when its bytes change; every cycle
+        still applies it and re-arms the timeout, as the firmware does.
+        """
+        if outputs != self._last_outputs:
+            self._last_outputs = outputs
+            try:
+                self._command = JointCommand.unpack(outputs)
+            except FrameError:
+                self._command = None
+        if self._command is None:
             self.bad_commands += 1  # an unknown mode: the firmware ignores the cycle
+            self.controller.advance(now)
         else:
             self.commands += 1
-            self.controller.take(command, now)
-        self.controller.advance(now)
-        return self.controller.status().pack()
+            self.controller.take(self._command, now)  # advances to now first
+        return self.controller.status_image()
 
     def tick(self, esc: Esc, now: float) -> bytes | None:
         """No command this time: the physics and the timeout run on."""
         self.controller.advance(now)
-        return self.controller.status().pack()
+        return self.controller.status_image()
 
     def on_mailbox(self, esc: Esc, request: bytes, now: float) -> bytes | None:
         """Answer a raw TMCL request: ``module, command, type, motor, value`` (big-endian)."""

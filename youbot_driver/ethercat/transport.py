@@ -151,8 +151,10 @@ class EthercatTransport(Transport):
         self._rt_priority = rt_priority
         self._lock = threading.Lock()  # every access to the master / ESCs
         self._cond = threading.Condition()  # statuses
-        self._latest: dict[int, JointStatus] = {}
-        self._fresh: dict[int, JointStatus] = {}
+        # input images of the last complete cycle (latest) and of those not yet received
+        # (fresh), per node: decoded when a device reads them, not on every 1 kHz cycle
+        self._latest: dict[int, bytes] = {}
+        self._fresh: dict[int, bytes] = {}
         self._armed: set[int] = set()
         self._mbx: dict[int, MailboxLayout] = {}
         self._events: collections.deque[str] = collections.deque(maxlen=100)
@@ -249,16 +251,20 @@ class EthercatTransport(Transport):
             self._on_failed()
         return wkc
 
-    def _read_inputs(self) -> dict[int, JointStatus]:
+    def _read_inputs(self) -> dict[int, bytes]:
+        return {node: slave.input for node, slave in self._slaves.items()}
+
+    def _decode(self, images: dict[int, bytes]) -> dict[int, JointStatus]:
+        """The statuses of ``images``; an image that does not parse is a decode error."""
         out: dict[int, JointStatus] = {}
-        for node, slave in self._slaves.items():
+        for node, image in images.items():
             try:
-                out[node] = JointStatus.unpack(slave.input)
+                out[node] = JointStatus.unpack(image)
             except FrameError:
                 self.stats.decode_errors += 1
         return out
 
-    def _on_complete(self, statuses: dict[int, JointStatus]) -> None:
+    def _on_complete(self, statuses: dict[int, bytes]) -> None:
         if self._link is LinkState.LOST:
             self._link = LinkState.UP
             self.cycle_stats.recoveries += 1
@@ -406,9 +412,10 @@ class EthercatTransport(Transport):
                     break
                 self._cond.wait(remaining)
             if expect:
-                fresh = {n: self._fresh.pop(n) for n in expect if n in self._fresh}
+                images = {n: self._fresh.pop(n) for n in expect if n in self._fresh}
             else:
-                fresh, self._fresh = self._fresh, {}
+                images, self._fresh = self._fresh, {}
+        fresh = self._decode(images)
         self.report.clear()
         self.report.flags_fresh.update(fresh)
         self.report.parsed = len(fresh)
@@ -417,7 +424,8 @@ class EthercatTransport(Transport):
     def latest(self, node: int) -> JointStatus | None:
         """The last status of ``node`` from a complete cycle, or None."""
         with self._cond:
-            return self._latest.get(node)
+            image = self._latest.get(node)
+        return None if image is None else self._decode({node: image}).get(node)
 
     def mailbox(
         self,
