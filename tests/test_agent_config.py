@@ -106,3 +106,19 @@ def test_sharpened_admissible_is_exact_at_the_ends() -> None:
     assert 0.0 < out[5, 5] < 1.0
     with pytest.raises(ConfigError):
         AgentParams(agent_id=1, name="a", admissible_band=(0.9, 0.1))
+
+
+def test_the_collector_is_frozen_by_default() -> None:
+    """Without a [realtime] table the loop starts with the start-up objects frozen: a full
+    collection over them holds every thread for 85-100 ms (realtime.py)."""
+    import gc
+
+    assert RealtimeSettings().gc == "freeze"
+    before = gc.get_freeze_count()
+    report, gc_control = apply_realtime(RealtimeSettings())
+    try:
+        assert "gc.freeze() after start-up" in report.applied
+        assert gc.get_freeze_count() > before and gc.isenabled()
+    finally:
+        gc_control.restore()
+    assert gc.get_freeze_count() == 0

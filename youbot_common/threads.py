@@ -9,6 +9,7 @@ that starts such a thread lowers the interval to :data:`RT_SWITCH_INTERVAL_S`.
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import sys
@@ -18,6 +19,23 @@ log = logging.getLogger(__name__)
 RT_SWITCH_INTERVAL_S = 0.0002
 """Interpreter switch interval [s] while a real-time thread runs: a fraction of the 0.5 ms
 EtherCAT receive timeout, so the thread waits at most this long for the lock."""
+
+
+def freeze_heap() -> None:
+    """Move every object alive to the permanent generation (``gc.freeze``): call it when
+    start-up is over and the loop begins.
+
+    A full collection walks every tracked object; in a process holding the model, the
+    solvers and their libraries (~130 000 objects) it holds the interpreter lock for
+    85-100 ms on a 2-core x86 machine: more than twenty 250 Hz periods, and long enough for
+    the EtherCAT slaves' 100 ms watchdog to drop them to SAFE-OP while the exchange thread
+    waits for the lock. Frozen objects are never walked again. Only the young generations
+    are collected first (a few milliseconds at most), never a full pass: the start-up
+    garbage already in the old generation stays frozen with the rest (a one-time few
+    hundred kB at most).
+    """
+    gc.collect(1)
+    gc.freeze()
 
 
 def prompt_lock_handoff(interval_s: float = RT_SWITCH_INTERVAL_S) -> None:

@@ -7,8 +7,11 @@ setting, why, and how to allow it) instead of failing the run, unless ``strict``
   CAP_SYS_NICE or an ``rtprio`` limit (``ulimit -r``, /etc/security/limits.conf, or
   ``LimitRTPRIO=`` in the systemd unit).
 * ``cpus``: ``sched_setaffinity`` to these CPUs (e.g. the core isolated with ``isolcpus``).
-* ``gc``: ``"default"`` leaves the collector alone; ``"freeze"`` moves everything allocated
-  at start-up to the permanent generation (``gc.freeze``) so collections stay short;
+* ``gc``: ``"freeze"`` (the default) moves everything allocated at start-up to the
+  permanent generation (``gc.freeze``) so collections stay short: without it a full
+  collection walks the ~130 000 objects of the model, the solvers and the libraries and
+  holds the loop for 85-100 ms on a 2-core x86 machine, a DEADLINE fault at 250 Hz;
+  ``"default"`` leaves the collector alone;
   ``"off"`` also disables automatic collection while the loop runs (the loop then calls
   :meth:`GcControl.collect_young` in its slack, once per base tick).
 """
@@ -22,6 +25,7 @@ from dataclasses import dataclass, field
 
 from youbot_hil.common.errors import ConfigError, ControlError
 from youbot_hil.common.schema import Key, Problems, Section
+from youbot_hil.common.threads import freeze_heap
 
 log = logging.getLogger(__name__)
 
@@ -35,7 +39,7 @@ SECTION = Section(
             doc="SCHED_FIFO priority of the agent's loop (0: normal; 99 is the kernel's)"),
         Key("cpus", "ints", [], "", 0, MAX_CPU, max_length=64,
             doc="CPU affinity (e.g. the core isolated with isolcpus); [] leaves it"),
-        Key("gc", "choice", "default", choices=GC_MODES, doc="garbage collector during the loop"),
+        Key("gc", "choice", "freeze", choices=GC_MODES, doc="garbage collector during the loop"),
         Key("strict", "bool", False, doc="refuse to start when a setting is not permitted"),
     ),
     doc="the agent's real-time settings (control/agent/realtime.py)",
@@ -49,11 +53,12 @@ class RealtimeError(ControlError):
 
 @dataclass(frozen=True)
 class RealtimeSettings:
-    """What to ask of the OS (see the module docstring). The defaults change nothing."""
+    """What to ask of the OS (see the module docstring). The defaults ask for nothing that
+    needs a permission; only the collector is tamed (``gc = "freeze"``)."""
 
     priority: int = 0
     cpus: tuple[int, ...] = ()
-    gc: str = "default"
+    gc: str = "freeze"
     strict: bool = False
 
     def __post_init__(self) -> None:
@@ -144,8 +149,7 @@ class GcControl:
         """Apply the mode at the start of the loop."""
         if self.mode == "default":
             return
-        gc.collect()
-        gc.freeze()
+        freeze_heap()
         report.applied.append("gc.freeze() after start-up")
         if self.mode == "off":
             gc.disable()

@@ -34,6 +34,7 @@ from typing import Any
 
 from youbot_hil.common.clock import WallClock
 from youbot_hil.common.errors import ConfigError
+from youbot_hil.common.threads import freeze_heap
 from youbot_hil.control.cooperation.coordinator import (
     Coordinator,
     FaultRecord,
@@ -192,6 +193,7 @@ def run(args: argparse.Namespace) -> int:
             tel.tick(r)
 
     ctrl_c = False
+    freeze_heap()  # no full collection over the start-up objects during the 50 Hz loop
     try:
         coordinator.run(setup.max_ticks, should_stop=lambda: bool(interrupted), after_tick=record,
                         before_tick=None if tracker is None else tracker.poll)  # fmt: skip

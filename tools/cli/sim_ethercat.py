@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import gc
 import json
 import signal
 import sys
@@ -27,6 +26,7 @@ from contextlib import AbstractContextManager
 from typing import Any
 
 from youbot_hil.common.errors import YoubotHilError
+from youbot_hil.common.threads import freeze_heap
 from youbot_hil.sim_backend.ethercat import (
     ChainSpec,
     EmulatedChain,
@@ -59,8 +59,7 @@ def run(
     faults = EthercatFaults.parse(args.fault)
     chain = EmulatedChain(build_chain(spec, config, now=time.monotonic()), faults, args.seed)
     server = EthercatServer(args.ethercat, chain, rt_priority=args.rt_priority)
-    gc.collect()
-    gc.freeze()  # the set-up objects never need collecting: fewer pauses while serving
+    freeze_heap()  # the set-up objects never need collecting: fewer pauses while serving
     done = threading.Event()
     signals: list[int] = []
 

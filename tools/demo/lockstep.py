@@ -80,6 +80,11 @@ class Progress:
         self.period_s = period_s if self.tty else 5.0
         self._next = 0.0
 
+    def due(self, t: float) -> bool:
+        """True when :meth:`update` at ``t`` [s] would print (callers skip computing the
+        figures otherwise)."""
+        return self.stream is not None and t >= self._next
+
     def update(self, t: float, distance: float | None, faults: int, force: bool = False) -> None:
         """Show time [s], distance to goal [m] and the fault count."""
         if self.stream is None or (t < self._next and not force):

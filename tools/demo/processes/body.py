@@ -35,6 +35,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from youbot_hil.common.threads import freeze_heap
 from youbot_hil.driver.bus import open_bus
 from youbot_hil.driver.mecanum import Pose2D
 from youbot_hil.sim_backend.ethercat import ChainSpec, EmulatedChain, EthercatServer, build_chain
@@ -96,6 +97,7 @@ def serve(spec: dict[str, Any], interface: str, rt_priority: int = 0) -> int:
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    freeze_heap()  # no collection pause over the start-up objects while serving
     try:
         with server:
             server.start()

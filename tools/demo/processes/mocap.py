@@ -28,6 +28,7 @@ import numpy as np
 
 from youbot_hil.common.clock import WallClock
 from youbot_hil.common.errors import MocapError
+from youbot_hil.common.threads import freeze_heap
 from youbot_hil.mocap.transform import Quat, Vec3
 from youbot_hil.sim_backend.mocap_server import (
     SimBody,
@@ -124,6 +125,7 @@ def serve(spec: dict[str, Any]) -> int:
     host, port = sock.command_address
     print(f"mocap command {host}:{port} truth {address}:{inbox.sock.getsockname()[1]}", flush=True)
     period = 1.0 / server.config.rate_hz
+    freeze_heap()  # as Motive's own stream: no collection pause over the start-up objects
     try:
         while not stop and os.getppid() == parent:
             with_truth = select.select([inbox.sock], [], [], 0.0)[0]

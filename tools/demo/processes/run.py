@@ -171,6 +171,7 @@ class ProcessDemo:
         """How each agent process reaches its in-process simulated firmware."""
         self.realtime: dict[str, Any] = {"priority": self.rt_priority, "applied": [],
                                          "refused": {}}  # fmt: skip
+        self._realtime_pids: set[int] = set()  # processes already made SCHED_FIFO
         self.max_consecutive_misses = max_consecutive_misses
         self.seed = seed
         self.layout = world.layout(scenario)
@@ -443,6 +444,9 @@ class ProcessDemo:
             self._take_status()
             self._check_children(agents, w.t0 is not None)
             if w.t0 is None:
+                for name in agents:  # a loop that is up runs SCHED_FIFO at once, so the
+                    if self._all_ready([name]):  # start-up of the others cannot starve it
+                        self._go_realtime(only=name)
                 if self._all_ready(agents):
                     w.t0 = now
                     self._go_realtime()
@@ -466,16 +470,21 @@ class ProcessDemo:
             if t >= limit + EXIT_TIMEOUT_S:
                 w.end = "timeout"
                 break
-            self.progress.update(t, self._distance(), self._fault_count())
+            if self.progress.due(t):  # the distance costs a forward kinematics per agent
+                self.progress.update(t, self._distance(), self._fault_count())
 
     def _go_realtime(self, only: str | None = None) -> None:
-        """SCHED_FIFO for every child (its main thread: the loop), after their start-up;
-        ``only``: for that child alone (a restarted agent)."""
+        """SCHED_FIFO for every child (its main thread: the loop), after their start-up,
+        each process once; ``only``: for that child alone (an agent whose loop is up, a
+        restarted agent)."""
         if self.rt_priority <= 0:
             return
         for name, child in self.children.items():
             if only is not None and name != only:
                 continue
+            if child.proc.pid in self._realtime_pids:
+                continue
+            self._realtime_pids.add(child.proc.pid)
             try:
                 os.sched_setscheduler(child.proc.pid, os.SCHED_FIFO,
                                       os.sched_param(self.rt_priority))  # fmt: skip
