@@ -529,11 +529,22 @@ def test_group_keeps_moving_under_a_junk_flood_on_real_udp_sockets() -> None:
                 agent.receive()
             clock.advance(0.02)
             assert not coordinator.stopped, (coordinator.stop_cause, end.stats, coordinator.stats)
+        # a loaded machine may cut a drain at its CPU budget (UdpTransport.DRAIN_BUDGET_S):
+        # what is left waits in the socket for the next tick, so a few more ticks (no
+        # flood, no new reports) must take it all, and then every count is exact
+        sent = ticks * (per_tick + 2)
+        for _ in range(20):
+            if end.stats.received == sent:
+                break
+            command = coordinator.step()
+            for agent in agents:
+                agent.receive()
+            clock.advance(0.02)
         assert command.action is Action.TRANSPORT
         for agent in agents:
             assert len(agent.commands) >= ticks - 1 and agent.commands[-1] == command
         assert coordinator.stats.accepted == 2 * ticks - 2  # all but the handshake
-        assert end.stats.received == ticks * (per_tick + 2)  # every junk datagram drained
+        assert end.stats.received == sent  # every junk datagram drained
         assert ends[0].stats.received >= ticks * per_tick
         assert end.stats.rcvbuf_bytes >= 2 * 1024 * 1024
     finally:

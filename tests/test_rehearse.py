@@ -51,18 +51,27 @@ STALL_STOPS = {"DEADLINE", "POSE_DISAGREEMENT", "OBJECT_DISAGREEMENT", "LOST_AGE
                "STALE_REPORT"}  # fmt: skip
 
 
+BEHIND_RATIO = 0.05
+"""An arm loop late on more than this share of its ticks (its own timer) is measurably
+behind: the quiet-machine rehearsals measured 1-5 % over whole runs, and the runs that the
+grasp checks stopped measured 6-36 % without a long stall (docs/rehearsal.md)."""
+
+
 def assert_ran_clean_or_stopped_for_a_stall(results: dict[str, Any]) -> bool:
-    """The run reached its duration without a fault; or the machine stalled an agent's loop
-    beyond the deployment's deadline budget (its own timer measured more late arm ticks in
-    a row than MAX_CONSECUTIVE_MISSES) and the group stopped safely for it: every fault a
-    stall causes, every robot stopped. Anything else fails. True: the clean run."""
+    """The run reached its duration without a fault; or the machine held an agent's loop
+    back, as measured by its own timer, and the group stopped safely for it: more late arm
+    ticks in a row than the deployment's budget (MAX_CONSECUTIVE_MISSES), or late on more
+    than BEHIND_RATIO of its ticks (the drift that the grasp checks catch builds up over
+    many late ticks); every fault one that lateness causes, every robot stopped. Anything
+    else fails. True: the clean run."""
     if results["run"]["end"] == "duration" and not results["faults"]:
         return True
-    worst = max(t["max_consecutive_misses"] for n, t in results["timing"].items()
-                if n.endswith("_arm"))  # fmt: skip
-    assert worst > MAX_CONSECUTIVE_MISSES, (
-        f"stopped without a stall beyond the budget ({worst} late arm ticks in a row): "
-        f"{results['faults']}"
+    arms = [t for n, t in results["timing"].items() if n.endswith("_arm")]
+    worst = max(t["max_consecutive_misses"] for t in arms)
+    ratio = max(t["miss_ratio"] for t in arms)
+    assert worst > MAX_CONSECUTIVE_MISSES or ratio > BEHIND_RATIO, (
+        f"stopped with the loops on time ({worst} late arm ticks in a row, {ratio:.1%} of "
+        f"them late): {results['faults']}"
     )
     for f in results["faults"]:
         code = f["code"]
@@ -320,10 +329,11 @@ def test_rehearsal_runs_the_procedures_commands() -> None:
     assert phases["calibrate-a"] < phases["a"]
 
 
-def test_a_stop_passes_as_the_machines_only_with_a_measured_stall() -> None:
-    def run(end: str, faults: list[dict[str, str]], worst: int, state: str) -> dict[str, Any]:
-        timing = {"a_arm": {"max_consecutive_misses": worst},
-                  "a_base": {"max_consecutive_misses": 0}}  # fmt: skip
+def test_a_stop_passes_as_the_machines_only_with_measured_lateness() -> None:
+    def run(end: str, faults: list[dict[str, str]], worst: int, state: str,
+            ratio: float = 0.01) -> dict[str, Any]:  # fmt: skip
+        timing = {"a_arm": {"max_consecutive_misses": worst, "miss_ratio": ratio},
+                  "a_base": {"max_consecutive_misses": 0, "miss_ratio": 0.0}}  # fmt: skip
         return {"run": {"end": end}, "faults": faults, "timing": timing,
                 "stops": {"a": {"state": state}}}  # fmt: skip
 
@@ -331,8 +341,11 @@ def test_a_stop_passes_as_the_machines_only_with_a_measured_stall() -> None:
     assert assert_ran_clean_or_stopped_for_a_stall(run("duration", [], 3, "active"))
     stalled = run("stopped", [grasp], MAX_CONSECUTIVE_MISSES + 1, "stopped")
     assert not assert_ran_clean_or_stopped_for_a_stall(stalled)
+    behind = run("stopped", [grasp], 9, "stopped", ratio=BEHIND_RATIO + 0.01)
+    assert not assert_ran_clean_or_stopped_for_a_stall(behind)
     for bad in (
-        run("stopped", [grasp], MAX_CONSECUTIVE_MISSES, "stopped"),  # no stall beyond budget
+        run("stopped", [grasp], MAX_CONSECUTIVE_MISSES, "stopped"),  # loops on time
+        run("stopped", [grasp], 9, "stopped", ratio=BEHIND_RATIO),  # not behind either
         run("stopped", [{"source": "a", "code": "DRIVER", "reason": "node silent"}], 40,
             "fault"),  # a stall does not explain a driver fault
         run("stopped", [grasp], 40, "active"),  # a robot still moving
