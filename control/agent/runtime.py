@@ -245,7 +245,7 @@ def sharpen_admissible(h: FloatArray, lo: float = 0.05, hi: float = 0.95) -> Flo
     """H with each eigenvalue g mapped to increasing(g; lo, hi) (see the module docstring)."""
     sym = 0.5 * (h + h.T)
     w, u = np.linalg.eigh(sym)
-    g = np.array([increasing(float(x), lo, hi) for x in w])
+    g = increasing(w, lo, hi)  # all six eigenvalues in one call
     out: FloatArray = (u * g) @ u.T
     return out
 

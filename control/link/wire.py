@@ -164,7 +164,7 @@ def vec(values: ArrayLike, n: int, name: str = "vector") -> Vec:
         raise WireError(f"{name}: need {n} values, got {arr.size}")
     if not np.all(np.isfinite(arr)):
         raise NonFiniteError(f"{name}: NaN or inf in {arr.tolist()}")
-    return tuple(float(v) for v in arr)
+    return tuple(arr.tolist())
 
 
 def _text(value: str, limit: int) -> str:
@@ -257,14 +257,15 @@ class AgentReport:
         fault_code: int = 0,
         reason: str = "",
     ) -> AgentReport:
-        """Build from numpy arrays (H as a 6x6 matrix); WireError on wrong sizes or NaN."""
+        """Build from numpy arrays (H as a 6x6 matrix); WireError on wrong sizes or NaN
+        (``__post_init__`` flattens and checks every vector, once)."""
         return cls(
             tick,
             time_s,
-            vec(tool_velocity, 6, "tool_velocity"),
-            vec(admissible, 36, "admissible"),
-            vec(object_position, 3, "object_position"),
-            vec(object_quaternion, 4, "object_quaternion"),
+            tool_velocity,  # type: ignore[arg-type]
+            admissible,  # type: ignore[arg-type]
+            object_position,  # type: ignore[arg-type]
+            object_quaternion,  # type: ignore[arg-type]
             status,
             fault_code,
             reason,
