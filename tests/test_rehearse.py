@@ -44,17 +44,25 @@ def _permitted() -> str | None:
     return None
 
 
-# Stops that a loop stalled by the machine causes, each a safe stop of the group: the late
-# agent's own DEADLINE (and the coordinator's record of it), or, with the test's wider
-# deadline budget, the grasp checks catching the drift a stalled robot leaves.
+# Stops that loops held back by the machine cause, each a safe stop of the group: the late
+# agent's own DEADLINE, the grasp checks catching the drift that late ticks leave, and, when
+# the late loops (SCHED_FIFO) keep the other processes of their CPU waiting, the timeouts of
+# what those processes send (the coordinator's commands, the MoCap frames, the reports).
 STALL_STOPS = {"DEADLINE", "POSE_DISAGREEMENT", "OBJECT_DISAGREEMENT", "LOST_AGENT",
-               "STALE_REPORT"}  # fmt: skip
+               "STALE_REPORT", "LOST_COORDINATOR", "LOST_MOCAP"}  # fmt: skip
 
 
 BEHIND_RATIO = 0.05
 """An arm loop late on more than this share of its ticks (its own timer) is measurably
 behind: the quiet-machine rehearsals measured 1-5 % over whole runs, and the runs that the
 grasp checks stopped measured 6-36 % without a long stall (docs/rehearsal.md)."""
+
+
+STOPPED_GRASP_M = 0.1
+"""The grippers' displacement bound of a run that lateness stopped: the process demo's
+0.05 m is a clean run's figure; a stopped run's is where the grasp check (0.03 m on the
+object frame, up to ~2x more at the grippers) caught the drift, still far from a dropped
+object."""
 
 
 def assert_ran_clean_or_stopped_for_a_stall(results: dict[str, Any]) -> bool:
@@ -73,10 +81,11 @@ def assert_ran_clean_or_stopped_for_a_stall(results: dict[str, Any]) -> bool:
         f"stopped with the loops on time ({worst} late arm ticks in a row, {ratio:.1%} of "
         f"them late): {results['faults']}"
     )
+    own = {f["source"] for f in results["faults"] if f["code"] in STALL_STOPS}
     for f in results["faults"]:
-        code = f["code"]
-        caused = code in STALL_STOPS or (code == "AGENT_FAULT" and "deadline" in f["reason"])
-        assert caused, f"a fault a stall does not explain: {f}"
+        # the coordinator's AGENT_FAULT relays an agent's own fault: explained with it
+        caused = f["code"] in STALL_STOPS or (f["code"] == "AGENT_FAULT" and f["agent"] in own)
+        assert caused, f"a fault that lateness does not explain: {f}"
     assert {s["state"] for s in results["stops"].values()} <= {"stopped", "fault"}
     return False
 
@@ -143,7 +152,7 @@ def test_rehearsal_runs_the_deployment_without_faults(
     clean = assert_ran_clean_or_stopped_for_a_stall(results)
     moved = 2.5 - results["final_object_error_m"]  # started 2.5 m from the goal
     assert moved > 0.3 if clean else moved > -0.01
-    assert results["max_grasp_error_m"] < 0.05  # the process demo's bound
+    assert results["max_grasp_error_m"] < (0.05 if clean else STOPPED_GRASP_M)
     for name in ("a", "b"):
         assert results["mocap"][name]["fixes"] > 0  # NatNet multicast over the bridge
         assert results["wire"][name]["accepted"] > 0  # the signed link across hosts
@@ -247,7 +256,7 @@ def test_ethercat_rehearsal_moves_the_group_over_the_emulated_chains(
     clean = assert_ran_clean_or_stopped_for_a_stall(results)
     moved = 2.5 - results["final_object_error_m"]  # the body's truth: the group moved
     assert moved > 0.3 if clean else moved > -0.01
-    assert results["max_grasp_error_m"] < 0.05
+    assert results["max_grasp_error_m"] < (0.05 if clean else STOPPED_GRASP_M)
     for name in ("a", "b"):
         link = results["ethercat"][name]
         assert link["interface"] == MASTER_IF and link["link"] == "up", link
@@ -343,11 +352,20 @@ def test_a_stop_passes_as_the_machines_only_with_measured_lateness() -> None:
     assert not assert_ran_clean_or_stopped_for_a_stall(stalled)
     behind = run("stopped", [grasp], 9, "stopped", ratio=BEHIND_RATIO + 0.01)
     assert not assert_ran_clean_or_stopped_for_a_stall(behind)
+    starved = {"source": "a", "code": "LOST_COORDINATOR", "reason": "no command for 203 ms"}
+    relayed = {"source": "coordinator", "code": "AGENT_FAULT", "agent": "a",
+               "reason": "agent fault 1: no command for 203 ms"}  # fmt: skip
+    driver = {"source": "a", "code": "DRIVER", "reason": "node silent"}
+    relayed_driver = dict(relayed, reason="agent fault 3: node silent")
+    late = BEHIND_RATIO + 0.2
+    assert not assert_ran_clean_or_stopped_for_a_stall(
+        run("stopped", [starved, relayed], 20, "fault", ratio=late)
+    )
     for bad in (
         run("stopped", [grasp], MAX_CONSECUTIVE_MISSES, "stopped"),  # loops on time
         run("stopped", [grasp], 9, "stopped", ratio=BEHIND_RATIO),  # not behind either
-        run("stopped", [{"source": "a", "code": "DRIVER", "reason": "node silent"}], 40,
-            "fault"),  # a stall does not explain a driver fault
+        run("stopped", [driver], 40, "fault"),  # a stall does not explain a driver fault
+        run("stopped", [driver, relayed_driver], 40, "fault", ratio=late),  # nor its relay
         run("stopped", [grasp], 40, "active"),  # a robot still moving
     ):  # fmt: skip
         with pytest.raises(AssertionError):
