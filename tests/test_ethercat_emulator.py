@@ -13,6 +13,7 @@ instead of hanging, never asserted on.
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import json
 import queue
 import struct
@@ -663,3 +664,50 @@ def test_jog_stops_on_a_lost_link_when_the_emulator_dies(
     err = capsys.readouterr().err
     assert code == 3, err
     assert "EtherCAT link" in err and ("lost" in err or "failing" in err), err
+
+
+@needs_netns
+def test_the_owners_work_runs_in_the_serving_thread_after_the_firmware() -> None:
+    """``after_service``: the body of a rehearsal robot host runs its world there, after
+    each answered frame and while no frame comes; what it raises ends the serving as a
+    socket error does (``error`` set), never silently."""
+    import socket as socket_
+
+    from youbot_hil.sim_backend.ethercat import EthercatServer
+    from youbot_hil.sim_backend.ethercat.frame import ETHERTYPE_ECAT
+
+    calls: list[tuple[float, str]] = []
+    with NetNamespace() as ns, ns.entered():
+        chain = EmulatedChain(build_chain(ChainSpec()))
+        server = EthercatServer(EMULATOR_IF, chain, after_service=lambda now: calls.append(
+            (now, threading.current_thread().name)))  # fmt: skip
+        master = socket_.socket(socket_.AF_PACKET, socket_.SOCK_RAW,
+                                socket_.htons(ETHERTYPE_ECAT))  # fmt: skip
+        master.bind((MASTER_IF, ETHERTYPE_ECAT))
+        master.settimeout(1.0)
+        try:
+            with server:
+                server.start()
+                time.sleep(0.1)  # no frame yet: the idle timeout runs the owner's work
+                idle = len(calls)
+                frame = encode_frame(HDR, [Datagram(Command.BRD, 0, 0x0000, bytes(2))])
+                for _ in range(20):
+                    master.send(frame)
+                    master.recv(1536)  # the answer came before the owner's work
+                time.sleep(0.01)
+                assert chain.stats.answered == 20
+                assert idle >= 10 and len(calls) >= idle + 20
+                assert all(name.startswith("ecat-emu") for _, name in calls)
+                assert all(b[0] >= a[0] for a, b in itertools.pairwise(calls))  # time order
+
+            def fail(now: float) -> None:
+                raise RuntimeError("the world broke")
+
+            broken = EthercatServer(EMULATOR_IF, EmulatedChain(build_chain(ChainSpec())),
+                                    after_service=fail)  # fmt: skip
+            with broken:
+                broken.start()
+                until(lambda: broken.error is not None, "the owner's error ends the serving")
+                assert "the world broke" in str(broken.error)
+        finally:
+            master.close()

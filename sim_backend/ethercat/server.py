@@ -84,6 +84,11 @@ class EthercatServer:
         clock: monotonic time source [s].
         rt_priority: SCHED_FIFO priority of the serving thread (0: leave the scheduler);
             it answers each frame within the master's receive timeout (KUKA's: 0.5 ms).
+        after_service: called with the time [s] after the firmware ran (after each frame,
+            and at least every IDLE when none arrives), in the serving thread: the owner's
+            own periodic work (a simulated robot's world) runs there without a second
+            thread to share the interpreter lock with. It must be short: the next frame
+            waits for it. What it raises ends the serving, as a socket error does.
 
     Raises:
         BusError: the socket cannot be opened or bound (no such interface, no CAP_NET_RAW).
@@ -95,8 +100,10 @@ class EthercatServer:
         chain: EmulatedChain,
         clock: Callable[[], float] = time.monotonic,
         rt_priority: int = 0,
+        after_service: Callable[[float], None] | None = None,
     ) -> None:
         self.interface = interface
+        self.after_service = after_service
         self.rt_priority = rt_priority
         self.chain = chain
         self.latency = LatencyStats()
@@ -132,13 +139,17 @@ class EthercatServer:
         view = memoryview(buf)
         sock, chain, clock = self._sock, self.chain, self._clock
         perf = time.perf_counter_ns
+        hook = self.after_service
         while not self._stop.is_set():
             while self._calls:
                 self._calls.popleft()()
             try:
                 size = sock.recv_into(buf)
             except TimeoutError:
-                chain.service(clock())
+                now = clock()
+                chain.service(now)
+                if hook is not None:
+                    hook(now)
                 continue
             except OSError as exc:
                 if self._stop.is_set():
@@ -152,6 +163,8 @@ class EthercatServer:
             t1 = perf()
             chain.service(now)
             self.firmware_ns += perf() - t1
+            if hook is not None:
+                hook(now)
 
     def start(self) -> None:
         """Serve in a daemon thread (at ``rt_priority``; the process's other threads give

@@ -8,9 +8,11 @@ The process owns the robot's SimulatedYoubot and serves its EtherCAT chain (the 
 slaves, sim_backend.ethercat) on ``--interface``: the chain's joint firmware *are* the
 simulator's controllers (``build_chain(..., controllers=...)``), so what the agent's
 EthercatTransport (pysoem, in ``youbot-hil agent`` on the other end of the veth) commands
-moves the simulated robot. The serving thread advances the controllers; the main thread
-integrates the base pose (``SimulatedYoubot.step``) and records under the same lock, so the
-pose always follows the wheels the chain turned.
+moves the simulated robot. One thread does all of it: the serving thread answers a frame,
+runs the controllers, then (``EthercatServer.after_service``) the world: it integrates the
+base pose (``SimulatedYoubot.step``), sends the truth and records. No second thread shares
+the interpreter lock with the one that must answer within the master's 0.5 ms; the pose
+always follows the wheels the chain turned.
 
 What the world sees comes from here, as SimHost does it in the process demo's agent process
 (tools/demo/processes/agent.py: :class:`GroundTruth`): the MoCap truth datagram every IDLE_S,
@@ -26,9 +28,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import select
 import signal
 import socket
+import sys
 import threading
 import time
 from pathlib import Path
@@ -39,31 +41,11 @@ from youbot_hil.common.threads import freeze_heap
 from youbot_hil.driver.bus import open_bus
 from youbot_hil.driver.mecanum import Pose2D
 from youbot_hil.sim_backend.ethercat import ChainSpec, EmulatedChain, EthercatServer, build_chain
-from youbot_hil.sim_backend.ethercat.youbot_slaves import BuiltChain
 from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
 from youbot_hil.tools.demo.processes.agent import GroundTruth
 
 IDLE_S = 0.004  # truth period while no agent tick arrives [s] (the agent's arm period)
 FLUSH_AFTER_S = 0.2  # samples are flushed after this long without an agent tick [s]
-
-
-class LockedChain(EmulatedChain):
-    """An emulated chain whose frames and firmware run under ``lock`` (the body's lock:
-    the pose integration and the recording take it too)."""
-
-    def __init__(self, built: BuiltChain, lock: threading.Lock) -> None:
-        super().__init__(built)
-        self.lock = lock
-
-    def process(self, buf: bytearray, size: int, now: float) -> bool:
-        """As EmulatedChain, under the lock."""
-        with self.lock:
-            return super().process(buf, size, now)
-
-    def service(self, now: float) -> None:
-        """As EmulatedChain, under the lock."""
-        with self.lock:
-            super().service(now)
 
 
 def make_sim(spec: dict[str, Any], now: float) -> SimulatedYoubot:
@@ -74,22 +56,65 @@ def make_sim(spec: dict[str, Any], now: float) -> SimulatedYoubot:
                            now=now, owns_bus=True)  # fmt: skip
 
 
-def chain_of(sim: SimulatedYoubot, lock: threading.Lock) -> LockedChain:
+def chain_of(sim: SimulatedYoubot) -> EmulatedChain:
     """The youBot chain (base, one arm, power boards) whose firmware is ``sim``'s."""
-    built = build_chain(ChainSpec(), controllers={n: sim.controller(n) for n in sim.nodes})
-    return LockedChain(built, lock)
+    return EmulatedChain(build_chain(ChainSpec(), controllers={n: sim.controller(n)
+                                                               for n in sim.nodes}))  # fmt: skip
+
+
+class World:
+    """The robot's world, run by the serving thread after each frame's firmware
+    (:meth:`step`): the agent's status datagrams (one per arm tick) each give a truth, a
+    sample on a base tick and the status; without them, the truth every IDLE_S."""
+
+    def __init__(self, sim: SimulatedYoubot, truth: GroundTruth, views: socket.socket,
+                 now: float) -> None:  # fmt: skip
+        self.sim = sim
+        self.truth = truth
+        self.views = views
+        self.last_view = now
+        self.last_truth = now
+        self.flushed = True
+
+    def step(self, now: float) -> None:
+        """Take the waiting status datagrams; the idle truth when due."""
+        took = False
+        while True:
+            try:
+                data = self.views.recv(512)
+            except (BlockingIOError, InterruptedError):
+                break
+            try:
+                doc = json.loads(data)
+                view = (float(doc["t"]), bool(doc["slow"]), str(doc["state"]),
+                        float(doc["act"]), int(doc["records"]))  # fmt: skip
+            except (ValueError, KeyError, TypeError):
+                continue  # not the agent's status datagram: nothing recorded from it
+            self.sim.step(now)
+            self.truth.tick(*view)
+            self.last_view, self.last_truth, self.flushed, took = now, now, False, True
+        if took or now - self.last_truth < IDLE_S:
+            return
+        self.sim.step(now)
+        self.truth.send_truth(now)
+        self.last_truth = now
+        if not self.flushed and now - self.last_view > FLUSH_AFTER_S:
+            self.truth.flush()
+            self.flushed = True
 
 
 def serve(spec: dict[str, Any], interface: str, rt_priority: int = 0) -> int:
     """Serve until SIGTERM/SIGINT; 2 when the EtherCAT server failed, else 0."""
-    lock = threading.Lock()
-    sim = make_sim(spec, time.monotonic())
-    chain = chain_of(sim, lock)
-    server = EthercatServer(interface, chain, rt_priority=rt_priority)
+    now = time.monotonic()
+    sim = make_sim(spec, now)
+    chain = chain_of(sim)
     truth = GroundTruth(sim, spec, str(spec["name"]), int(spec["agent_id"]))
     views = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     views.bind((str(spec["body"][0]), int(spec["body"][1])))
     views.setblocking(False)
+    world = World(sim, truth, views, now)
+    server = EthercatServer(interface, chain, rt_priority=rt_priority,
+                            after_service=world.step)  # fmt: skip
     stop = threading.Event()
 
     def on_signal(_signum: int, _frame: FrameType | None) -> None:
@@ -103,47 +128,18 @@ def serve(spec: dict[str, Any], interface: str, rt_priority: int = 0) -> int:
             server.start()
             print(f"body {spec['name']}: EtherCAT chain of {len(chain.escs)} slaves on "
                   f"{interface}; ready", flush=True)  # fmt: skip
-            _loop(sim, truth, views, lock, server, stop)
+            while not stop.is_set() and server.error is None:
+                stop.wait(0.2)  # the serving thread does the work
     finally:
-        with lock:
-            truth.close()
+        truth.close()  # after the serving thread stopped (the server's exit joined it)
         views.close()
         sim.close()
     print(f"body {spec['name']}: stopped; frames {chain.stats.answered}/{chain.stats.frames} "
           f"{server.latency.describe()}", flush=True)  # fmt: skip
+    if server.error is not None:
+        print(f"body {spec['name']}: the serving thread failed: {server.error!r}",
+              file=sys.stderr, flush=True)  # fmt: skip
     return 2 if server.error is not None else 0
-
-
-def _loop(sim: SimulatedYoubot, truth: GroundTruth, views: socket.socket,
-          lock: threading.Lock, server: EthercatServer, stop: threading.Event) -> None:  # fmt: skip
-    last_view = time.monotonic()
-    flushed = True
-    while not stop.is_set() and server.error is None:
-        ready, _, _ = select.select([views], [], [], IDLE_S)
-        now = time.monotonic()
-        if not ready:
-            with lock:
-                sim.step(now)
-                truth.send_truth(now)
-                if not flushed and now - last_view > FLUSH_AFTER_S:
-                    truth.flush()
-                    flushed = True
-            continue
-        while True:
-            try:
-                data = views.recv(512)
-            except BlockingIOError:
-                break
-            try:
-                doc = json.loads(data)
-                view = (float(doc["t"]), bool(doc["slow"]), str(doc["state"]),
-                        float(doc["act"]), int(doc["records"]))  # fmt: skip
-            except (ValueError, KeyError, TypeError):
-                continue  # not the agent's status datagram: nothing recorded from it
-            with lock:
-                sim.step(now)
-                truth.tick(*view)
-            last_view, flushed = now, False
 
 
 def main(argv: list[str] | None = None) -> int:
