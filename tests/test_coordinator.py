@@ -543,7 +543,11 @@ def test_group_keeps_moving_under_a_junk_flood_on_real_udp_sockets() -> None:
         assert command.action is Action.TRANSPORT
         for agent in agents:
             assert len(agent.commands) >= ticks - 1 and agent.commands[-1] == command
-        assert coordinator.stats.accepted == 2 * ticks - 2  # all but the handshake
+        # every report was taken: the first of each agent unproven (the handshake), or,
+        # when a loaded machine cut the flooded agent's drain before the coordinator's
+        # answer, its second too; none lost
+        st = coordinator.stats
+        assert st.accepted + st.unproven == 2 * ticks and 2 <= st.unproven <= 4
         assert end.stats.received == sent  # every junk datagram drained
         assert ends[0].stats.received >= ticks * per_tick
         assert end.stats.rcvbuf_bytes >= 2 * 1024 * 1024

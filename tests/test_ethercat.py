@@ -419,3 +419,56 @@ def test_arm_and_base_share_one_transport_at_their_own_rates() -> None:
     assert set(t.receive(expect=(5, 6))) == {5, 6}
     assert set(t.receive()) == {1, 2, 3, 4, 7, 8, 9}  # the rest stayed for their reader
     t.close()
+
+
+def test_a_lost_read_in_a_mailbox_exchange_is_repeated_never_the_request() -> None:
+    """SOEM repeats a mailbox datagram that came back unanswered; the transport repeats
+    its register reads: a status read lost and the reply's read lost while the reply
+    still waits: the request reaches the controller once, the reply arrives. A lost answer
+    to the request's write is an error (the write may have arrived: never sent twice), and
+    so is a reply lost after the slave handed it out, not a hang."""
+    from ethercat_standin import WkcError
+
+    master = StandinMaster(youbot_chain())
+    t = open_transport(master)
+    slave = master.chain[6]
+    ctrl = slave.controller
+    assert ctrl is not None
+    t.mailbox(7, get_param(TmclParam.MAX_CURRENT))  # the mailbox setup is read once, here
+    real_fprd, real_fpwr = slave._fprd, slave._fpwr
+    lose = {"status": 1, "write": 0, "reply": 1}
+
+    def fprd(address: int, size: int, timeout_us: int = 2000) -> bytes:
+        kind = "reply" if size == slave.mailbox_size else "status"
+        if lose[kind]:
+            lose[kind] -= 1
+            raise WkcError()
+        return real_fprd(address, size, timeout_us)
+
+    def fpwr(address: int, data: bytes, timeout_us: int = 2000) -> int:
+        real_fpwr(address, data, timeout_us)
+        if lose["write"]:
+            lose["write"] -= 1
+            raise WkcError()  # it arrived; its answer did not
+        return 1
+
+    slave._fprd, slave._fpwr = fprd, fpwr  # type: ignore[method-assign]
+    before = len(ctrl.requests)
+    assert t.mailbox(7, get_param(TmclParam.MAX_CURRENT), timeout=1.0).value == 2000
+    assert len(ctrl.requests) == before + 1 and lose == {"status": 0, "write": 0, "reply": 0}
+
+    lose["write"] = 1
+    with pytest.raises(MailboxError, match="mailbox access failed"):
+        t.mailbox(7, get_param(TmclParam.MAX_CURRENT), timeout=0.5)
+    assert len(ctrl.requests) == before + 2  # it arrived, once
+
+    def reply_gone(address: int, size: int, timeout_us: int = 2000) -> bytes:
+        if size == slave.mailbox_size:
+            real_fprd(address, size, timeout_us)  # the slave hands the reply out...
+            raise WkcError()  # ...and the frame carrying it back is lost
+        return real_fprd(address, size, timeout_us)
+
+    slave._fprd = reply_gone  # type: ignore[method-assign]
+    with pytest.raises(MailboxError, match="reply was lost"):
+        t.mailbox(7, get_param(TmclParam.MAX_CURRENT), timeout=0.5)
+    t.close()

@@ -23,10 +23,11 @@ from __future__ import annotations
 import re
 import struct
 import time
+from collections.abc import Callable
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from enum import IntEnum
-from typing import Any
+from typing import Any, TypeVar
 
 from youbot_hil.common.errors import FrameError, MailboxError
 from youbot_hil.driver.ethercat.soem import (
@@ -37,6 +38,8 @@ from youbot_hil.driver.ethercat.soem import (
     SlaveLike,
 )
 from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest, TmclCommand, TmclParam, TmclStatus
+
+T = TypeVar("T")
 
 TMCL_SIZE = 8
 _REQUEST = struct.Struct(">BBBBi")
@@ -197,24 +200,59 @@ def exchange(
     padded = message.ljust(layout.write_size, b"\0")
     try:
         _wait(slave, REG_SM0, False, deadline, guard, poll)
-        with guard:
-            drain(slave, layout)
-            slave._fpwr(layout.write_address, padded)
+        _retry(lambda: drain(slave, layout), deadline, guard, poll)
+        with guard:  # not repeated: a lost answer can hide a write that arrived, and a
+            slave._fpwr(layout.write_address, padded)  # request must not go twice
         _wait(slave, REG_SM1, True, deadline, guard, poll)
-        with guard:
-            return slave._fprd(layout.read_address, layout.read_size)
+        return _read(slave, layout, deadline, guard, poll)
     except MailboxError:
         raise
     except Exception as exc:  # WkcError and friends from pysoem
         raise MailboxError(f"slave {slave.name!r}: mailbox access failed: {exc!r}") from exc
 
 
+def _lost(exc: BaseException) -> bool:
+    """True for pysoem's ``WkcError``: a datagram came back unanswered (a frame lost or
+    late, or the slave gone); this module does not import pysoem, so it goes by the name."""
+    return type(exc).__name__ == "WkcError"
+
+
+def _retry(fn: Callable[[], T], deadline: float, guard: AbstractContextManager[Any],
+           poll: float) -> T:  # fmt: skip
+    """``fn()`` under ``guard``, again after a lost datagram until ``deadline`` [s], as
+    SOEM's own mailbox functions repeat theirs; only for reads of ESC registers, which
+    change nothing (the request's write is never repeated)."""
+    while True:
+        try:
+            with guard:
+                return fn()
+        except Exception as exc:
+            if not _lost(exc) or time.monotonic() >= deadline:
+                raise
+        time.sleep(poll)
+
+
+def _read(slave: SlaveLike, layout: MailboxLayout, deadline: float,
+          guard: AbstractContextManager[Any], poll: float) -> bytes:  # fmt: skip
+    """The reply from SM1; read again after a lost datagram while SM1 still holds it (once
+    it is empty the slave handed the reply out and the answer was lost: an error)."""
+    while True:
+        try:
+            with guard:
+                return bytes(slave._fprd(layout.read_address, layout.read_size))
+        except Exception as exc:
+            if not _lost(exc) or time.monotonic() >= deadline:
+                raise
+        if not _retry(lambda: _full(slave, REG_SM1), deadline, guard, poll):
+            raise MailboxError(f"slave {slave.name!r}: the reply was lost on its way back")
+        time.sleep(poll)
+
+
 def _wait(slave: SlaveLike, sm: int, full: bool, deadline: float,
           guard: AbstractContextManager[Any], poll: float) -> None:  # fmt: skip
     while True:
-        with guard:
-            if _full(slave, sm) == full:
-                return
+        if _retry(lambda: _full(slave, sm), deadline, guard, poll) == full:
+            return
         if time.monotonic() >= deadline:
             what = "reply" if full else "empty request mailbox"
             raise MailboxError(f"slave {slave.name!r}: no {what} in time")
