@@ -6,6 +6,8 @@ import gc
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from youbot_hil.common.errors import ConfigError
 from youbot_hil.control.agent.config import load_agent_config
@@ -122,3 +124,30 @@ def test_the_collector_is_frozen_by_default() -> None:
     finally:
         gc_control.restore()
     assert gc.get_freeze_count() == 0
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    now=st.floats(-1e6, 1e6, allow_nan=False),
+    state=st.sampled_from(["init", "ready", "active", "stopped", "fault"]),
+    act=st.floats(0.0, 1.0),
+    records=st.integers(0, 10_000),
+)
+def test_status_datagram_round_trip(now: float, state: str, act: float, records: int) -> None:
+    """``agent --status-to``'s datagram and the rehearsal body's reading of it: one codec."""
+    from youbot_hil.tools.cli.agent import decode_status, encode_status
+
+    assert decode_status(encode_status(now, state, act, records)) == (now, True, state, act,
+                                                                      records)  # fmt: skip
+
+
+NOT_STATUS = [b"", b"\xff\xfe", b"[1, 2]", b'{"t": 1}',
+              b'{"t": "x", "slow": 1, "state": "a", "act": 0, "records": 0}']  # fmt: skip
+
+
+@pytest.mark.parametrize("junk", NOT_STATUS)
+def test_anything_else_is_not_a_status_datagram(junk: bytes) -> None:
+    from youbot_hil.tools.cli.agent import decode_status
+
+    with pytest.raises(ValueError):
+        decode_status(junk)

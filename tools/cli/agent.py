@@ -84,6 +84,17 @@ def encode_status(now: float, state: str, activation: float, records: int) -> by
     return json.dumps(doc).encode()
 
 
+def decode_status(data: bytes) -> tuple[float, bool, str, float, int]:
+    """(``t``, ``slow``, ``state``, ``act``, ``records``) of an :func:`encode_status`
+    datagram; ValueError for anything else (not JSON, a key missing, a wrong type)."""
+    try:
+        doc = json.loads(data)
+        return (float(doc["t"]), bool(doc["slow"]), str(doc["state"]), float(doc["act"]),
+                int(doc["records"]))  # fmt: skip
+    except (KeyError, TypeError) as exc:
+        raise ValueError(f"not a status datagram: {exc!r}") from exc
+
+
 class RunMonitor:
     """``before_tick`` of the command's loop: when the loop started and when the group
     started moving (for ``--summary``), and the ``--status-to`` datagram on base ticks."""

@@ -42,6 +42,7 @@ from youbot_hil.driver.bus import open_bus
 from youbot_hil.driver.mecanum import Pose2D
 from youbot_hil.sim_backend.ethercat import ChainSpec, EmulatedChain, EthercatServer, build_chain
 from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
+from youbot_hil.tools.cli.agent import decode_status
 from youbot_hil.tools.demo.processes.agent import GroundTruth
 
 IDLE_S = 0.004  # truth period while no agent tick arrives [s] (the agent's arm period)
@@ -85,10 +86,8 @@ class World:
             except (BlockingIOError, InterruptedError):
                 break
             try:
-                doc = json.loads(data)
-                view = (float(doc["t"]), bool(doc["slow"]), str(doc["state"]),
-                        float(doc["act"]), int(doc["records"]))  # fmt: skip
-            except (ValueError, KeyError, TypeError):
+                view = decode_status(data)
+            except ValueError:
                 continue  # not the agent's status datagram: nothing recorded from it
             self.sim.step(now)
             self.truth.tick(*view)
