@@ -444,9 +444,6 @@ class ProcessDemo:
             self._take_status()
             self._check_children(agents, w.t0 is not None)
             if w.t0 is None:
-                for name in agents:  # a loop that is up runs SCHED_FIFO at once, so the
-                    if self._all_ready([name]):  # start-up of the others cannot starve it
-                        self._go_realtime(only=name)
                 if self._all_ready(agents):
                     w.t0 = now
                     self._go_realtime()
@@ -475,8 +472,7 @@ class ProcessDemo:
 
     def _go_realtime(self, only: str | None = None) -> None:
         """SCHED_FIFO for every child (its main thread: the loop), after their start-up,
-        each process once; ``only``: for that child alone (an agent whose loop is up, a
-        restarted agent)."""
+        each process once; ``only``: for that child alone (a restarted agent)."""
         if self.rt_priority <= 0:
             return
         for name, child in self.children.items():
