@@ -482,3 +482,30 @@ def test_homing_ignores_a_current_spike_while_the_joint_moves() -> None:
         assert homing.update(spike, still) == []
     assert homing.update(spike, still) == [0, 1, 2, 3, 4]
     assert homing.finished
+
+
+def test_base_predicted_twist_adds_the_commands_written_since_the_read(base_rig: Rig) -> None:
+    """TPIK2 runs between base reads: the prediction is the measured twist plus the change
+    of the command written since, so a blocked base stays blocked in it."""
+    base = base_rig.dev
+    assert isinstance(base, Base)
+    base_rig.enabled()
+    base.set_twist(0.2, 0.0, 0.0)
+    base_rig.now += DT
+    base.write(base_rig.now)  # written, not yet measured
+    assert base.twist.vx == 0.0
+    first = base.predicted_twist.vx
+    assert 0.0 < first <= 0.2  # the slewed command's first step
+    base_rig.ctl.respond()
+    base.read(base_rig.now, timeout=0.2)
+    assert base.predicted_twist.vx == pytest.approx(base.twist.vx, abs=1e-9)  # measured now
+    assert base.twist.vx == pytest.approx(first, rel=1e-2)
+    base_rig.ctl.stalled.update({1, 2, 3, 4})  # the wheels are held: they report 0 rpm
+    base.set_twist(0.2, 0.0, 0.0)
+    base_rig.step()
+    assert base.twist.vx == 0.0 and base.predicted_twist.vx == 0.0  # the measurement wins
+    base.set_twist(0.2, 0.0, 0.0)
+    base_rig.now += DT
+    base.write(base_rig.now)
+    step = base.predicted_twist.vx
+    assert 0.0 < step < first + 1e-9  # only the new command's change is added

@@ -119,17 +119,22 @@ def test_pass_a_hemisphere_obstacle() -> None:
     ob = Hemisphere((1.2, 0.12, 0.0), 0.3)
     ctrl, _, target = make((2.0, 0.0, 0.0), (ob,))
     clearance = [np.inf]
+    heading = [0.0]
 
     def watch(q: np.ndarray) -> None:
         clearance[0] = min(clearance[0], robot_clearance(ctrl.model, q, ob))
+        heading[0] = max(heading[0], abs(float(q[7])))
 
     q = ctrl.model.neutral()
     start = robot_clearance(ctrl.model, q, ob)
-    q = run(ctrl, 20.0, q, watch=watch)
+    q = run(ctrl, 25.0, q, watch=watch)
     pos, _ = tool_error(ctrl, q, target)
     assert start > ob.radius + 0.2  # it started clear, then had to pass the obstacle
     assert clearance[0] > ob.radius  # no joint frame, link point or base point inside r
-    assert pos < 0.02  # and got past it to the target
+    assert pos < 0.02  # and got past it to the target (stepping aside: ~22 s, turning: 18 s)
+    # the base stepped aside instead of turning: heading within the task's limit (20
+    # degrees) plus what the obstacle level, above it, took (the target does not turn)
+    assert heading[0] < np.radians(25.0)
 
 
 @pytest.mark.slow
@@ -266,3 +271,23 @@ def test_tpik2_tracks_the_cooperative_velocity_where_tpik1_did(
     ctrl.use_prior = False
     ctrl.tpik2(q, r1.base_twist, 5.0, x_tilde)
     assert ctrl.last_residual >= -1e-12
+
+
+def test_tpik2_correction_keeps_only_the_safety_levels() -> None:
+    """The optimisation levels shaped TPIK1's solution; in TPIK2's correction they would
+    leak into the arm's weak directions. A different preferred arm shape changes TPIK1,
+    never the correction to the same prior (the agent's solvers: IcatSolver defaults)."""
+    m = YoubotModel()
+    st_ = default_stack(m)
+    ctrl = VehicleArmController(m, st_.manager, st_.tool, IcatSolver(), IcatSolver(n=5))
+    q = ctrl.model.neutral()
+    q[:5] = (3.24, 2.03, -1.04, 0.51, 2.95)  # near-singular arm (sigma_min 0.07, obstacle-ahead)
+    x_tilde = np.array([0.05, 0.02, 0.0, 0.0, 0.0, 0.1])
+    r1 = ctrl.tpik1(q, 5.0, x_tilde=x_tilde)
+    measured = r1.base_twist + np.array([0.01, -0.01, 0.02])  # the base did not quite follow
+    first = ctrl.tpik2(q, measured, 5.0, x_tilde)
+    st_.shape.preferred[:] += 0.8
+    again = ctrl.tpik2(q, measured, 5.0, x_tilde)
+    np.testing.assert_allclose(again, first, atol=1e-12)
+    ctrl.use_prior = False  # the full re-solve still carries them
+    assert not np.allclose(ctrl.tpik2(q, measured, 5.0, x_tilde), first, atol=1e-6)

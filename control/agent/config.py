@@ -69,8 +69,12 @@ AGENT = Section(
         Key("solver", "choice", "icat", choices=("icat", "qp"), doc="TPIK solver"),
         Key("tracking_gain", "float", 2.0, "1/s", 0.0, 20.0, safety=True,
             doc="correction toward the integrated cooperative reference (0: off)"),
-        Key("base_velocity", "floats", [0.3, 0.3, 0.25], "m/s, m/s, rad/s", 0.0, 0.8,
-            length=3, safety=True, doc="TPIK1's hard bounds on |vx|, |vy|, |wz|"),
+        Key("base_velocity", "floats", [0.3, 0.3, 0.15], "m/s, m/s, rad/s", 0.0, 0.8,
+            length=3, safety=True, doc="TPIK1's hard bounds on |vx|, |vy|, |wz| (a faster "
+            "turn than the arm can follow shows as grasp error: docs/object-avoidance.md)"),
+        Key("detour_speed", "float", 0.15, "m/s", 0.0, 0.5,
+            doc="sideways speed asked for when an obstacle stands dead ahead of the base "
+            "(0: none; docs/object-avoidance.md)"),
         Key("tool_offset", "floats", [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], "m, quaternion",
             -2.0, 2.0, length=7, doc="object frame in the tool frame (x, y, z, qx, qy, qz, qw)"),
         Key("start_pose", "floats", None, "m, m, rad", -100.0, 100.0, length=3,
@@ -106,8 +110,8 @@ SECTIONS = (AGENT, OBSTACLE)
 _PARAMS = {
     "arm_rate_hz", "base_rate_hz", "coordinator_timeout_s", "mocap_timeout_s",
     "startup_timeout_s", "max_consecutive_misses", "solver", "tracking_gain", "base_velocity",
-    "tool_offset", "start_pose", "max_start_error_m", "max_start_error_rad", "max_tilt_rad",
-    "max_height_m",
+    "detour_speed", "tool_offset", "start_pose", "max_start_error_m", "max_start_error_rad",
+    "max_tilt_rad", "max_height_m",
 }  # fmt: skip
 
 

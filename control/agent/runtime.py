@@ -148,6 +148,8 @@ class AgentParams:
         tracking_gain: gain [1/s] of the correction toward the integrated cooperative
             reference (see :meth:`Agent._tracked`); 0 disables it.
         tracking_max: saturation of that correction: linear [m/s], angular [rad/s].
+        detour_speed: the sideways speed [m/s] this agent adds to its own desire when an
+            obstacle stands dead ahead of its base (:meth:`Agent._with_detour`); 0: none.
         base_velocity: TPIK1's hard bounds on the base twist |vx|, |vy| [m/s], |wz| [rad/s].
             Kept low: TPIK2 sees the base twist measured at the last base tick (up to one
             base period old), so a fast base turn with the object frame ~0.45 m off the
@@ -179,7 +181,8 @@ class AgentParams:
     transition_time_s: float = 1.0
     tracking_gain: float = 2.0
     tracking_max: tuple[float, float] = (0.05, 0.2)
-    base_velocity: tuple[float, float, float] = (0.3, 0.3, 0.25)
+    detour_speed: float = 0.15
+    base_velocity: tuple[float, float, float] = (0.3, 0.3, 0.15)
     start_pose: tuple[float, float, float] | None = None
     max_start_error_m: float = 0.2
     max_start_error_rad: float = 0.3
@@ -191,11 +194,17 @@ class AgentParams:
             raise ConfigError(f"agent id {self.agent_id} must be 1..65535 (0 is the coordinator)")
         finite = (self.arm_rate_hz, self.base_rate_hz, self.tracking_gain, *self.base_velocity,
                   self.max_start_error_m, self.max_start_error_rad, self.max_tilt_rad,
-                  self.max_height_m)  # fmt: skip
+                  self.max_height_m, self.detour_speed)  # fmt: skip
         if not all(math.isfinite(v) for v in finite):
             raise ConfigError(f"agent {self.name}: rates, gains and bounds must be finite")
-        if self.tracking_gain < 0 or any(v < 0 for v in self.base_velocity):
-            raise ConfigError(f"agent {self.name}: tracking_gain and base_velocity must be >= 0")
+        if (
+            self.tracking_gain < 0
+            or self.detour_speed < 0
+            or any(v < 0 for v in self.base_velocity)
+        ):
+            raise ConfigError(
+                f"agent {self.name}: tracking_gain, detour_speed and base_velocity must be >= 0"
+            )
         ratio = self.arm_rate_hz / self.base_rate_hz if self.base_rate_hz > 0 else 0.0
         if not (self.base_rate_hz > 0 and ratio >= 1 and abs(ratio - round(ratio)) < 1e-9):
             raise ConfigError(
@@ -542,7 +551,7 @@ class Agent:
             q = self._configuration(now)
             if q is None:
                 raise MocapTimeout("no arm state")
-            twist = self.base.twist
+            twist = self.base.predicted_twist
             qdot = self.ctrl.tpik2(q, np.array([twist.vx, twist.vy, twist.wz]), now, x_tilde)
             res = self.ctrl.last_residual
             self.residual_max = max(self.residual_max, res)
@@ -685,7 +694,7 @@ class Agent:
         """TPIK1 as if alone: tool task = hold the current object pose + x_dot_d."""
         model = self.ctrl.model
         model.update(q)
-        self.stack.tool.set_target(model.tool_placement(), self._desired)
+        self.stack.tool.set_target(model.tool_placement(), self._with_detour(model))
         r = self.ctrl.tpik1(q, now, report=True)
         if r.tool_velocity is None or r.admissible is None:
             raise MocapTimeout("no cooperation report")  # pragma: no cover - report=True
@@ -705,6 +714,28 @@ class Agent:
             if float(obs.a_int[row]) > s.avoidance_activation:
                 s.avoidance_activation = float(obs.a_int[row])
                 s.avoidance_rate = float(obs.xdot[row])
+
+    def _with_detour(self, model: YoubotModel) -> FloatArray:
+        """The desired tool velocity of this agent's non-cooperative solve: the group's
+        ``x_dot_d`` plus a sideways detour when an obstacle stands dead ahead of its base
+        (:meth:`ObstacleTask.detour`, toward the carried object's side, from the obstacle
+        rows of the last solve). The detour enters the cooperation as this agent's own
+        desire, so the compromise (eq. 9) moves the group around the obstacle; the
+        cooperative solve stays the coordinator's."""
+        obs = self.stack.obstacles
+        speed = self.params.detour_speed
+        if obs is None or speed <= 0.0:
+            return self._desired
+        q = model.q_view
+        toward = model.tool_placement().translation[:2] - q[ARM_DOF : ARM_DOF + 2]
+        side = obs.detour(self._desired[:2], toward, speed)
+        if not side.any():
+            return self._desired
+        out = self._desired.copy()
+        share = math.hypot(float(side[0]), float(side[1])) / speed  # head-on share in [0, 1]
+        out[:2] *= 1.0 - share  # blocked ahead: ask for the step aside instead
+        out[:2] += side
+        return out
 
     # --- report ----------------------------------------------------------------------------
     def _status(self) -> AgentStatus:

@@ -69,6 +69,15 @@ them, and an inexactly projected tool level lets the lower levels (arm shape) le
 (measured: 4 cm tool drift in the reach simulation, 7 mm with this setting)."""
 
 
+CORRECTION_LEVELS = frozenset({"physical", "obstacles", "damping"})
+"""The levels of the default stack that TPIK2 keeps when it solves the correction to TPIK1's
+arm part (see :meth:`VehicleArmController.tpik2`): the safety levels and the final damping.
+The optimisation levels (heading, manipulability, tool, shape) already shaped TPIK1's
+solution over all 8 columns; in the correction they would only leak into the directions
+the arm alone moves the tool poorly in (damped near a singularity) and move the tool away
+from the cooperative velocity."""
+
+
 class Solver(Protocol):
     """What the controller needs of a TPIK solver (IcatSolver, HqpSolver)."""
 
@@ -203,6 +212,10 @@ class VehicleArmController:
             for lv, sl in zip(self._stack.levels, self._stack.slices, strict=True)
             if any(isinstance(t, DampingTask) for t in lv.tasks)
         ]
+        self._optional = np.array(
+            [i for i, name in enumerate(names) if i >= 2 and name not in CORRECTION_LEVELS],
+            dtype=np.intp,
+        )
         self._jt = np.zeros((6, N_DOF))
         self._y2 = np.zeros(N_DOF)
 
@@ -315,6 +328,8 @@ class VehicleArmController:
             if (x_tilde is not None and self._prior_valid and self.use_prior)
             else None
         )
+        if prior is not None:
+            self._ap2[self._optional] = 0.0  # the correction keeps only the safety levels
         result, _ = self._solve(self.arm_solver, self._ap2, v, True, prior)
         qdot = _checked(result.ydot, ARM_DOF, "TPIK2").copy()
         if prior is not None:

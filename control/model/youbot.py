@@ -236,6 +236,12 @@ class YoubotModel:
         """World placement of the tool frame (a copy)."""
         return self.data.oMf[self.tool_frame_id].copy()
 
+    def tool_rotation(self) -> FloatArray:
+        """World rotation of the tool frame (3, 3): a read-only view, valid until the next
+        :meth:`update`."""
+        rot: FloatArray = self.data.oMf[self.tool_frame_id].rotation
+        return rot
+
     def tool_jacobian(self) -> FloatArray:
         """Tool frame Jacobian (6, 8), LOCAL_WORLD_ALIGNED, y_dot columns (a new array)."""
         return self._to_ydot(self._tool_jac_pin())

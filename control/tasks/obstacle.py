@@ -23,6 +23,7 @@ a broad phase skips everything while every obstacle is out of the robot's reach.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -154,6 +155,48 @@ class ObstacleTask(Task):
                 self.bodies, self.points, self._d, self.x, self.a_int,
                 model.spatial_jacobian(), model.body_columns, model.base_map(), self.J,
             )  # fmt: skip
+
+    def detour(
+        self, direction: FloatArray, toward: FloatArray, speed: float, cone: float = 0.35
+    ) -> FloatArray:
+        """A sideways velocity [m/s] (world x, y) that takes the base around an obstacle
+        straight ahead of it, from the rows of the last :meth:`update`.
+
+        A footprint row only pushes the base back along the obstacle's normal; with the
+        obstacle dead ahead of the motion ``direction`` (world x, y, any length) nothing
+        lower in the hierarchy asks for a sideways step, so the robot stops in front of it.
+        For each active base row whose normal opposes ``direction`` within ``cone`` (the
+        normal's sideways share, default 0.35 ~ 20 degrees), this returns ``speed`` times
+        the row's activation, the head-on share (1 at dead ahead, 0 at the cone's edge) and
+        how much the normal opposes the motion, along the horizontal perpendicular to
+        ``direction`` on the side of ``toward`` (world x, y from the base centre, e.g. to
+        the carried object: the obstacle is then passed on the outside of the group). An
+        obstacle off to one side gets no detour: its normal already steps the base aside.
+        Zero when no row qualifies.
+        """
+        out = np.zeros(2)
+        d = np.asarray(direction, dtype=float)[:2]
+        norm = math.hypot(float(d[0]), float(d[1]))
+        if self._idle or norm < 1e-9 or not self.families[2]:
+            return out
+        d = d / norm
+        side = np.array([-d[1], d[0]])  # left of the motion
+        if float(side @ np.asarray(toward, dtype=float)[:2]) < 0.0:
+            side = -side
+        best = 0.0
+        for row in np.flatnonzero((self.bodies == -1) & (self.a_int > 0.0)):
+            n = self.points[row, :2] - self._c_rep[row, :2]
+            n_len = math.hypot(float(n[0]), float(n[1]))
+            if n_len < 1e-9:
+                continue
+            n = n / n_len
+            against = -float(n @ d)  # 1: the obstacle is dead ahead
+            lateral = abs(float(n @ side))
+            if against <= 0.0 or lateral >= cone:
+                continue
+            best = max(best, float(self.a_int[row]) * against * (1.0 - lateral / cone))
+        out[:] = speed * best * side
+        return out
 
     def _far(self, model: YoubotModel) -> bool:
         """Broad phase: all obstacles farther (in the plane) from the base centre than the

@@ -17,6 +17,7 @@ import pinocchio as pin
 from youbot_hil.control.model.youbot import READY_POSE, YoubotModel
 from youbot_hil.control.tasks.actions import Action, ActionManager, Level
 from youbot_hil.control.tasks.carried import ObjectAvoidanceTask, ObjectShape
+from youbot_hil.control.tasks.heading import BaseHeadingTask
 from youbot_hil.control.tasks.limits import ArmShapeTask, JointLimitsTask
 from youbot_hil.control.tasks.manipulability import ManipulabilityTask
 from youbot_hil.control.tasks.obstacle import Hemisphere, ObstacleTask
@@ -32,6 +33,7 @@ class DefaultStack:
     base_limits: BaseVelocityLimitTask
     obstacles: ObstacleTask | None
     object_obstacles: ObjectAvoidanceTask | None
+    heading: BaseHeadingTask
     manipulability: ManipulabilityTask
     tool: ToolPoseTask
     shape: ArmShapeTask
@@ -62,6 +64,7 @@ def default_stack(
     base_limits = BaseVelocityLimitTask()
     obs = ObstacleTask(obstacles) if obstacles else None
     obj = ObjectAvoidanceTask(carried, obstacles) if obstacles and carried is not None else None
+    heading = BaseHeadingTask()
     manip = ManipulabilityTask()
     tool = ToolPoseTask(target if target is not None else model.tool_placement())
     shape = ArmShapeTask(np.array(READY_POSE))
@@ -69,6 +72,7 @@ def default_stack(
     levels = {"physical": Level("physical", [joint_limits, base_limits])}
     if obs is not None:
         levels["obstacles"] = Level("obstacles", [obs] if obj is None else [obs, obj])
+    levels["heading"] = Level("heading", [heading])
     levels["manipulability"] = Level("manipulability", [manip])
     levels["tool"] = Level("tool", [tool])
     levels["shape"] = Level("shape", [shape])
@@ -77,5 +81,5 @@ def default_stack(
     idle = Action("idle", tuple(lv for k, lv in levels.items() if k != "tool"))
     manager = ActionManager([reach, idle], initial, transition_time)
     return DefaultStack(
-        joint_limits, base_limits, obs, obj, manip, tool, shape, damping, levels, manager
+        joint_limits, base_limits, obs, obj, heading, manip, tool, shape, damping, levels, manager
     )

@@ -9,6 +9,7 @@
   angle [rad]) from their relative pose at grasp (the start), over every pair of robots: the
   physical displacement that loads the object. The same figure for the object-frame tool
   frames (what each agent controls) is kept as ``max_object_frame_m`` / ``_rad``;
+* heading: the largest change of each base's heading (yaw) from its start [rad];
 * limits: the largest |joint velocity| / limit and the smallest margin to a position limit
   [rad] of the true arm joints;
 * standstill: when every motor of a robot last fell below a speed threshold after a stop.
@@ -115,6 +116,8 @@ class TruthMetrics:
     object_position: FloatArray = field(default_factory=lambda: np.zeros(3))
     object_quaternion: FloatArray = field(default_factory=lambda: np.array([0.0, 0, 0, 1]))
     standstill_s: dict[str, float | None] = field(default_factory=dict)
+    max_heading_change: dict[str, float] = field(default_factory=dict)
+    _yaw0: dict[str, float] = field(default_factory=dict)
     _rel0: list[pin.SE3] = field(default_factory=list)
     _grip0: dict[str, pin.SE3] = field(default_factory=dict)
 
@@ -128,6 +131,7 @@ class TruthMetrics:
             for kind, d in kinds.items():
                 mine[kind] = min(mine[kind], d)
             self.min_clearance[name] = min(mine.values())
+            self.add_heading(name, float(q[7]))
             tools.append(model.tool_placement())
             grippers.append(model.frame_placement(GRIPPER_FRAME))
             self._limits(sim)
@@ -161,6 +165,12 @@ class TruthMetrics:
             self.grasp_pairs[key] = (max(old[0], dp), max(old[1], dr))
             self.max_grasp_m = max(self.max_grasp_m, dp)
             self.max_grasp_rad = max(self.max_grasp_rad, dr)
+
+    def add_heading(self, name: str, yaw: float) -> None:
+        """One sample of robot ``name``'s base yaw [rad] (the first one is its start)."""
+        yaw0 = self._yaw0.setdefault(name, yaw)
+        change = abs(math.remainder(yaw - yaw0, 2.0 * math.pi))
+        self.max_heading_change[name] = max(self.max_heading_change.get(name, 0.0), change)
 
     def _limits(self, sim: SimulatedYoubot) -> None:
         for spec, angle, vel in zip(

@@ -7,7 +7,8 @@ final_object_error_m, min_clearance_m {agent: m}, min_body_clearance_m {agent: {
 links, base}}, min_object_clearance_m (None: no obstacle), max_grasp_error_m /
 max_grasp_error_rad (gripper frames, every pair), grasp_error_pairs {"a-b": {m, rad}},
 max_object_frame_error_m / _rad (the tool frames at the object centre, relative to the
-first robot), cooperative_residual {agent: {max, mean} [m/s, rad/s combined norm]},
+first robot), max_heading_change_rad {agent: rad} (base yaw from its start),
+cooperative_residual {agent: {max, mean} [m/s, rad/s combined norm]},
 peak_avoidance_activation {agent: value}, mean_weight_toward_avoiding_agent (None when the
 avoidance never activated), deadline_miss_ratio (on the loop clock: the virtual clock in
 lockstep), cpu_overrun_ratio (steps whose measured CPU time exceeded the period, per step),
@@ -167,6 +168,7 @@ def build_results(
         "grasp_error_pairs": {k: {"m": v[0], "rad": v[1]} for k, v in metrics.grasp_pairs.items()},
         "max_object_frame_error_m": metrics.max_object_frame_m,
         "max_object_frame_error_rad": metrics.max_object_frame_rad,
+        "max_heading_change_rad": dict(metrics.max_heading_change),
         "cooperative_residual": {
             name: dict(summary.get("cooperative_residual", {})) for name, summary in agents.items()
         },
@@ -219,6 +221,7 @@ def print_table(results: Mapping[str, Any], stream: TextIO) -> None:
         ("max gripper displacement [m]", results["max_grasp_error_m"]),
         ("max gripper rotation [rad]", results["max_grasp_error_rad"]),
         ("max object-frame error [m]", results.get("max_object_frame_error_m", 0.0)),
+        ("max heading change [rad]", results.get("max_heading_change_rad", {})),
         (
             "max cooperative residual",
             {k: v.get("max", 0.0) for k, v in results.get("cooperative_residual", {}).items()},

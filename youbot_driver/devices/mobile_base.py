@@ -53,6 +53,7 @@ class Base(MotorDevice):
         super().__init__(transport, specs, config if config is not None else BASE_CONFIG, name)
         self.geometry = geometry
         self.odometry = WheelOdometry(geometry)
+        self._commanded_at_read = [0.0] * 4
 
     def set_twist(self, vx: float, vy: float, wz: float) -> None:
         """Base velocity: vx [m/s] forward, vy [m/s] left, wz [rad/s] counterclockwise.
@@ -96,6 +97,25 @@ class Base(MotorDevice):
             return Twist2D()
         return wheels_to_twist(WheelVector(*velocities), self.geometry)
 
+    @property
+    def predicted_twist(self) -> Twist2D:
+        """The base twist now: the measured one plus what the commands written since that
+        measurement changed (per wheel, ``w_measured + (w_commanded - w_commanded_then)``).
+
+        The wheel statuses arrive at the base rate and the command goes out after them, so
+        between two reads the measured twist is up to one base period behind a base that
+        accelerates: a fast arm loop that compensates the base's motion (TPIK2) would
+        compensate the old twist. The prediction keeps what the measurement shows (slip,
+        a blocked wheel, a ramp the firmware has not finished) and adds the known change
+        of the input; with no command written since the read it is the measured twist.
+        """
+        velocities = self.joint_state.velocities
+        if any(math.isnan(v) for v in velocities):
+            return Twist2D()
+        then = self._commanded_at_read
+        wheels = [m + c - t for m, c, t in zip(velocities, self._commanded, then, strict=True)]
+        return wheels_to_twist(WheelVector(*wheels), self.geometry)
+
     def reset_odometry(self, pose: Pose2D | None = None) -> None:
         """Restart the odometry at ``pose`` (default: the origin)."""
         self.odometry.reset(pose)
@@ -108,5 +128,6 @@ class Base(MotorDevice):
         return list(lim.slew_vector(capped, self._commanded, accels, dt))
 
     def _after_read(self, now: float, fresh: dict[int, JointStatus]) -> None:
+        self._commanded_at_read = list(self._commanded)
         if all(n in fresh for n in self.nodes):
             self.odometry.update(WheelVector(*self.joint_state.positions))

@@ -97,6 +97,7 @@ def truth_metrics(
         for q in s.q:
             for kind, d in clearances(model, q, obstacles).items():
                 mine[kind] = min(mine[kind], d)
+            m.add_heading(name, float(q[7]))
         if len(s):
             m.min_clearance[name] = min(mine.values())
         _limits(m, s)
