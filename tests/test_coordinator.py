@@ -203,6 +203,48 @@ def test_goal_reached_is_a_clean_stop() -> None:
     assert coordinator.finished and coordinator.faults == []
 
 
+def _report_at(
+    clock: VirtualClock, coordinator: Coordinator, agents: list[FakeAgent], x: float
+) -> CoordinatorCommand:
+    for agent in agents:
+        agent.report(coordinator.tick, position=np.array([x, 0.0, 0.5]))
+    command = coordinator.step()
+    for agent in agents:
+        agent.receive()
+    clock.advance(coordinator.config.period_s)
+    return command
+
+
+def test_no_progress_toward_the_goal_stops_the_group_blocked() -> None:
+    """An object held in front of an obstacle: BLOCKED after blocked_after_s of no
+    progress, with the distances in the reason; slow progress keeps it going."""
+    clock, coordinator, agents = lockstep(2, blocked_after_s=2.0)
+    period = coordinator.config.period_s
+    x = 0.0  # the goal is at x = 1
+    for _ in range(round(4.0 / period)):  # 1 cm/s: 2 cm every 2 s, just progress
+        assert not _report_at(clock, coordinator, agents, x).stop
+        x += 0.0101 * period
+    t_held = clock.now()
+    command = _report_at(clock, coordinator, agents, x)
+    while not command.stop:
+        command = _report_at(clock, coordinator, agents, x + 0.005)  # creeping: no progress
+        assert clock.now() - t_held <= 2.0 + 2 * period  # (its first tick may still count)
+    assert clock.now() - t_held >= 2.0 - period
+    assert command.stop_code == FaultCode.BLOCKED and "no progress" in command.reason
+    assert [f.code for f in coordinator.faults] == [FaultCode.BLOCKED]
+    assert not coordinator.finished
+
+
+def test_blocked_is_off_at_zero_and_config_is_checked() -> None:
+    clock, coordinator, agents = lockstep(2, blocked_after_s=0.0)
+    for _ in range(round(10.0 / coordinator.config.period_s)):
+        assert not _report_at(clock, coordinator, agents, 0.2).stop
+    with pytest.raises(ConfigError, match="blocked_after_s"):
+        config(2, blocked_after_s=-1.0)
+    with pytest.raises(ConfigError, match="blocked_progress"):
+        config(2, blocked_progress_m=0.0)
+
+
 def test_run_in_lockstep_returns_after_stop_repeats() -> None:
     clock, coordinator, _ = lockstep(2)
     coordinator.stop("test")

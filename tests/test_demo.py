@@ -193,6 +193,26 @@ def test_scenario_library(name: str) -> None:
         assert res["mean_weight_toward_avoiding_agent"] > bounds["weight"]
 
 
+@pytest.mark.slow
+def test_an_object_that_cannot_pass_stops_blocked_before_touching() -> None:
+    """object-over: a hemisphere under the bar's path that the arms cannot lift the bar
+    over. The object rows hold it in front; the coordinator stops the group BLOCKED with
+    its reason; every clearance stays positive."""
+    demo = LockstepDemo(load_scenario(SCENARIOS / "object-over.toml"))
+    try:
+        demo.start()
+        demo.run()
+    finally:
+        demo.close()
+    res = lockstep_results(demo)
+    assert res["goal_reached"] is False and res["failure"] is None
+    assert [f["code"] for f in res["faults"]] == ["BLOCKED"]
+    assert "no progress toward the goal" in res["faults"][0]["reason"]
+    assert res["min_object_clearance_m"] > 0.0
+    assert all(c > 0.0 for c in res["min_clearance_m"].values())
+    assert res["max_grasp_error_m"] < 0.005
+
+
 def test_negative_clearance_is_a_failed_run_with_its_exit_code() -> None:
     from youbot_hil.tools.cli.demo import exit_code
     from youbot_hil.tools.cli.status import COLLISION

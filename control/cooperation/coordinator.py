@@ -49,6 +49,7 @@ from youbot_hil.control.cooperation.mission import (
     goal_reached,
     mean_pose,
     pose_disagreement,
+    pose_error,
 )
 from youbot_hil.control.link.keys import NodeKeys, Role
 from youbot_hil.control.link.session import DEFAULT_FRESHNESS_S, Session
@@ -84,6 +85,7 @@ class FaultCode(enum.IntEnum):
     OPERATOR = 7
     GOAL_REACHED = 8  # not a fault: the normal end of the mission
     OBJECT_DISAGREEMENT = 9  # an agent's object estimate is far from the object's MoCap pose
+    BLOCKED = 10  # no progress toward the goal for blocked_after_s: something is in the way
 
 
 @dataclass(frozen=True)
@@ -149,6 +151,13 @@ class CoordinatorConfig:
             PAIR_WINDOW_TICKS of it. Defaults: the grasp tolerance: an estimate further from
             the object than the grasp absorbs means that robot's gripper is not where the
             object is (a slipped grasp, a wrong tool_offset, a base pose gone wrong).
+        blocked_after_s: stop the group (BLOCKED) when the object has made no progress
+            toward the goal for this long in TRANSPORT [s] (0: never): an obstacle the group
+            cannot pass (the avoidance holds the object in front of it) ends the mission with
+            its reason instead of pushing forever. Progress is a new best distance to the
+            goal by ``blocked_progress_m`` (or a tenth of the best, nearer the goal), or a
+            new best orientation error by ``blocked_progress_rad`` (or a tenth).
+        blocked_progress_m / blocked_progress_rad: see ``blocked_after_s`` [m] / [rad].
         linger_after_stop_s: after a stop latches, ``run`` keeps ticking this long [s] on
             the coordinator's clock (at least ``stop_repeats`` ticks), sending the stop and
             answering the agents (a restarted agent's handshake; its session is recorded),
@@ -169,6 +178,9 @@ class CoordinatorConfig:
     mu_0: float = MU_0
     auto_start: bool = True
     stop_repeats: int = 5
+    blocked_after_s: float = 5.0
+    blocked_progress_m: float = 0.02
+    blocked_progress_rad: float = 0.05
     linger_after_stop_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -189,6 +201,12 @@ class CoordinatorConfig:
             raise ConfigError(
                 "max_pose_spread_m/_rad, max_object_error_m/_rad and mu_0 must be > 0, "
                 "stop_repeats >= 1"
+            )
+        if not (0.0 <= self.blocked_after_s <= 600.0 and self.blocked_progress_m > 0
+                and self.blocked_progress_rad > 0):  # fmt: skip
+            raise ConfigError(
+                f"blocked_after_s {self.blocked_after_s} must be in [0, 600] s and "
+                "blocked_progress_m/_rad > 0"
             )
         if not 0.0 <= self.linger_after_stop_s <= 86_400.0:
             raise ConfigError(
@@ -317,6 +335,9 @@ class Coordinator:
         self._session_ticks: dict[tuple[int, int], tuple[int, int | None]] = {}
         # the object's MoCap pose: position [m], quaternion (x, y, z, w), our clock [s]
         self._object: tuple[FloatArray, FloatArray, float] | None = None
+        # progress toward the goal: best position [m] and angle [rad] errors, and when
+        # either last improved (our clock [s]); None until TRANSPORT starts
+        self._progress: tuple[float, float, float] | None = None
 
     def take_object_pose(
         self, position: Sequence[float], quaternion: Sequence[float], now: float
@@ -601,6 +622,8 @@ class Coordinator:
             self._fault(now, None, FaultCode.GOAL_REACHED, "goal reached")
             self.finished = True
             return zero, zero, {}
+        if self._blocked(now, p, q):
+            return zero, zero, {}
         desired = desired_velocity(p, q, mission)
         sol = cooperative_velocity(
             desired,
@@ -612,6 +635,33 @@ class Coordinator:
             raise CommandError("x_tilde is not finite")
         weights = {aid: float(w) for aid, w in zip(self.agents, sol.weights, strict=True)}
         return desired, sol.velocity, weights
+
+    def _blocked(self, now: float, position: FloatArray, quaternion: FloatArray) -> bool:
+        """Record the progress toward the goal; True (and a BLOCKED stop) when there was
+        none for ``blocked_after_s`` (see :class:`CoordinatorConfig`)."""
+        cfg = self.config
+        if cfg.blocked_after_s <= 0.0:
+            return False
+        e_pos, e_rot = pose_error(position, quaternion, cfg.mission)
+        d, a = float(np.linalg.norm(e_pos)), float(np.linalg.norm(e_rot))
+        if self._progress is None:
+            self._progress = (d, a, now)
+            return False
+        best_d, best_a, since = self._progress
+        step_d = min(cfg.blocked_progress_m, 0.1 * best_d)
+        step_a = min(cfg.blocked_progress_rad, 0.1 * best_a)
+        if d < best_d - step_d or a < best_a - step_a:
+            self._progress = (min(d, best_d), min(a, best_a), now)
+            return False
+        if now - since < cfg.blocked_after_s:
+            return False
+        why = (
+            f"no progress toward the goal for {now - since:.1f} s (object {d:.3f} m / "
+            f"{a:.3f} rad from it, best {best_d:.3f} m / {best_a:.3f} rad): something the "
+            "group cannot pass is in the way"
+        )
+        self._fault(now, None, FaultCode.BLOCKED, why)
+        return True
 
     # --- send ---------------------------------------------------------------------------------
     def _command(self, now: float, desired: FloatArray, coop: FloatArray) -> CoordinatorCommand:

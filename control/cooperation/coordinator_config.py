@@ -25,6 +25,7 @@ Format (paths relative to the config file)::
                                   # coordinated stop [s] (a restarted agent is taken at once)
     max_object_error_m = 0.03     # optional: an agent's object estimate from the object's
     max_object_error_rad = 0.05   # own MoCap pose ([mocap] below) [m], [rad]
+    blocked_after_s = 5.0         # optional: no progress toward the goal this long: stop
 
     [mission]
     goal_position = [2.0, 0.0, 0.45]       # [m], world
@@ -98,6 +99,13 @@ COORDINATOR = Section(
             doc="with [mocap]: an agent's object orientation this far from the object's "
                 "MoCap pose stops the group"),
         Key("mu_0", "float", 0.001, "", 1e-9, 1.0, doc="velocity fusion regularisation"),
+        Key("blocked_after_s", "float", 5.0, "s", 0.0, 600.0, safety=True,
+            doc="no progress toward the goal this long in TRANSPORT: BLOCKED stop (0: "
+                "never)"),
+        Key("blocked_progress_m", "float", 0.02, "m", 0.001, 1.0,
+            doc="what counts as progress: a new best distance by this (or a tenth of it)"),
+        Key("blocked_progress_rad", "float", 0.05, "rad", 0.001, 1.0,
+            doc="or a new best orientation error by this (or a tenth of it)"),
         Key("auto_start", "bool", True, doc="start the transport once every agent is ready"),
         Key("max_ticks", "int", 0, "ticks", 0, 100_000_000, doc="stop after this many (0: none)"),
         Key("linger_after_stop_s", "float", 0.0, "s", 0.0, 86_400.0,
@@ -183,6 +191,9 @@ _PASSED_THROUGH = (
     "linger_after_stop_s",
     "max_object_error_m",
     "max_object_error_rad",
+    "blocked_after_s",
+    "blocked_progress_m",
+    "blocked_progress_rad",
 )
 
 
