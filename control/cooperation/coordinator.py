@@ -158,6 +158,10 @@ class CoordinatorConfig:
             goal by ``blocked_progress_m`` (or a tenth of the best, nearer the goal), or a
             new best orientation error by ``blocked_progress_rad`` (or a tenth).
         blocked_progress_m / blocked_progress_rad: see ``blocked_after_s`` [m] / [rad].
+        desired_acceleration: rate limit of the desired velocity x_dot_d: linear [m/s^2],
+            angular [rad/s^2] (norms). The mission law starts at full speed; the bases
+            cannot (their wheels slew at 1 m/s^2), so for the first ticks the arms alone
+            would have to make up the difference, and a 5-DOF arm cannot in every direction.
         linger_after_stop_s: after a stop latches, ``run`` keeps ticking this long [s] on
             the coordinator's clock (at least ``stop_repeats`` ticks), sending the stop and
             answering the agents (a restarted agent's handshake; its session is recorded),
@@ -181,6 +185,7 @@ class CoordinatorConfig:
     blocked_after_s: float = 5.0
     blocked_progress_m: float = 0.02
     blocked_progress_rad: float = 0.05
+    desired_acceleration: tuple[float, float] = (0.3, 0.6)
     linger_after_stop_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -208,6 +213,10 @@ class CoordinatorConfig:
                 f"blocked_after_s {self.blocked_after_s} must be in [0, 600] s and "
                 "blocked_progress_m/_rad > 0"
             )
+        acc = tuple(float(a) for a in self.desired_acceleration)
+        object.__setattr__(self, "desired_acceleration", acc)  # a TOML list -> tuple
+        if len(acc) != 2 or not all(np.isfinite(a) and a > 0 for a in acc):
+            raise ConfigError(f"desired_acceleration {acc} needs two values > 0 (m/s^2, rad/s^2)")
         if not 0.0 <= self.linger_after_stop_s <= 86_400.0:
             raise ConfigError(
                 f"linger_after_stop_s {self.linger_after_stop_s} must be in [0, 86400] s"
@@ -338,6 +347,7 @@ class Coordinator:
         # progress toward the goal: best position [m] and angle [rad] errors, and when
         # either last improved (our clock [s]); None until TRANSPORT starts
         self._progress: tuple[float, float, float] | None = None
+        self._desired = np.zeros(6)  # the last desired velocity sent, rate limited
 
     def take_object_pose(
         self, position: Sequence[float], quaternion: Sequence[float], now: float
@@ -624,7 +634,7 @@ class Coordinator:
             return zero, zero, {}
         if self._blocked(now, p, q):
             return zero, zero, {}
-        desired = desired_velocity(p, q, mission)
+        desired = self._ramped(desired_velocity(p, q, mission))
         sol = cooperative_velocity(
             desired,
             [r.velocity_array() for r in reports],
@@ -635,6 +645,20 @@ class Coordinator:
             raise CommandError("x_tilde is not finite")
         weights = {aid: float(w) for aid, w in zip(self.agents, sol.weights, strict=True)}
         return desired, sol.velocity, weights
+
+    def _ramped(self, desired: FloatArray) -> FloatArray:
+        """``desired`` with its change since the last tick limited to
+        ``desired_acceleration`` (linear and angular norms, each scaled on its own)."""
+        dt = self.config.period_s
+        last = self._desired
+        step = desired - last
+        for part, limit in zip((slice(0, 3), slice(3, 6)), self.config.desired_acceleration,
+                               strict=True):  # fmt: skip
+            norm = float(np.linalg.norm(step[part]))
+            if norm > limit * dt:
+                step[part] *= limit * dt / norm
+        last += step
+        return last.copy()
 
     def _blocked(self, now: float, position: FloatArray, quaternion: FloatArray) -> bool:
         """Record the progress toward the goal; True (and a BLOCKED stop) when there was

@@ -106,6 +106,10 @@ COORDINATOR = Section(
             doc="what counts as progress: a new best distance by this (or a tenth of it)"),
         Key("blocked_progress_rad", "float", 0.05, "rad", 0.001, 1.0,
             doc="or a new best orientation error by this (or a tenth of it)"),
+        Key("desired_acceleration", "floats", [0.3, 0.6], "m/s^2, rad/s^2", 0.01, 5.0,
+            length=2, safety=True,
+            doc="rate limit of the desired velocity (linear, angular norms): the bases "
+                "ramp up, the arms need not make up for them"),
         Key("auto_start", "bool", True, doc="start the transport once every agent is ready"),
         Key("max_ticks", "int", 0, "ticks", 0, 100_000_000, doc="stop after this many (0: none)"),
         Key("linger_after_stop_s", "float", 0.0, "s", 0.0, 86_400.0,
@@ -194,6 +198,7 @@ _PASSED_THROUGH = (
     "blocked_after_s",
     "blocked_progress_m",
     "blocked_progress_rad",
+    "desired_acceleration",
 )
 
 
