@@ -157,10 +157,14 @@ def tick(
     coordinator: Coordinator,
     agents: list[FakeAgent],
     silent: tuple[int, ...] = (),
+    x: float | None = None,
 ) -> CoordinatorCommand:
+    """One tick: every agent not ``silent`` reports (its object at ``x`` [m] on the line to
+    the goal at x = 1, when given), the coordinator steps, the agents take its command."""
+    where = {} if x is None else {"position": np.array([x, 0.0, 0.5])}
     for agent in agents:
         if agent.agent_id not in silent:
-            agent.report(coordinator.tick)
+            agent.report(coordinator.tick, **where)
     command = coordinator.step()
     for agent in agents:
         agent.receive()
@@ -212,18 +216,6 @@ def test_goal_reached_is_a_clean_stop() -> None:
     assert coordinator.finished and coordinator.faults == []
 
 
-def _report_at(
-    clock: VirtualClock, coordinator: Coordinator, agents: list[FakeAgent], x: float
-) -> CoordinatorCommand:
-    for agent in agents:
-        agent.report(coordinator.tick, position=np.array([x, 0.0, 0.5]))
-    command = coordinator.step()
-    for agent in agents:
-        agent.receive()
-    clock.advance(coordinator.config.period_s)
-    return command
-
-
 def test_no_progress_toward_the_goal_stops_the_group_blocked() -> None:
     """An object held in front of an obstacle: BLOCKED after blocked_after_s of no
     progress, with the distances in the reason; slow progress keeps it going."""
@@ -231,12 +223,12 @@ def test_no_progress_toward_the_goal_stops_the_group_blocked() -> None:
     period = coordinator.config.period_s
     x = 0.0  # the goal is at x = 1
     for _ in range(round(4.0 / period)):  # 1 cm/s: 2 cm every 2 s, just progress
-        assert not _report_at(clock, coordinator, agents, x).stop
+        assert not tick(clock, coordinator, agents, x=x).stop
         x += 0.0101 * period
     t_held = clock.now()
-    command = _report_at(clock, coordinator, agents, x)
+    command = tick(clock, coordinator, agents, x=x)
     while not command.stop:
-        command = _report_at(clock, coordinator, agents, x + 0.005)  # creeping: no progress
+        command = tick(clock, coordinator, agents, x=x + 0.005)  # creeping: no progress
         assert clock.now() - t_held <= 2.0 + 2 * period  # (its first tick may still count)
     assert clock.now() - t_held >= 2.0 - period
     assert command.stop_code == FaultCode.BLOCKED and "no progress" in command.reason
@@ -251,7 +243,7 @@ def test_desired_velocity_ramps_at_its_acceleration() -> None:
     period = coordinator.config.period_s
     speeds = []
     for _ in range(40):
-        command = _report_at(clock, coordinator, agents, 0.0)
+        command = tick(clock, coordinator, agents, x=0.0)
         speeds.append(float(np.linalg.norm(command.desired_velocity[:3])))
     steps = np.diff([0.0, *speeds])
     assert np.all(steps <= 0.3 * period + 1e-12) and np.all(steps >= -1e-12)
@@ -264,7 +256,7 @@ def test_desired_velocity_ramps_at_its_acceleration() -> None:
 def test_blocked_is_off_at_zero_and_config_is_checked() -> None:
     clock, coordinator, agents = lockstep(2, blocked_after_s=0.0)
     for _ in range(round(10.0 / coordinator.config.period_s)):
-        assert not _report_at(clock, coordinator, agents, 0.2).stop
+        assert not tick(clock, coordinator, agents, x=0.2).stop
     with pytest.raises(ConfigError, match="blocked_after_s"):
         config(2, blocked_after_s=-1.0)
     with pytest.raises(ConfigError, match="blocked_progress"):

@@ -169,19 +169,24 @@ LIBRARY = {
 }
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(LIBRARY))
-def test_scenario_library(name: str) -> None:
-    """Each packaged two-robot scenario: the goal, positive clearances of every body kind and
-    of the object, the grasp at the grippers, the avoiding base's heading, the weights."""
-    bounds = LIBRARY[name]
+def _run_packaged(name: str) -> dict[str, Any]:
+    """The results of one lockstep run of the packaged scenario ``name``."""
     demo = LockstepDemo(load_scenario(SCENARIOS / f"{name}.toml"))
     try:
         demo.start()
         demo.run()
     finally:
         demo.close()
-    res = lockstep_results(demo)
+    return lockstep_results(demo)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(LIBRARY))
+def test_scenario_library(name: str) -> None:
+    """Each packaged two-robot scenario: the goal, positive clearances of every body kind and
+    of the object, the grasp at the grippers, the avoiding base's heading, the weights."""
+    bounds = LIBRARY[name]
+    res = _run_packaged(name)
     assert res["goal_reached"] is True and res["faults"] == [] and res["failure"] is None
     assert res["min_object_clearance_m"] > 0.0
     assert all(c > 0.0 for c in res["min_clearance_m"].values())
@@ -198,13 +203,7 @@ def test_an_object_that_cannot_pass_stops_blocked_before_touching() -> None:
     """object-over: a hemisphere under the bar's path that the arms cannot lift the bar
     over. The object rows hold it in front; the coordinator stops the group BLOCKED with
     its reason; every clearance stays positive."""
-    demo = LockstepDemo(load_scenario(SCENARIOS / "object-over.toml"))
-    try:
-        demo.start()
-        demo.run()
-    finally:
-        demo.close()
-    res = lockstep_results(demo)
+    res = _run_packaged("object-over")
     assert res["goal_reached"] is False and res["failure"] is None
     assert [f["code"] for f in res["faults"]] == ["BLOCKED"]
     assert "no progress toward the goal" in res["faults"][0]["reason"]

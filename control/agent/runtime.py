@@ -724,8 +724,8 @@ class Agent:
         cooperative solve stays the coordinator's."""
         obs = self.stack.obstacles
         speed = self.params.detour_speed
-        if obs is None or speed <= 0.0:
-            return self._desired
+        if obs is None or speed <= 0.0 or not obs.a_int.any():
+            return self._desired  # no avoidance row active: nothing to compute
         q = model.q_view
         toward = model.tool_placement().translation[:2] - q[ARM_DOF : ARM_DOF + 2]
         side = obs.detour(self._desired[:2], toward, speed)
