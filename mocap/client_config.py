@@ -35,6 +35,8 @@ SECTION = Section(
         Key("network_latency", "float", 0.0005, "s", 0.0, 0.1,
             doc="one-way network delay added to Motive's own latency"),
         Key("keepalive_period", "float", 1.0, "s", 0.1, 60.0, doc="unicast keep-alive period"),
+        Key("connect_timeout", "float", 30.0, "s", 0.5, 600.0,
+            doc="how long a command started before Motive answers keeps asking for it"),
         Key("natnet_version", "str", doc='stream version to assume before server info ("4.1")'),
     ),
     doc="the NatNet client (mocap/client_config.py)",
@@ -81,6 +83,8 @@ class ClientConfig:
         stale_after: a robot's pose older than this is stale [s].
         network_latency: one-way network delay added to Motive's own latency [s].
         keepalive_period: unicast keep-alive period [s].
+        connect_timeout: how long start-up keeps asking Motive for its server info before it
+            gives up [s] (a host may come up before Motive, or Motive before its network).
         natnet_version: stream version to assume before (or without) server info.
     """
 
@@ -94,6 +98,7 @@ class ClientConfig:
     stale_after: float = 0.1
     network_latency: float = 0.0005
     keepalive_period: float = 1.0
+    connect_timeout: float = 30.0
     natnet_version: Version | None = None
 
     def __post_init__(self) -> None:
@@ -107,7 +112,7 @@ class ClientConfig:
             port = getattr(self, name)
             if isinstance(port, bool) or not isinstance(port, int) or not 0 < port < 65536:
                 raise ConfigError(f"mocap: {name} must be 1..65535, got {port!r}")
-        for name in ("stale_after", "network_latency", "keepalive_period"):
+        for name in ("stale_after", "network_latency", "keepalive_period", "connect_timeout"):
             value = getattr(self, name)
             if not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
                 raise ConfigError(f"mocap: {name} must be a finite number >= 0, got {value!r}")

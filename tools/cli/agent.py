@@ -167,13 +167,15 @@ def agent_keys(cfg: AgentConfig) -> NodeKeys:
 def compose(
     cfg: AgentConfig,
     clock: Clock,
-    connect_timeout_s: float = 2.0,
+    connect_timeout_s: float | None = None,
     transports: tuple[Transport, Transport] | None = None,
 ) -> AgentParts:
     """Open the driver, connect the NatNet client, open the signed link; the agent.
 
     ``transports`` (arm, base): use these instead of opening the configured driver
     transport (a host that simulates the robot in-process: tools/demo/processes/agent.py).
+    ``connect_timeout_s``: how long to keep asking Motive [s] (default ``[mocap]
+    connect_timeout``).
     """
     keys = agent_keys(cfg)
     if transports is not None:
@@ -190,7 +192,8 @@ def compose(
     )
     client = NatNetClient(cfg.mocap, clock)
     try:
-        client.connect(connect_timeout_s)
+        wait_s = cfg.mocap.connect_timeout if connect_timeout_s is None else connect_timeout_s
+        client.connect(wait_s)
         link = CoordinatorLink(
             UdpTransport(cfg.listen), keys, cfg.coordinator, clock, key_id=cfg.key_id,
             freshness_window_s=cfg.freshness_window_s,

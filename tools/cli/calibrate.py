@@ -143,7 +143,7 @@ def collect(
     out: list[Any] = []
     pending: dict[int, dict[str, Any]] = {}
     with NatNetClient(replace(cfg.mocap, bodies=bodies), clock) as client:
-        client.connect(timeout=min(timeout_s, 5.0))
+        client.connect(timeout=min(timeout_s, cfg.mocap.connect_timeout))
         deadline = time.monotonic() + timeout_s
         shown = -1
         while len(out) < n:

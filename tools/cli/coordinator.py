@@ -55,9 +55,6 @@ from youbot_hil.tools.cli.check import run_check
 from youbot_hil.tools.demo.processes.telemetry import PartSpec, PartTelemetry
 from youbot_hil.tools.telemetry import add_rerun_arguments
 
-CONNECT_TIMEOUT_S = 5.0
-"""How long the coordinator waits for Motive's answer when it tracks the object [s]."""
-
 
 def configure(p: argparse.ArgumentParser) -> None:
     """The arguments of ``youbot-hil coordinator``."""
@@ -266,7 +263,9 @@ class ObjectTracker:
         """Connect to Motive (MocapError naming it when it does not answer)."""
         client = NatNetClient(cfg, clock)
         try:
-            client.connect(CONNECT_TIMEOUT_S)
+            print(f"asking Motive {cfg.server_address}:{cfg.command_port} for its server "
+                  f"info (up to {cfg.connect_timeout:g} s)", flush=True)  # fmt: skip
+            client.connect(cfg.connect_timeout)
         except BaseException:
             client.close()
             raise

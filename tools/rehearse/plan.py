@@ -15,7 +15,9 @@ rehearsal bridge only).
 
 from __future__ import annotations
 
+import math
 import os
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -81,13 +83,34 @@ class HostPlan:
     cpus: tuple[int, ...] = ()
 
 
-def clock_offsets(n: int, skew_s: float) -> list[float]:
+#: The least a host's monotonic clock may read when its processes start [s]: the kernel
+#: refuses a time namespace whose clock would be negative (``unshare``: "Numerical result out
+#: of range"), and a real computer's monotonic clock starts at zero at boot.
+MIN_HOST_CLOCK_S = 10.0
+
+
+def clock_offsets(n: int, skew_s: float, now_s: float | None = None) -> list[float]:
     """Host k of n runs ``skew_s * (k + 1) / n`` ahead of the machine, rounded to whole
     seconds (what ``unshare --monotonic`` takes) [s]: every host on its own clock, the last
-    one ``skew_s`` off (negative: behind)."""
+    one ``skew_s`` off (negative: behind).
+
+    A host cannot run further behind than the machine has been up: its clock would read
+    less than zero. ``now_s`` is the machine's monotonic clock [s] (default: read it). When
+    a negative skew would take a host below :data:`MIN_HOST_CLOCK_S`, every offset is raised
+    by the same whole number of seconds: the hosts' clocks keep the same differences from
+    each other, which is all that the protocol between them sees, and the slowest host
+    starts at about ``MIN_HOST_CLOCK_S`` as if it had just booted."""
     if n < 1:
         raise ConfigError("a deployment needs at least one host")
-    return [float(round(skew_s * (k + 1) / n)) for k in range(n)]
+    if not math.isfinite(skew_s):
+        raise ConfigError(f"clock skew must be a finite number of seconds, got {skew_s}")
+    offsets = [float(round(skew_s * (k + 1) / n)) for k in range(n)]
+    now = time.monotonic() if now_s is None else now_s
+    short = MIN_HOST_CLOCK_S - (now + min(offsets))
+    if short > 0.0:
+        lift = float(math.ceil(short))
+        offsets = [o + lift for o in offsets]
+    return offsets
 
 
 def robot_cpus(k: int, robots: int, available: Sequence[int] | None = None) -> tuple[int, ...]:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import signal
 import socket
 import subprocess
@@ -55,6 +56,7 @@ from youbot_hil.tools.rehearse.plan import (
     OBJECT_RIGID_BODY_ID,
     TRUTH_PORT,
     HostPlan,
+    clock_offsets,
     deployment,
 )
 
@@ -98,6 +100,12 @@ class Rehearsal(ProcessDemo):
                                   "demo's agent process: rehearse it with --robot-bus "
                                   "in-process")  # fmt: skip
         self.plan: list[HostPlan] = deployment(scenario, skew_s, ethercat)
+        asked = clock_offsets(len(self.plan), skew_s, now_s=math.inf)
+        lift = self.plan[0].clock_offset_s - asked[0]
+        if lift and self._verbose:
+            print(f"rehearse: this machine has been up {time.monotonic():.0f} s, too short for "
+                  f"a host {-min(asked):.0f} s behind it: every host's clock is raised by "
+                  f"{lift:.0f} s (their differences stay as asked)", file=sys.stderr)  # fmt: skip
         self.hosts = {h.name: lan.add_host(h.name, h.clock_offset_s, h.cpus) for h in self.plan}
         if ethercat:
             for h in self.plan:
