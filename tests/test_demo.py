@@ -46,10 +46,10 @@ def test_obstacle_kept_clear_and_grasp_held(results: dict[str, Any]) -> None:
     assert results["min_object_clearance_m"] > 0.0
     for kinds in results["min_body_clearance_m"].values():
         assert set(kinds) == {"joints", "links", "base"} and min(kinds.values()) > 0.0
-    # gripper frames (the physical grasp): 16 mm, 0.016 rad measured; the object-frame
-    # figure stays below 1 cm (issue 13 targets 5 mm / 0.5 deg at the grippers: not met yet)
-    assert results["max_grasp_error_m"] < 0.025
-    assert results["max_grasp_error_rad"] < 0.03
+    # gripper frames (the physical grasp): 2.9 mm, 0.0034 rad measured; issue 13's target
+    # for two robots is 5 mm / 0.5 deg
+    assert results["max_grasp_error_m"] < 0.005
+    assert results["max_grasp_error_rad"] < math.radians(0.5)
     assert results["max_object_frame_error_m"] < 0.015
     assert results["limits"]["max_joint_velocity_ratio"] <= 1.0
     assert results["limits"]["min_position_limit_margin_rad"] > 0.0
