@@ -23,6 +23,7 @@ import numpy as np
 
 from youbot_hil.control.model.youbot import YoubotModel
 from youbot_hil.control.solvers import kernels
+from youbot_hil.control.tasks.carried import ObjectAvoidanceTask, ObjectBox, ObjectCapsule
 from youbot_hil.control.tasks.limits import ArmShapeTask, JointLimitsTask
 from youbot_hil.control.tasks.obstacle import Hemisphere, ObstacleTask
 from youbot_hil.control.tasks.tool import ToolPoseTask
@@ -102,6 +103,9 @@ def _warm_tasks() -> None:
     shape.update(model)
     tool = ToolPoseTask(model.tool_placement())
     tool.update(model)
+    tip_hemisphere = [Hemisphere((float(tip[0]), float(tip[1]), 0.0), 0.3)]
+    for body in (ObjectBox((0.1, 0.1, 0.1)), ObjectCapsule((0, -0.4, 0), (0, 0.4, 0), 0.03)):
+        ObjectAvoidanceTask(body, tip_hemisphere, delta=1.0).update(model)
     rows = np.zeros(3, dtype=np.int64)
     J, v = np.zeros((3, 8)), np.zeros(3)
     kernels.stack_activations_c(v, np.ones(1), rows, v.copy(), np.zeros(1), J, v)

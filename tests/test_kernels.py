@@ -116,6 +116,46 @@ def test_obstacle_kernel_equals_numpy_reference(
 
 
 @needs_jit
+@settings(max_examples=60, deadline=None)
+@given(seeds, st.integers(1, 3), st.booleans())
+def test_object_kernel_equals_numpy_reference(seed: int, count: int, box: bool) -> None:
+    """The carried object's rows: points, distances, activations, rates and Jacobians."""
+    import pinocchio as pin
+
+    from youbot_hil.control.tasks.carried import ObjectAvoidanceTask, ObjectBox, ObjectCapsule
+
+    rng = np.random.default_rng(seed)
+    offset = pin.SE3(pin.rpy.rpyToMatrix(*rng.uniform(-0.5, 0.5, 3)), rng.uniform(-0.1, 0.1, 3))
+    model = YoubotModel(tool_offset=offset)
+    q = model.neutral()
+    q[:5] += rng.uniform(-0.8, 0.8, size=5)
+    q[5:] = rng.uniform(-0.5, 0.5, size=3)
+    model.update(q)
+    tool = model.tool_placement().translation
+    obs = []
+    for _ in range(count):
+        c = tool[:2] + rng.normal(scale=0.4, size=2)
+        obs.append(Hemisphere((float(c[0]), float(c[1]), 0.0), float(rng.uniform(0.05, 0.4))))
+    shape = (
+        ObjectBox(tuple(rng.uniform(0.02, 0.5, 3)))
+        if box
+        else ObjectCapsule(tuple(rng.uniform(-0.8, 0.8, 3)), tuple(rng.uniform(-0.8, 0.8, 3)),
+                           float(rng.uniform(0.01, 0.1)))
+    )  # fmt: skip
+    ref = ObjectAvoidanceTask(shape, obs, delta=float(rng.uniform(0.05, 0.5)))
+    jit = ObjectAvoidanceTask(shape, obs, delta=ref.delta)
+    ref.jit = False
+    assert jit.jit
+    ref.update(model)
+    jit.update(model)
+    for name in ("x", "xdot", "a_int", "points"):
+        np.testing.assert_allclose(getattr(jit, name), getattr(ref, name), rtol=0, atol=1e-12)
+    # an obstacle centre inside the box has no normal (its direction is rounding noise)
+    defined = np.linalg.norm(ref.points - ref.centers, axis=1) > 1e-9
+    np.testing.assert_allclose(jit.J[defined], ref.J[defined], rtol=0, atol=1e-12)
+
+
+@needs_jit
 @settings(max_examples=80, deadline=None)
 @given(seeds, st.floats(0.0, 1.0))
 def test_joint_limits_kernel_equals_numpy_reference(seed: int, near: float) -> None:

@@ -602,6 +602,80 @@ def obstacle_jacobian(
 obstacle_jacobian_c = _compile(obstacle_jacobian)
 
 
+def object_rows(
+    rot: FloatArray,
+    t: FloatArray,
+    capsule: bool,
+    geom: FloatArray,
+    centers: FloatArray,
+    hi: FloatArray,
+    par: FloatArray,
+    points: FloatArray,
+    d: FloatArray,
+    dist: FloatArray,
+    x: FloatArray,
+    xdot: FloatArray,
+    a_int: FloatArray,
+    J: FloatArray,
+) -> int:
+    """``ObjectAvoidanceTask.update`` without the Jacobians; returns the number of active
+    rows (their Jacobians: :func:`obstacle_jacobian` with ``dist`` as the distances).
+
+    The object is placed at ``rot`` (3, 3), ``t`` (3,) (world). ``geom``: a box's half
+    extents (3) or, with ``capsule``, its segment ends a, b (object frame) and radius (7).
+    Row k: p the object point closest to obstacle k (on the axis of a capsule), d = p - c,
+    dist = ||d||, x = dist - offset (the capsule radius, 0 for a box); a = bell(x) falling
+    on [hi - delta, hi], xdot = clip(gain (hi - x), +-max_rate); ``par`` = (gain,
+    max_rate, -1 / delta).
+    """
+    gain, rate, inv = par[0], par[1], par[2]
+    active = 0
+    off = geom[6] if capsule else 0.0
+    if capsule:
+        a = np.empty(3)
+        ab = np.empty(3)
+        for i in range(3):
+            a[i] = rot[i, 0] * geom[0] + rot[i, 1] * geom[1] + rot[i, 2] * geom[2] + t[i]
+            bi = rot[i, 0] * geom[3] + rot[i, 1] * geom[4] + rot[i, 2] * geom[5] + t[i]
+            ab[i] = bi - a[i]
+        den = ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2]
+    for k in range(centers.shape[0]):
+        if capsule:
+            s = 0.0
+            if den > 0.0:
+                s = (centers[k, 0] - a[0]) * ab[0] + (centers[k, 1] - a[1]) * ab[1]
+                s = (s + (centers[k, 2] - a[2]) * ab[2]) / den
+                s = min(max(s, 0.0), 1.0)
+            for i in range(3):
+                points[k, i] = a[i] + s * ab[i]
+        else:
+            for i in range(3):  # clip the obstacle centre, in the object frame, to the box
+                loc = 0.0
+                for j in range(3):
+                    loc += rot[j, i] * (centers[k, j] - t[j])
+                points[k, i] = min(max(loc, -geom[i]), geom[i])
+            l0, l1, l2 = points[k, 0], points[k, 1], points[k, 2]
+            for i in range(3):
+                points[k, i] = rot[i, 0] * l0 + rot[i, 1] * l1 + rot[i, 2] * l2 + t[i]
+        n2 = 0.0
+        for i in range(3):
+            d[k, i] = points[k, i] - centers[k, i]
+            n2 += d[k, i] * d[k, i]
+        dist[k] = math.sqrt(n2)
+        x[k] = dist[k] - off
+        u = min(max((x[k] - hi[k]) * inv, 0.0), 1.0)
+        a_int[k] = 0.5 * (1.0 - math.cos(math.pi * u))
+        xdot[k] = max(min((hi[k] - x[k]) * gain, rate), -rate)
+        for j in range(J.shape[1]):
+            J[k, j] = 0.0
+        if a_int[k] > 0.0:
+            active += 1
+    return active
+
+
+object_rows_c = _compile(object_rows)
+
+
 def joint_limit_rows(
     q: FloatArray,
     lo_in: FloatArray,

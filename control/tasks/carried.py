@@ -34,6 +34,7 @@ from youbot_hil.common.errors import ConfigError
 from youbot_hil.control.model.activation import bell_into
 from youbot_hil.control.model.levels import ARM_DOF, FloatArray
 from youbot_hil.control.model.youbot import YoubotModel
+from youbot_hil.control.solvers import kernels
 from youbot_hil.control.tasks.base import Task, check_positive
 from youbot_hil.control.tasks.obstacle import Hemisphere, closest_on_segment
 
@@ -131,8 +132,24 @@ class ObjectAvoidanceTask(Task):
         self._inv = np.full(self.dim, -1.0 / self.delta)
         self.points = np.zeros((self.dim, 3))
         self.a_int[:] = 0.0
+        self.jit = kernels.JIT_ENABLED
+        """Use the compiled kernels (``youbot_hil.control.solvers.kernels``); False: the numpy
+        reference."""
+        self._capsule = isinstance(shape, ObjectCapsule)
+        self._geom = (
+            np.array([*shape.a, *shape.b, shape.radius], dtype=float)
+            if isinstance(shape, ObjectCapsule)
+            else np.array([*shape.half_sizes, 0.0, 0.0, 0.0, 0.0], dtype=float)
+        )
+        self._par = np.array([self.gain, self.max_rate, -1.0 / self.delta])
+        self._d = np.zeros((self.dim, 3))
+        self._dist = np.zeros(self.dim)
+        self._bodies = np.full(self.dim, TOOL_BODY, dtype=np.int64)
 
     def update(self, model: YoubotModel) -> None:
+        if self.jit:
+            self._update_compiled(model)
+            return
         placement = model.tool_placement()
         for k, c in enumerate(self.centers):
             p, off = self.shape.closest(placement, c)
@@ -147,3 +164,17 @@ class ObjectAvoidanceTask(Task):
             d = self.points[row] - self.centers[row]
             n = d / max(float(np.linalg.norm(d)), 1e-9)
             self.J[row] = model.point_normal_jacobian(TOOL_BODY, self.points[row], n)
+
+    def _update_compiled(self, model: YoubotModel) -> None:
+        """:meth:`update` in one compiled call, two with active rows (same results)."""
+        tool = model.data.oMf[model.tool_frame_id]
+        active = kernels.object_rows_c(
+            tool.rotation, tool.translation, self._capsule, self._geom, self.centers,
+            self._hi, self._par, self.points, self._d, self._dist, self.x, self.xdot,
+            self.a_int, self.J,
+        )  # fmt: skip
+        if active:
+            kernels.obstacle_jacobian_c(
+                self._bodies, self.points, self._d, self._dist, self.a_int,
+                model.spatial_jacobian(), model.body_columns, model.base_map(), self.J,
+            )  # fmt: skip
