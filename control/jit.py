@@ -110,4 +110,6 @@ def _warm_tasks() -> None:
     J, v = np.zeros((3, 8)), np.zeros(3)
     kernels.stack_activations_c(v, np.ones(1), rows, v.copy(), np.zeros(1), J, v)
     kernels.all_far_c(task.centers, model.q_view, 5, task._far2)
+    keep = np.ones(3, dtype=np.int64)
+    kernels.reduced_rates_c(J, v, np.zeros(3), np.zeros(5), True, keep, np.zeros(3))
     kernels.arm_bounds_c(model.q_view, np.zeros((2, 5)), 10.0, 1.5, np.zeros((2, 8)))

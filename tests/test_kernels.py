@@ -251,10 +251,17 @@ def test_controller_with_kernels_equals_numpy_reference(seed: int) -> None:
     q[5:] = rng.uniform(-0.3, 0.3, size=3)
     v = rng.uniform(-0.4, 0.4, size=3)
     t = float(rng.uniform(0.0, 3.0))
-    out_jit = (jit.tpik1(q, t).ydot, jit.tpik2(q, v, t))
+    x_tilde = rng.uniform(-0.1, 0.1, size=6)  # cooperative: TPIK2 corrects TPIK1's arm part
+
+    def tick(ctrl: VehicleArmController) -> tuple[np.ndarray, ...]:
+        alone = (ctrl.tpik1(q, t).ydot, ctrl.tpik2(q, v, t))
+        coop = (ctrl.tpik1(q, t, x_tilde).ydot, ctrl.tpik2(q, v, t, x_tilde))
+        return (*alone, *coop, np.array([ctrl.last_residual]))
+
+    out_jit = tick(jit)
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(kernels, "JIT_ENABLED", False)
-        out_ref = (ref.tpik1(q, t).ydot, ref.tpik2(q, v, t))
+        out_ref = tick(ref)
     for a, b in zip(out_jit, out_ref, strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-8)
 

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tpik_problems import N, well_conditioned
 
+from youbot_hil.common.errors import SolverError
 from youbot_hil.control.solvers.pinv import (
     damped_gain,
+    damped_range_projector,
     icat_null_projector,
     icat_pinv,
     regularized_pinv,
@@ -69,6 +72,21 @@ def test_symmetric_inverse_matches_svd_variant(seed: int, rank: int) -> None:
     np.testing.assert_allclose(
         sym_regularized_inverse(M, LAM, STH), regularized_pinv(M, LAM, STH), atol=1e-8
     )
+
+
+@settings(max_examples=60, deadline=None)
+@given(seeds, st.integers(0, 6), st.sampled_from([1e-3, 1e-2, 0.1]))
+def test_damped_range_projector_is_the_svd_formula(seed: int, rank: int, damping: float) -> None:
+    """H = U diag(s^2/(s^2+d^2)) U^T of X (6, 8) of any rank, as eq. 10-11's H_i uses it."""
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(6, rank)) @ rng.normal(size=(rank, 8)) * rng.choice([1e-3, 0.1, 1.0])
+    u, s, _ = np.linalg.svd(x, full_matrices=False)
+    ref = (u * (s**2 / (s**2 + damping**2))) @ u.T
+    h = damped_range_projector(x, damping)
+    np.testing.assert_allclose(h, ref, atol=1e-9)
+    np.testing.assert_array_equal(h, h.T)
+    with pytest.raises(SolverError, match="damping"):
+        damped_range_projector(x, 0.0)
 
 
 @settings(max_examples=40, deadline=None)

@@ -18,7 +18,8 @@ Cooperation (seed 3.3, TPIK.md). Every slow tick, agent i:
    levels ABOVE the tool level (``SolveResult.projectors``; Q = I if the tool level is the
    first one solved), so H_i excludes the tool directions the safety levels (joint limits,
    obstacles, ...) already hold. The pseudo-inverse is damped for continuity:
-   H = U diag(s^2 / (s^2 + h_damping^2)) U^T from the SVD X = U S V^T of X = J_t Q.
+   H = U diag(s^2 / (s^2 + h_damping^2)) U^T with X = J_t Q = U S V^T, computed as
+   (X X^T + h_damping^2 I)^-1 X X^T (``pinv.damped_range_projector``).
 2. sends (x_dot_t,i, H_i) to the coordinator, receives x_tilde;
 3. ``ctrl.tpik1(q, t, x_tilde=x_tilde)`` -> base twist; fast ticks:
    ``ctrl.tpik2(q, v_measured, t, x_tilde=x_tilde)`` -> arm joint velocities.
@@ -57,6 +58,7 @@ from youbot_hil.control.model.levels import (
 from youbot_hil.control.model.youbot import YoubotModel
 from youbot_hil.control.solvers import kernels
 from youbot_hil.control.solvers.icat import IcatConfig, IcatSolver
+from youbot_hil.control.solvers.pinv import damped_range_projector
 from youbot_hil.control.tasks import BaseVelocityLimitTask, CooperativeVelocityTask, Task
 from youbot_hil.control.tasks.actions import ActionManager, Level, LevelStack
 from youbot_hil.control.tasks.velocity import DampingTask, VehicleVelocityTask
@@ -212,11 +214,13 @@ class VehicleArmController:
             for lv, sl in zip(self._stack.levels, self._stack.slices, strict=True)
             if any(isinstance(t, DampingTask) for t in lv.tasks)
         ]
+        self._keep_rows = np.ones(len(st.xdot), dtype=np.int64)
+        for sl in self._damping_rows:
+            self._keep_rows[sl] = 0
         self._optional = np.array(
             [i for i, name in enumerate(names) if i >= 2 and name not in CORRECTION_LEVELS],
             dtype=np.intp,
         )
-        self._jt = np.zeros((6, N_DOF))
         self._y2 = np.zeros(N_DOF)
 
     # --- bounds --------------------------------------------------------------------------
@@ -334,11 +338,11 @@ class VehicleArmController:
         qdot = _checked(result.ydot, ARM_DOF, "TPIK2").copy()
         if prior is not None:
             qdot += prior
-        if x_tilde is not None:
-            self.model.tool_jacobian_into(self._jt)
+        if x_tilde is not None:  # the cooperative row holds J_t of this update
             self._y2[ARM_SLICE] = qdot
             self._y2[BASE_SLICE] = v
-            err = self._jt.dot(self._y2) - x_tilde
+            err = self.cooperative.J.dot(self._y2)
+            err -= self.cooperative.xdot
             self.last_residual = math.sqrt(float(err.dot(err)))
         return qdot
 
@@ -358,12 +362,19 @@ class VehicleArmController:
         if reduced and v is not None:
             # x_dot_k - J_k,base v_measured, for the whole stack at once (rows of levels
             # that are not solved are never read)
-            np.subtract(st.xdot, self._j_base.dot(v), out=self._xred)
+            if kernels.JIT_ENABLED:
+                kernels.reduced_rates_c(
+                    st.J, st.xdot, v, self.arm_prior if prior is None else prior,
+                    prior is not None, self._keep_rows, self._xred,
+                )  # fmt: skip
+            else:
+                np.subtract(st.xdot, self._j_base.dot(v), out=self._xred)
+                if prior is not None:  # solve for the correction to the prior (see tpik2)
+                    self._xred -= self._j_arm.dot(prior)
+                    for sl in self._damping_rows:
+                        self._xred[sl] = 0.0
             self._bounds(None)
-            if prior is not None:  # solve for the correction to the prior (see tpik2)
-                self._xred -= self._j_arm.dot(prior)
-                for sl in self._damping_rows:
-                    self._xred[sl] = 0.0
+            if prior is not None:
                 self._lower[ARM_SLICE] -= prior
                 self._upper[ARM_SLICE] -= prior
             bounds, views = self._arm_bounds, self._reduced
@@ -388,10 +399,7 @@ class VehicleArmController:
             proj = np.eye(N_DOF)
         else:
             proj = result.projectors[min(solved_above, len(result.projectors)) - 1]
-        u, s, _ = np.linalg.svd(j_t @ proj, full_matrices=False)
-        gain = s**2 / (s**2 + self.h_damping**2)
-        h: FloatArray = (u * gain) @ u.T
-        return h
+        return damped_range_projector(j_t @ proj, self.h_damping)
 
 
 def _checked(ydot: FloatArray, n: int, what: str) -> FloatArray:

@@ -676,6 +676,35 @@ def object_rows(
 object_rows_c = _compile(object_rows)
 
 
+def reduced_rates(
+    J: FloatArray,
+    xdot: FloatArray,
+    v: FloatArray,
+    prior: FloatArray,
+    use_prior: bool,
+    keep: NDArray[np.int64],
+    out: FloatArray,
+) -> None:
+    """TPIK2's reduced references: ``out = xdot - J[:, arm:] v`` with ``na = J.shape[1] -
+    len(v)`` arm columns first; with ``use_prior`` also ``- J[:, :na] prior`` and 0 on the
+    rows where ``keep`` is 0 (the damping rows: the correction asks delta = 0 there)."""
+    na = J.shape[1] - v.shape[0]
+    for i in range(J.shape[0]):
+        s = xdot[i]
+        for j in range(v.shape[0]):
+            s -= J[i, na + j] * v[j]
+        if use_prior:
+            if keep[i] == 0:
+                s = 0.0
+            else:
+                for j in range(na):
+                    s -= J[i, j] * prior[j]
+        out[i] = s
+
+
+reduced_rates_c = _compile(reduced_rates)
+
+
 def joint_limit_rows(
     q: FloatArray,
     lo_in: FloatArray,

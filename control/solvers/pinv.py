@@ -111,3 +111,18 @@ def icat_null_projector(
     """``I - X^{#,A,I} X``, shape (n, n): the (activation-weighted) null-space projector of X."""
     n = X.shape[1]
     return np.eye(n) - icat_pinv(X, A, None, lambda_, s_th) @ X
+
+
+def damped_range_projector(x: FloatArray, damping: float) -> FloatArray:
+    """``U diag(s^2 / (s^2 + damping^2)) U^T`` of ``x = U S V^T`` (m, n): the damped
+    projector onto the range of ``x``, from one (m, m) solve instead of an SVD.
+
+    With ``M = x x^T = U S^2 U^T`` it is ``(M + damping^2 I)^-1 M`` (the two factors
+    commute); ``damping > 0`` keeps the solve well posed when ``x`` loses rank.
+    """
+    if not damping > 0.0:
+        raise SolverError(f"damping must be > 0, got {damping}")
+    m = x @ x.T
+    h = np.linalg.solve(m + damping * damping * np.eye(m.shape[0]), m)
+    out: FloatArray = 0.5 * (h + h.T)
+    return out

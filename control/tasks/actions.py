@@ -113,6 +113,7 @@ class LevelStack:
         self._starts = np.array([sl.start for sl in self.slices], dtype=np.intp)
         self._row_starts = np.array([sl.start for sl in self.slices], dtype=np.int64)
         self._row_ends = np.array([sl.stop for sl in self.slices], dtype=np.int64)
+        self._ranges: dict[tuple[int, ...], tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
 
     def _adopt(self, task: Task, r: int) -> int:
         if getattr(task, "_stack", None) is not None:
@@ -168,7 +169,13 @@ class LevelStack:
     def row_ranges(self, indices: Sequence[int]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """(starts, ends) of the stack rows of the levels ``indices`` (for
         :meth:`youbot_hil.control.solvers.icat.IcatSolver.solve_rows`)."""
-        return self._row_starts[indices], self._row_ends[indices]
+        key = tuple(indices)
+        ranges = self._ranges.get(key)
+        if ranges is None:  # a handful of level sets occur; each is built once
+            ranges = (self._row_starts[list(key)], self._row_ends[list(key)])
+            ranges[0].flags.writeable = ranges[1].flags.writeable = False
+            self._ranges[key] = ranges
+        return ranges
 
     def _check_finite(self) -> None:
         """Raise SolverError naming the levels with a non-finite J or x_dot (the fast sum

@@ -63,7 +63,7 @@ class CooperativeVelocityTask(Task):
         self.xdot[:] = _finite(self.name, x_tilde, 6)
 
     def update(self, model: YoubotModel) -> None:
-        self.J[:] = model.tool_jacobian()
+        model.tool_jacobian_into(self.J)
 
 
 class BaseVelocityLimitTask(Task):
