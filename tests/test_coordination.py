@@ -11,15 +11,18 @@ from hypothesis import strategies as st
 
 from youbot_hil.common.errors import CommandError, ConfigError
 from youbot_hil.control.cooperation.coordination import (
+    PROJECTION_THRESHOLD,
     constraint_matrix,
     cooperative_velocity,
     feasible_projector,
+    projection_gain,
     weighted_velocity,
     weights,
 )
 
 FloatArray = np.ndarray
 EYE = np.eye(6)
+MAX_DISAGREEMENT = 0.34  # max over s < s_th of (1 - g(s)) s / s_th (coordination docstring)
 
 
 def random_projector(rng: np.random.Generator, rank: int) -> FloatArray:
@@ -41,10 +44,12 @@ twists = st.lists(st.floats(-2.0, 2.0, allow_nan=False), min_size=6, max_size=6)
 def test_every_agent_produces_the_same_part(
     n: int, seed: int, ranks: list[int], desired: FloatArray
 ) -> None:
+    """Eq. 10-11 exactly (a threshold near zero: every difference of the H is removed),
+    and with the default threshold within its documented bound."""
     rng = np.random.default_rng(seed)
     hs = [random_projector(rng, ranks[i]) for i in range(n)]
     xs = [rng.normal(size=6) for _ in range(n)]
-    sol = cooperative_velocity(desired, xs, hs)
+    sol = cooperative_velocity(desired, xs, hs, threshold=1e-9)
     parts = [h @ sol.velocity for h in hs]
     for part in parts[1:]:
         np.testing.assert_allclose(part, parts[0], atol=1e-9)
@@ -54,6 +59,11 @@ def test_every_agent_produces_the_same_part(
     np.testing.assert_allclose(p, p.T, atol=1e-12)
     assert sol.weights.shape == (n,)
     assert math.isclose(float(np.sum(sol.shares)), 1.0)
+    smooth = cooperative_velocity(desired, xs, hs)
+    left = float(np.linalg.norm(constraint_matrix(hs) @ smooth.velocity))
+    assert left <= MAX_DISAGREEMENT * PROJECTION_THRESHOLD * np.linalg.norm(smooth.weighted) + 1e-9
+    w = np.linalg.eigvalsh(smooth.projector)
+    assert w.min() >= -1e-12 and w.max() <= 1.0 + 1e-12
 
 
 @settings(max_examples=100)
@@ -105,10 +115,63 @@ def test_three_agents() -> None:
     np.testing.assert_allclose(hs[1] @ sol.velocity, sol.velocity, atol=1e-9)
 
 
+def _shrinking(rng: np.random.Generator, g: float) -> FloatArray:
+    """An agent's (sharpened) H whose direction u0 is admissible to the degree g (1: fully,
+    0: not at all), in a random orthonormal frame."""
+    u, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    out: FloatArray = (u * np.array([g, 1, 1, 1, 1, 1.0])) @ u.T
+    return out
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(2, 4))
+def test_the_cooperative_velocity_is_continuous_as_an_agent_is_swept_into_a_constraint(
+    seed: int, agents: int
+) -> None:
+    """Agent 0's admissible space loses one direction step by step (H's eigenvalue there
+    from 1 to 0 in 2000 steps): x_tilde changes by at most a bounded multiple of the step
+    (no jump where a singular value of C leaves zero), stays within x_hat's norm, and is
+    feasible - every agent produces it alike - where the direction is plainly lost
+    (eigenvalue difference >= s_th) and within the documented bound below."""
+    rng = np.random.default_rng(seed)
+    frame = rng.integers(0, 2**32 - 1)
+    xs = [rng.normal(scale=0.1, size=6) for _ in range(agents)]
+    steps = np.linspace(1.0, 0.0, 2001)
+    last = None
+    for g in steps:
+        hs = [_shrinking(np.random.default_rng(frame), float(g))] + [EYE] * (agents - 1)
+        sol = cooperative_velocity(np.zeros(6), xs, hs)
+        x_hat, x = sol.weighted, sol.velocity
+        assert np.linalg.norm(x) <= np.linalg.norm(x_hat) + 1e-12
+        c = constraint_matrix(hs)
+        disagreement = float(np.linalg.norm(c @ x))
+        if 1.0 - g >= PROJECTION_THRESHOLD:
+            assert disagreement <= 1e-12
+        else:
+            bound = MAX_DISAGREEMENT * PROJECTION_THRESHOLD * np.linalg.norm(x_hat)
+            assert disagreement <= bound + 1e-12
+        if last is not None:  # |d x / d g| stays bounded: a few |x_hat| per unit of g
+            assert (
+                np.linalg.norm(x - last)
+                <= 4.0 * np.linalg.norm(x_hat) * (steps[0] - steps[1]) / PROJECTION_THRESHOLD
+            )
+        last = x
+
+
+def test_projection_gain_rises_smoothly_to_one() -> None:
+    s = np.linspace(0.0, 2 * PROJECTION_THRESHOLD, 4001)
+    g = projection_gain(s)
+    assert g[0] == 0.0 and np.all(g[s >= PROJECTION_THRESHOLD] == 1.0)
+    assert np.all(np.diff(g) >= -1e-15) and np.max(np.diff(g)) < 2e-3
+    np.testing.assert_allclose(projection_gain(np.array([1e-12])), 0.0, atol=1e-20)
+    with pytest.raises(ConfigError, match="threshold"):
+        projection_gain(s, 0.0)
+
+
 def test_noise_below_tolerance_is_not_a_constraint() -> None:
     h_b = EYE + 1e-12 * np.ones((6, 6))
     p = feasible_projector(constraint_matrix([EYE, h_b]))
-    np.testing.assert_allclose(p, EYE)
+    np.testing.assert_allclose(p, EYE, rtol=0, atol=1e-15)
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf])

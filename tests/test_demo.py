@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from youbot_hil.common.errors import ConfigError
@@ -144,6 +145,29 @@ def test_bad_scenarios_are_refused(doc: dict[str, Any], message: str) -> None:
     }
     with pytest.raises(ConfigError, match=message):
         parse_scenario({**base, **doc}, "test.toml")
+
+
+def test_goal_rotation_turns_the_goal_orientation_about_the_object_axes() -> None:
+    import pinocchio as pin
+
+    from youbot_hil.tools.demo.world import layout
+
+    base = {
+        "robot": [
+            {"name": "a", "base_pose": [0, 0.4, 0]},
+            {"name": "b", "base_pose": [0, -0.4, 0]},
+        ],
+        "object": {"quaternion": [0.0, 0.0, math.sin(0.25), math.cos(0.25)]},  # yaw 0.5 rad
+    }
+    plain = layout(parse_scenario(base, "t.toml")).goal
+    assert plain.goal_quaternion == pytest.approx((0.0, 0.0, math.sin(0.25), math.cos(0.25)))
+    turned = layout(parse_scenario({**base, "goal": {"rotation": [0.3, 0.0, 0.0]}}, "t.toml"))
+    x, y, z, w = turned.goal.goal_quaternion
+    r = pin.Quaternion(w, x, y, z).toRotationMatrix()
+    expected = pin.rpy.rpyToMatrix(0.0, 0.0, 0.5) @ pin.rpy.rpyToMatrix(0.3, 0.0, 0.0)
+    np.testing.assert_allclose(r, expected, atol=1e-12)
+    with pytest.raises(ConfigError, match="rotation"):
+        parse_scenario({**base, "goal": {"rotation": [0.3, 0.0]}}, "t.toml")
 
 
 def test_with_agents_adds_robots_on_the_line() -> None:

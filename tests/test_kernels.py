@@ -299,3 +299,27 @@ def test_shape_and_tool_kernels_equal_numpy_reference(seed: int, lin: float, ang
             np.testing.assert_allclose(
                 getattr(t_jit, name), getattr(t_ref, name), rtol=0, atol=1e-12
             )
+
+
+@needs_jit
+def test_warmup_covers_every_signature_a_run_uses() -> None:
+    """After ``jit.warmup`` no kernel gets a new signature in a run: a new one is compiled
+    (seconds) or loaded from the cache (~0.1 s) inside a control tick, past the motor
+    controllers' 100 ms command timeout."""
+    from youbot_hil.tools.demo.lockstep import LockstepDemo
+    from youbot_hil.tools.demo.scenario import load_scenario
+
+    control_jit.warmup(None)
+    before = {id(d): len(d.signatures) for d in kernels.COMPILED}
+    demo = LockstepDemo(load_scenario(None), seed=0)
+    try:
+        demo.start()
+        demo.run(3.0)
+    finally:
+        demo.close()
+    new = {
+        d.py_func.__name__: d.signatures[before[id(d)] :]
+        for d in kernels.COMPILED
+        if len(d.signatures) != before[id(d)]
+    }
+    assert new == {}

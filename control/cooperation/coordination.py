@@ -5,10 +5,21 @@ the same (world) coordinates; H_i are 6x6 projectors on the tool velocities agen
 (TPIK.md, Cooperation). For N agents the constraint matrix stacks consecutive differences
 ``C = [H_1 - H_2; H_2 - H_3; ...]``, so ``C x = 0`` iff ``H_i x = H_j x`` for every pair.
 
-``C^# C`` is computed from the SVD of C with an absolute singular-value threshold ``tol``:
-directions where the agents' H differ by less than ``tol`` count as agreeing. (A relative
-threshold, as ``numpy.linalg.pinv``'s, would keep numerical noise as constraints when
-all H are equal.)
+The feasible-space projector is a continuous function of the agents' H (issue 13): from
+the SVD ``C = U S V^T``,
+
+    P = I - V diag(g(s)) V^T,   g(s) = s^2 / (s^2 + p(s)),
+    p(s) = lambda (0.5 cos(pi s / s_th) + 0.5) for s < s_th, 0 above,  lambda = s_th^2,
+
+the seed's own singular-value regularisation applied to ``C^# C``. A direction where the
+agents' H differ by ``s >= s_th`` (``threshold``) is removed exactly, as in eq. 11; one
+where they differ by less is removed by the fraction g(s), which rises smoothly from 0
+(numerical noise, H all equal: P = I) to 1 at s_th. So x_tilde changes continuously while
+an agent's admissible space shrinks, instead of jumping when a singular value crosses a
+cut-off; the price is that, for s below s_th, the agents' H may differ on the velocity
+by ``(1 - g(s)) s`` per unit of that component of x_hat, at most 0.335 s_th (at s near
+0.48 s_th): with s_th = 0.1, a third of a tenth of it. Eq. 11 exactly is
+``threshold`` -> 0.
 """
 
 from __future__ import annotations
@@ -25,7 +36,8 @@ from youbot_hil.common.errors import CommandError, ConfigError
 FloatArray = NDArray[np.float64]
 
 MU_0 = 1e-3
-SVD_TOL = 1e-9
+PROJECTION_THRESHOLD = 0.1
+"""s_th of the projector: C's singular values at or above it are removed exactly [-]."""
 TWIST = 6
 
 
@@ -44,6 +56,15 @@ class CooperativeVelocity:
     weighted: FloatArray
     weights: FloatArray
     projector: FloatArray
+
+    @property
+    def projected(self) -> float:
+        """||x_hat - x_tilde|| / ||x_hat||: the share of the compromise that the projection
+        removed (0 when x_hat is 0 or every agent can produce all of it)."""
+        norm = float(np.linalg.norm(self.weighted))
+        if norm < 1e-12:
+            return 0.0
+        return float(np.linalg.norm(self.weighted - self.velocity)) / norm
 
     @property
     def shares(self) -> FloatArray:
@@ -100,11 +121,26 @@ def constraint_matrix(admissible: Sequence[ArrayLike]) -> FloatArray:
     return np.vstack([a - b for a, b in itertools.pairwise(hs)])
 
 
-def feasible_projector(c: FloatArray, tol: float = SVD_TOL) -> FloatArray:
-    """I - C^# C: the projector on ker(C) (eq. 11), with singular values <= tol dropped."""
-    _, s, vt = np.linalg.svd(c)
-    rows = vt[: int(np.sum(s > tol))]
-    out: FloatArray = np.eye(c.shape[1]) - rows.T @ rows
+def projection_gain(s: FloatArray, threshold: float = PROJECTION_THRESHOLD) -> FloatArray:
+    """g(s) = s^2 / (s^2 + p(s)) of singular values ``s`` >= 0 (module docstring): 0 at
+    s = 0, rising smoothly (monotone, continuous) to 1 at ``threshold`` and 1 above."""
+    if not threshold > 0.0:
+        raise ConfigError(f"projection threshold must be > 0, got {threshold}")
+    s = np.abs(np.asarray(s, dtype=np.float64))
+    damping = 0.5 * threshold**2 * (1.0 + np.cos(np.minimum(s, threshold) * (np.pi / threshold)))
+    den = s * s + damping
+    out = np.ones_like(s)
+    np.divide(s * s, den, out=out, where=den > 0.0)
+    return out
+
+
+def feasible_projector(c: FloatArray, threshold: float = PROJECTION_THRESHOLD) -> FloatArray:
+    """I - C^# C with C^# the regularised pseudo-inverse (eq. 11, module docstring): the
+    projector on ker(C) for directions with singular value >= ``threshold``, continuous
+    in C below it."""
+    _, s, vt = np.linalg.svd(c, full_matrices=False)
+    g = projection_gain(s, threshold)
+    out: FloatArray = np.eye(c.shape[1]) - (vt.T * g) @ vt
     return out
 
 
@@ -113,7 +149,7 @@ def cooperative_velocity(
     tool_velocities: Sequence[ArrayLike],
     admissible: Sequence[ArrayLike],
     mu_0: float = MU_0,
-    tol: float = SVD_TOL,
+    threshold: float = PROJECTION_THRESHOLD,
 ) -> CooperativeVelocity:
     """x_tilde = (I - C^# C) x_hat from the agents' x_dot_t,i and H_i (eqs. 9-12).
 
@@ -122,7 +158,7 @@ def cooperative_velocity(
         tool_velocities: x_dot_t,i per agent, each (6,) [m/s, rad/s].
         admissible: H_i per agent, each (6, 6), same order.
         mu_0: the weights' floor (> 0).
-        tol: singular values of C at or below it are treated as zero.
+        threshold: s_th of the projector (module docstring).
 
     Raises:
         CommandError: NaN/inf, wrong shapes, fewer than 2 agents, or mismatched counts.
@@ -133,5 +169,5 @@ def cooperative_velocity(
         )
     mu = weights(desired, tool_velocities, mu_0)
     x_hat = weighted_velocity(tool_velocities, mu)
-    projector = feasible_projector(constraint_matrix(admissible), tol)
+    projector = feasible_projector(constraint_matrix(admissible), threshold)
     return CooperativeVelocity(projector @ x_hat, x_hat, mu, projector)

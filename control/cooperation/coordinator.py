@@ -42,7 +42,11 @@ from numpy.typing import NDArray
 
 from youbot_hil.common.clock import Clock
 from youbot_hil.common.errors import CommandError, ConfigError
-from youbot_hil.control.cooperation.coordination import MU_0, cooperative_velocity
+from youbot_hil.control.cooperation.coordination import (
+    MU_0,
+    PROJECTION_THRESHOLD,
+    cooperative_velocity,
+)
 from youbot_hil.control.cooperation.mission import (
     MissionConfig,
     desired_velocity,
@@ -143,6 +147,10 @@ class CoordinatorConfig:
             of one rigid object further apart than the grasp absorbs mean one robot drives
             its gripper that far away from the object.
         mu_0: floor of the cooperation weights (eq. 12).
+        projection_threshold: s_th of the feasible-space projector (eqs. 10-11,
+            ``coordination`` module docstring): a direction in which the agents' admissible
+            spaces H_i differ by a singular value >= s_th is removed exactly, a smaller
+            difference removes it in part, continuously.
         auto_start: begin TRANSPORT as soon as every agent reports READY.
         stop_repeats: stop commands sent before ``run`` returns (lost packets).
         max_object_error_m / max_object_error_rad: with the object's own MoCap pose
@@ -180,6 +188,7 @@ class CoordinatorConfig:
     max_object_error_m: float = GRASP_TOLERANCE_M
     max_object_error_rad: float = GRASP_TOLERANCE_RAD
     mu_0: float = MU_0
+    projection_threshold: float = PROJECTION_THRESHOLD
     auto_start: bool = True
     stop_repeats: int = 5
     blocked_after_s: float = 5.0
@@ -279,6 +288,10 @@ class TickRecord:
     weights: Mapping[int, float]
     object_position: FloatArray | None
     goal_distance_m: float | None
+    projected: float = 0.0
+    """||x_hat - x_tilde|| / ||x_hat|| of this tick: what eqs. 10-11 removed (0: nothing)."""
+    admissible_ranks: Mapping[int, float] = field(default_factory=dict)
+    """trace(H_i) per agent id this tick: 6 when the agent can produce every tool direction."""
 
 
 @dataclass
@@ -347,6 +360,7 @@ class Coordinator:
         # progress toward the goal: best position [m] and angle [rad] errors, and when
         # either last improved (our clock [s]); None until TRANSPORT starts
         self._progress: tuple[float, float, float] | None = None
+        self._projection: tuple[float, dict[int, float]] = (0.0, {})
         self._desired = np.zeros(6)  # the last desired velocity sent, rate limited
 
     def take_object_pose(
@@ -635,14 +649,20 @@ class Coordinator:
         if self._blocked(now, p, q):
             return zero, zero, {}
         desired = self._ramped(desired_velocity(p, q, mission))
+        hs = [r.admissible_matrix() for r in reports]
         sol = cooperative_velocity(
             desired,
             [r.velocity_array() for r in reports],
-            [r.admissible_matrix() for r in reports],
+            hs,
             self.config.mu_0,
+            self.config.projection_threshold,
         )
         if not np.all(np.isfinite(sol.velocity)):
             raise CommandError("x_tilde is not finite")
+        self._projection = (
+            sol.projected,
+            {aid: float(np.trace(h)) for aid, h in zip(self.agents, hs, strict=True)},
+        )
         weights = {aid: float(w) for aid, w in zip(self.agents, sol.weights, strict=True)}
         return desired, sol.velocity, weights
 
@@ -718,9 +738,12 @@ class Coordinator:
             position = np.mean([r.object_position for r in reports], axis=0)
             goal = np.asarray(self.config.mission.goal_position)
             distance = float(np.linalg.norm(goal - position))
+        projected, ranks = self._projection
+        self._projection = (0.0, {})
         self.last = TickRecord(
-            self.tick, now, self.action, desired, coop, velocities, weights, position, distance
-        )
+            self.tick, now, self.action, desired, coop, velocities, weights, position, distance,
+            projected, ranks,
+        )  # fmt: skip
 
 
 def check_group_keys(config: CoordinatorConfig, keys: NodeKeys) -> None:

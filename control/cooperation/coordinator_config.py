@@ -55,6 +55,7 @@ from typing import Any
 from youbot_hil.common.errors import ConfigError
 from youbot_hil.common.schema import REQUIRED, Key, Problems, Section, check_sections
 from youbot_hil.common.toml import read_toml
+from youbot_hil.control.cooperation.coordination import PROJECTION_THRESHOLD
 from youbot_hil.control.cooperation.coordinator import (
     GRASP_TOLERANCE_M,
     GRASP_TOLERANCE_RAD,
@@ -99,6 +100,9 @@ COORDINATOR = Section(
             doc="with [mocap]: an agent's object orientation this far from the object's "
                 "MoCap pose stops the group"),
         Key("mu_0", "float", 0.001, "", 1e-9, 1.0, doc="velocity fusion regularisation"),
+        Key("projection_threshold", "float", PROJECTION_THRESHOLD, "", 1e-6, 1.0,
+            doc="s_th of the feasible-space projector: a direction the agents' H differ in "
+                "by this much is removed exactly, less: smoothly in part (eqs. 10-11)"),
         Key("blocked_after_s", "float", 5.0, "s", 0.0, 600.0, safety=True,
             doc="no progress toward the goal this long in TRANSPORT: BLOCKED stop (0: "
                 "never)"),
@@ -191,6 +195,7 @@ _PASSED_THROUGH = (
     "max_pose_spread_m",
     "max_pose_spread_rad",
     "mu_0",
+    "projection_threshold",
     "auto_start",
     "linger_after_stop_s",
     "max_object_error_m",

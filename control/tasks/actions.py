@@ -172,8 +172,9 @@ class LevelStack:
         key = tuple(indices)
         ranges = self._ranges.get(key)
         if ranges is None:  # a handful of level sets occur; each is built once
+            # writeable, as the arrays jit.warmup compiles for (a read-only array is
+            # another numba signature: compiled or loaded in the first control tick)
             ranges = (self._row_starts[list(key)], self._row_ends[list(key)])
-            ranges[0].flags.writeable = ranges[1].flags.writeable = False
             self._ranges[key] = ranges
         return ranges
 

@@ -99,6 +99,8 @@ class CoordinatorTelemetry:
             tel.cooperative_velocity(t, r.cooperative.tolist())
             if r.weights:
                 tel.weights(t, {self.names.get(i, str(i)): w for i, w in r.weights.items()})
+                ranks = {self.names.get(i, str(i)): v for i, v in r.admissible_ranks.items()}
+                tel.projection(t, r.projected, ranks)
         if r.action.name != self._action:
             self._action = r.action.name
             tel.text_event(t, "INFO", f"coordinator: action {r.action.name}")
@@ -216,6 +218,8 @@ def _tick_row(r: TickRecord) -> dict[str, Any]:
         "t": r.time_s,
         "action": r.action.name,
         "weights": {str(k): float(v) for k, v in r.weights.items()},
+        "projected": float(r.projected),
+        "admissible_ranks": {str(k): float(v) for k, v in r.admissible_ranks.items()},
         "distance_m": r.goal_distance_m,
     }
 

@@ -63,6 +63,8 @@ class RunLog:
 
     injected: list[dict[str, Any]] = field(default_factory=list)
     weights_while_avoiding: list[float] = field(default_factory=list)
+    projection: list[dict[str, Any]] = field(default_factory=list)
+    """Per coordinator tick in TRANSPORT: the share eqs. 10-11 removed, each trace H_i."""
     peak_activation: dict[str, float] = field(default_factory=dict)
     ticks: int = 0
     pacing: dict[str, Any] = field(default_factory=dict)
@@ -157,6 +159,7 @@ class LockstepDemo:
             self.layout.object_shape,
         )
         self.log = RunLog()
+        self._projected_tick = -1
         self._faults = sorted(scenario.faults, key=lambda f: f.at_s)
         self.extra_hooks: list[Callable[[LockstepDemo, float], None]] = []
         self._pace: Clock | None = None
@@ -322,6 +325,11 @@ class LockstepDemo:
     def _sample(self, now: float) -> None:
         self.metrics.sample([m.rig.sim for m in self.members])
         coord = self.coordinator.last
+        if coord is not None and coord.admissible_ranks and coord.tick != self._projected_tick:
+            self._projected_tick = coord.tick
+            self.log.projection.append(
+                {"projected": coord.projected, "admissible_ranks": dict(coord.admissible_ranks)}
+            )
         avoiding = self.scenario.avoiding_agent or self.members[0].name
         for m in self.members:
             s = m.agent.sample
@@ -348,6 +356,8 @@ class LockstepDemo:
             if coord.weights:
                 names = {m.rig.spec.agent_id: m.name for m in self.members}
                 tel.weights(now, {names[i]: w for i, w in coord.weights.items()})
+                ranks = {names[i]: r for i, r in coord.admissible_ranks.items()}
+                tel.projection(now, coord.projected, ranks)
         for m in self.members:
             s = m.agent.sample
             tel.noncooperative_velocity(now, m.name, s.tool_velocity.tolist())
@@ -398,7 +408,12 @@ def _stderr() -> TextIO:
 
 def lockstep_results(demo: LockstepDemo, telemetry: dict[str, Any] | None = None) -> dict[str, Any]:
     """The results dict of a finished lockstep run (youbot_hil.tools.demo.results)."""
-    from youbot_hil.tools.demo.results import agent_summary, build_results, coordinator_faults
+    from youbot_hil.tools.demo.results import (
+        agent_summary,
+        build_results,
+        coordinator_faults,
+        projection_summary,
+    )
 
     names = {m.rig.spec.agent_id: m.name for m in demo.members}
     return build_results(
@@ -410,6 +425,7 @@ def lockstep_results(demo: LockstepDemo, telemetry: dict[str, Any] | None = None
         coordinator_faults_list=coordinator_faults(demo.coordinator, names),
         peak_activation=demo.log.peak_activation,
         weights_while_avoiding=demo.log.weights_while_avoiding,
+        projection=projection_summary(demo.log.projection, names),
         injected=demo.log.injected,
         run={
             "mode": "realtime" if demo.paced else "lockstep",

@@ -6,22 +6,23 @@ goal_reached, failure (None, or {kind, reason}: a negative clearance is a failed
 final_object_error_m, min_clearance_m {agent: m}, min_body_clearance_m {agent: {joints,
 links, base}}, min_object_clearance_m (None: no obstacle), max_grasp_error_m /
 max_grasp_error_rad (gripper frames, every pair), grasp_error_pairs {"a-b": {m, rad}},
-max_object_frame_error_m / _rad (the tool frames at the object centre, relative to the
-first robot), max_heading_change_rad {agent: rad} (base yaw from its start),
-cooperative_residual {agent: {max, mean} [m/s, rad/s combined norm]},
+max_object_frame_error_m / _rad (the tool frames at the object centre, relative to the first
+robot), max_heading_change_rad {agent: rad} (base yaw from its start), cooperative_residual
+{agent: {max, mean} [m/s, rad/s combined norm]}, projection {max_projected_share (of x_hat
+that eqs. 10-11 removed), projected_ticks, min_admissible_rank {agent: smallest trace H_i}},
 peak_avoidance_activation {agent: value}, mean_weight_toward_avoiding_agent (None when the
 avoidance never activated), deadline_miss_ratio (on the loop clock: the virtual clock in
 lockstep), cpu_overrun_ratio (steps whose measured CPU time exceeded the period, per step),
 faults [..], injected [..], stops {..}, limits {..}, timing {loop: .. with cpu_overruns,
-cpu_step_p99_us}, can {agent: counters}, wire {..}, mocap {agent: ..}, telemetry {..},
-run {..}.
+cpu_step_p99_us}, can {agent: counters}, wire {..}, mocap {agent: ..}, telemetry {..}, run
+{..}.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -131,6 +132,7 @@ def build_results(
     injected: list[dict[str, Any]],
     run: Mapping[str, Any],
     telemetry: Mapping[str, Any] | None = None,
+    projection: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Assemble the results dict (see the module docstring) from the agents' summaries
     (:func:`agent_summary`) and the coordinator's counters (``{**stats, "ticks": n}``)."""
@@ -172,6 +174,7 @@ def build_results(
         "cooperative_residual": {
             name: dict(summary.get("cooperative_residual", {})) for name, summary in agents.items()
         },
+        "projection": dict(projection or projection_summary([], {})),
         "peak_avoidance_activation": dict(peak_activation),
         "mean_weight_toward_avoiding_agent": mean_w,
         "avoiding_samples": len(weights_while_avoiding),
@@ -193,6 +196,31 @@ def build_results(
     }
 
 
+PROJECTED_EPS = 1e-3
+"""A coordinator tick whose projection removed more than this share of x_hat counts as one
+where eqs. 10-11 acted."""
+
+
+def projection_summary(
+    ticks: Sequence[Mapping[str, Any]], names: Mapping[int, str]
+) -> dict[str, Any]:
+    """What the feasible-space projection (eqs. 10-11) did over the coordinator's ticks
+    (each ``{"projected": share of x_hat removed, "admissible_ranks": {agent id: trace H}}``):
+    its largest share, how many ticks it acted on (share > PROJECTED_EPS), and each agent's
+    smallest trace(H) (6: every tool direction; None: no report)."""
+    largest, acted = 0.0, 0
+    ranks: dict[str, float | None] = {name: None for name in names.values()}
+    for row in ticks:
+        share = float(row.get("projected") or 0.0)
+        largest = max(largest, share)
+        acted += share > PROJECTED_EPS
+        for aid, rank in (row.get("admissible_ranks") or {}).items():
+            name = names.get(int(aid), str(aid))
+            low = ranks.get(name)
+            ranks[name] = float(rank) if low is None else min(low, float(rank))
+    return {"max_projected_share": largest, "projected_ticks": acted, "min_admissible_rank": ranks}
+
+
 def _finite(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
@@ -208,6 +236,7 @@ def _fmt(value: Any) -> str:
 def print_table(results: Mapping[str, Any], stream: TextIO) -> None:
     """The headline figures as a two-column table."""
     fail = results.get("failure")
+    proj = results.get("projection", {})
     rows = [
         ("goal reached", results["goal_reached"]),
         ("failure", "none" if fail is None else f"{fail['kind']}: {fail['reason']}"),
@@ -226,6 +255,11 @@ def print_table(results: Mapping[str, Any], stream: TextIO) -> None:
             "max cooperative residual",
             {k: v.get("max", 0.0) for k, v in results.get("cooperative_residual", {}).items()},
         ),
+        (
+            "projection: max share removed, ticks",
+            f"{_fmt(proj.get('max_projected_share', 0.0))}, {proj.get('projected_ticks', 0)}",
+        ),
+        ("min trace H (admissible tool directions)", proj.get("min_admissible_rank", {})),
         ("peak avoidance activation", results["peak_avoidance_activation"]),
         ("mean weight toward avoiding agent", results["mean_weight_toward_avoiding_agent"]),
         ("deadline miss ratio (loop clock)", results["deadline_miss_ratio"]),

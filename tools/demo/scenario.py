@@ -58,6 +58,8 @@ SECTIONS = (
             doc="goal from the object's start position"),
         Key("position", "floats", None, "m", -100.0, 100.0, length=3,
             doc="or: the goal position, world"),
+        Key("rotation", "floats", [0.0, 0.0, 0.0], "rad", -3.2, 3.2, length=3,
+            doc="goal orientation: roll, pitch, yaw about the object's start axes"),
         Key("max_linear_speed", "float", 0.15, "m/s", 0.0, 0.8, lo_open=True, safety=True,
             doc="object speed limit"),
         Key("max_angular_speed", "float", 0.2, "rad/s", 0.0, 1.5, lo_open=True, safety=True,
@@ -172,6 +174,8 @@ class MissionSpec:
 
     goal_offset: tuple[float, float, float] | None = (2.5, 0.0, 0.0)
     goal_position: tuple[float, float, float] | None = None
+    goal_rotation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """roll, pitch, yaw [rad] of the goal orientation about the object's start axes."""
     max_linear_speed: float = 0.15
     max_angular_speed: float = 0.2
     gain_linear: float = 0.8
@@ -300,8 +304,9 @@ def _noise(table: dict[str, Any], where: str) -> NoiseSpec:
 
 def _mission(table: dict[str, Any], where: str) -> MissionSpec:
     w = f"{where}: [goal]"
-    allowed = set(MissionSpec.__dataclass_fields__) - {"goal_offset", "goal_position"}
-    _keys(table, allowed | {"offset", "position"}, w)
+    allowed = set(MissionSpec.__dataclass_fields__) - {"goal_offset", "goal_position",
+                                                       "goal_rotation"}  # fmt: skip
+    _keys(table, allowed | {"offset", "position", "rotation"}, w)
     if "offset" in table and "position" in table:
         raise ConfigError(f"{w}: give offset or position, not both")
     values: dict[str, Any] = {k: _num(table[k], f"{w}.{k}", 1e-6) for k in allowed if k in table}
@@ -310,6 +315,8 @@ def _mission(table: dict[str, Any], where: str) -> MissionSpec:
         values["goal_offset"] = None
     elif "offset" in table:
         values["goal_offset"] = _vec3(table["offset"], f"{w}.offset")
+    if "rotation" in table:
+        values["goal_rotation"] = _vec3(table["rotation"], f"{w}.rotation")
     return MissionSpec(**values)
 
 

@@ -93,9 +93,10 @@ def layout(scenario: Scenario) -> Layout:
         goal = np.asarray(m.goal_position, dtype=float)
     else:
         goal = position + np.asarray(m.goal_offset or (0.0, 0.0, 0.0), dtype=float)
+    turn = pin.Quaternion(obj.rotation @ pin.rpy.rpyToMatrix(*m.goal_rotation)).normalized()
     mission = MissionConfig(
         goal_position=(float(goal[0]), float(goal[1]), float(goal[2])),
-        goal_quaternion=scenario.object_quaternion,
+        goal_quaternion=(float(turn.x), float(turn.y), float(turn.z), float(turn.w)),
         gain_linear=m.gain_linear,
         gain_angular=m.gain_angular,
         max_linear_speed=m.max_linear_speed,

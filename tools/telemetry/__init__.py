@@ -52,6 +52,8 @@ entity path                                archetype            logged by
 ``ts/avoidance/activation/{agent}``        Scalars (1 or n)     ``avoidance()`` Fig. 7e
 ``ts/avoidance/reference_rate/{agent}``    Scalars (1 or n)     ``avoidance()`` Fig. 7f
 ``ts/coordinator/weights``                 Scalars (N agents)   ``weights()``: mu_i / sum mu
+``ts/coordinator/projected_share``         Scalars (1)          ``projection()``: eqs. 10-11
+``ts/coordinator/admissible_rank``         Scalars (N agents)   ``projection()``: trace H_i
 ``ts/timing/step_time/{loop}``             Scalars [s]          ``loop_timing()``
 ``ts/timing/deadline_misses/{loop}``       Scalars [count]      ``loop_timing()``
 any path given to ``scalars``/``vector``   Scalars              generic series

@@ -97,6 +97,7 @@ class TelemetrySink(Protocol):
         reference_rate: float | Vec,
     ) -> bool: ...
     def weights(self, t: float, mu: Mapping[str, float]) -> bool: ...
+    def projection(self, t: float, share: float, ranks: Mapping[str, float]) -> bool: ...
     def loop_timing(self, t: float, loop: str, step_time: float, deadline_misses: int) -> bool: ...
     def flush(self, timeout: float | None = 10.0) -> bool: ...
     def close(self) -> None: ...
@@ -238,6 +239,15 @@ class _Api:
         total = float(sum(mu.values()))
         scale = 1.0 / total if total > 0 else float("nan")
         return self.vector(t, paths.WEIGHTS, [mu[n] * scale for n in names], names)
+
+    def projection(self, t: float, share: float, ranks: Mapping[str, float]) -> bool:
+        """The coordinator's feasible-space projection at time ``t`` [s]: the share of x_hat
+        it removed [-] and each agent's trace H_i (admissible tool directions, 6 = all)."""
+        if not self._enabled:
+            return False
+        names = sorted(ranks)
+        removed = self.vector(t, paths.PROJECTED, [float(share)], ["removed"])
+        return removed and self.vector(t, paths.ADMISSIBLE, [ranks[n] for n in names], names)
 
     def loop_timing(self, t: float, loop: str, step_time: float, deadline_misses: int) -> bool:
         """Loop timing at time ``t`` [s]: one step's duration [s], cumulative misses."""

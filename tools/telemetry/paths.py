@@ -28,6 +28,8 @@ NONCOOP_VELOCITY = "ts/noncoop_velocity"
 AVOID_ACTIVATION = "ts/avoidance/activation"
 AVOID_REFERENCE_RATE = "ts/avoidance/reference_rate"
 WEIGHTS = "ts/coordinator/weights"
+PROJECTED = "ts/coordinator/projected_share"
+ADMISSIBLE = "ts/coordinator/admissible_rank"
 STEP_TIME = "ts/timing/step_time"
 DEADLINE_MISSES = "ts/timing/deadline_misses"
 
@@ -117,6 +119,8 @@ def panels(agents: tuple[str, ...]) -> list[Panel]:
         Panel(AVOID_ACTIVATION, "(e) avoidance activation", "[-]"),
         Panel(AVOID_REFERENCE_RATE, "(f) avoidance reference rate", "[m/s]"),
         Panel(WEIGHTS, "coordinator weights mu_i / sum mu", "[-]"),
+        Panel(PROJECTED, "share of x^ removed by the projection (eqs. 10-11)", "[-]"),
+        Panel(ADMISSIBLE, "admissible tool directions trace H_i", "[-]"),
         Panel(STEP_TIME, "loop step time", "[s]"),
         Panel(DEADLINE_MISSES, "deadline misses", "[count]"),
     ]

@@ -70,7 +70,7 @@ from youbot_hil.tools.demo.processes.results import (
     weights_while_avoiding,
 )
 from youbot_hil.tools.demo.processes.telemetry import RunTelemetry
-from youbot_hil.tools.demo.results import build_results
+from youbot_hil.tools.demo.results import build_results, projection_summary
 from youbot_hil.tools.demo.scenario import Scenario
 from youbot_hil.tools.telemetry import Obstacle, Telemetry, TelemetryOutputs, outputs_from_args
 
@@ -146,11 +146,12 @@ class ProcessDemo:
         telemetry: the Rerun/PNG outputs (None: no telemetry).
         max_consecutive_misses: each agent's deadline budget (arm ticks late in a row
             before a DEADLINE fault); the default allows for processes sharing the CPUs.
-        rt_priority: SCHED_FIFO priority given to the coordinator, the MoCap server and the
-            agents once they are all up (as on the robots, where the agent runs SCHED_FIFO:
-            deploy/, docs/onboard-install.md), so that other load on the machine cannot
-            starve their loops; 0: leave the scheduler alone; None (default): 10 where this
-            process may use SCHED_FIFO, else 0. What was applied is in ``run.realtime``.
+        rt_priority: SCHED_FIFO priority given to each agent once it is READY (its motors
+            enabled) and to the coordinator and the MoCap server once all are (as on the robots,
+            where the agent runs SCHED_FIFO: deploy/, docs/onboard-install.md), so that other
+            load on the machine cannot starve their loops; 0: leave the scheduler alone; None
+            (default): 10 where this process may use SCHED_FIFO, else 0. What was applied is in
+            ``run.realtime``.
     """
 
     REPLAY_RELAY = True
@@ -444,6 +445,12 @@ class ProcessDemo:
             self._take_status()
             self._check_children(agents, w.t0 is not None)
             if w.t0 is None:
+                # an agent in READY has its motors enabled: from then on a stall of its loop
+                # past the controllers' command timeout faults it, so it goes SCHED_FIFO at
+                # once instead of waiting for the others' start-up under the machine's load
+                for name in agents:
+                    if w.status.get(name, {}).get("state") in ("ready", "active"):
+                        self._go_realtime(only=name)
                 if self._all_ready(agents):
                     w.t0 = now
                     self._go_realtime()
@@ -707,6 +714,10 @@ class ProcessDemo:
             coordinator_faults_list=cf + faults,
             peak_activation={n: float(np.max(samples[n].act, initial=0.0)) for n in names},
             weights_while_avoiding=weights_while_avoiding(ticks, samples[avoiding], avoid_id),
+            projection=projection_summary(
+                [t for t in ticks if t.get("admissible_ranks")],
+                {r.agent_id: r.name for r in self.scenario.robots},
+            ),
             injected=w.injected,
             run={
                 "mode": "processes",
