@@ -106,6 +106,8 @@ def test_sharpened_admissible_is_exact_at_the_ends() -> None:
     out = sharpen_admissible(h)
     assert np.allclose(np.diag(out)[:4], 1.0) and abs(out[4, 4]) < 1e-12
     assert 0.0 < out[5, 5] < 1.0
+    # every eigenvalue above the band: exactly I (the coordinator's C then holds no noise)
+    assert np.array_equal(sharpen_admissible(np.eye(6) * 0.99 + 1e-4), np.eye(6))
     with pytest.raises(ConfigError):
         AgentParams(agent_id=1, name="a", admissible_band=(0.9, 0.1))
 

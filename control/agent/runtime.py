@@ -253,7 +253,9 @@ class AgentSample:
 def sharpen_admissible(h: FloatArray, lo: float = 0.05, hi: float = 0.95) -> FloatArray:
     """H with each eigenvalue g mapped to increasing(g; lo, hi) (see the module docstring)."""
     sym = 0.5 * (h + h.T)
-    w, u = np.linalg.eigh(sym)
+    w, u = np.linalg.eigh(sym)  # ascending
+    if w[0] >= hi:  # every direction fully admissible (the common case): exactly I
+        return np.eye(len(w))
     g = increasing(w, lo, hi)  # all six eigenvalues in one call
     out: FloatArray = (u * g) @ u.T
     return out

@@ -162,9 +162,10 @@ def vec(values: ArrayLike, n: int, name: str = "vector") -> Vec:
     arr = np.asarray(values, dtype=np.float64).ravel()
     if arr.size != n:
         raise WireError(f"{name}: need {n} values, got {arr.size}")
-    if not np.all(np.isfinite(arr)):
-        raise NonFiniteError(f"{name}: NaN or inf in {arr.tolist()}")
-    return tuple(arr.tolist())
+    out = tuple(arr.tolist())
+    if not all(map(math.isfinite, out)):  # one C loop over Python floats: no ufunc calls
+        raise NonFiniteError(f"{name}: NaN or inf in {list(out)}")
+    return out
 
 
 def _text(value: str, limit: int) -> str:
