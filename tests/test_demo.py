@@ -185,11 +185,11 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "tools" / "demo" / "scenarios"
 #: robots, the weight leaning to the avoiding agent). ``grasp_m`` is that scenario's bound
 #: where it is not met yet (measured figure in the comment).
 LIBRARY = {
-    "default": {"grasp_m": 0.005, "weight": 0.75},  # 2.9 mm, 0.0034 rad, w 0.80
-    "obstacle-b": {"grasp_m": 0.005, "weight": 0.75},  # 1.5 mm, 0.0032 rad, w 0.80
-    "obstacle-ahead": {"grasp_m": 0.007, "weight": 0.8},  # 5.1 mm, 0.0052 rad, w 0.95
-    "two-obstacles": {"grasp_m": 0.005, "weight": None},  # 2.8 mm, 0.0046 rad
-    "noisy-mocap": {"grasp_m": 0.006, "weight": 0.75},  # 4.0 mm, 0.0059 rad, w 0.80
+    "default": {"grasp_m": 0.005, "weight": 0.8},  # 2.84 mm, 0.0034 rad, w 0.822
+    "obstacle-b": {"grasp_m": 0.005, "weight": 0.8},  # 1.6 mm, 0.0032 rad, w 0.826
+    "obstacle-ahead": {"grasp_m": 0.007, "weight": 0.8},  # 5.03 mm, 0.0051 rad, w 0.975
+    "two-obstacles": {"grasp_m": 0.005, "weight": None},  # 2.84 mm, 0.0048 rad
+    "noisy-mocap": {"grasp_m": 0.006, "weight": 0.8},  # 4.03 mm, 0.0052 rad, w 0.820
 }
 
 

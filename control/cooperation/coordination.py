@@ -35,7 +35,12 @@ from youbot_hil.common.errors import CommandError, ConfigError
 
 FloatArray = NDArray[np.float64]
 
-MU_0 = 1e-3
+MU_0 = 1e-4
+"""The floor of eq. 12's weights [m/s] (the seed asks only mu_0 > 0). It keeps a sum of
+weights positive when every agent meets x_dot_d; it is also the deviation below which an
+agent's trouble does not yet lean the compromise: with 1e-3 the weight toward the seed's
+avoiding agent averaged 0.799 while it avoided, with 1e-4 0.822 (the same runs' grasps
+2.92 -> 2.84 mm)."""
 PROJECTION_THRESHOLD = 0.1
 """s_th of the projector: C's singular values at or above it are removed exactly [-]."""
 TWIST = 6

@@ -18,7 +18,7 @@ Format (paths relative to the config file)::
     freshness_window_s = 0.25     # optional: largest accepted age of a report [s]
     max_pose_spread_m = 0.03      # optional: agents' object positions apart [m]
     max_pose_spread_rad = 0.05    # optional: agents' object orientations apart [rad]
-    mu_0 = 0.001                  # optional
+    mu_0 = 0.0001                 # optional
     auto_start = true             # optional
     max_ticks = 0                 # optional: stop after this many ticks (0: no limit)
     linger_after_stop_s = 0.0     # optional: keep answering the agents this long after a
@@ -55,7 +55,7 @@ from typing import Any
 from youbot_hil.common.errors import ConfigError
 from youbot_hil.common.schema import REQUIRED, Key, Problems, Section, check_sections
 from youbot_hil.common.toml import read_toml
-from youbot_hil.control.cooperation.coordination import PROJECTION_THRESHOLD
+from youbot_hil.control.cooperation.coordination import MU_0, PROJECTION_THRESHOLD
 from youbot_hil.control.cooperation.coordinator import (
     GRASP_TOLERANCE_M,
     GRASP_TOLERANCE_RAD,
@@ -99,7 +99,8 @@ COORDINATOR = Section(
             safety=True,
             doc="with [mocap]: an agent's object orientation this far from the object's "
                 "MoCap pose stops the group"),
-        Key("mu_0", "float", 0.001, "", 1e-9, 1.0, doc="velocity fusion regularisation"),
+        Key("mu_0", "float", MU_0, "m/s", 1e-9, 1.0,
+            doc="floor of the weights of eq. 12 (mu_i = mu_0 + |x_d - x_t,i|)"),
         Key("projection_threshold", "float", PROJECTION_THRESHOLD, "", 1e-6, 1.0,
             doc="s_th of the feasible-space projector: a direction the agents' H differ in "
                 "by this much is removed exactly, less: smoothly in part (eqs. 10-11)"),
