@@ -261,6 +261,9 @@ def test_blocked_is_off_at_zero_and_config_is_checked() -> None:
         config(2, blocked_after_s=-1.0)
     with pytest.raises(ConfigError, match="blocked_progress"):
         config(2, blocked_progress_m=0.0)
+    for bad in (0.0, -0.1, 2.0, float("nan")):
+        with pytest.raises(ConfigError, match="projection_threshold"):
+            config(2, projection_threshold=bad)
 
 
 def test_run_in_lockstep_returns_after_stop_repeats() -> None:

@@ -211,6 +211,8 @@ class CoordinatorConfig:
             raise ConfigError(f"freshness_window_s {self.freshness_window_s} must be in (0, 10]")
         spreads = (self.max_pose_spread_m, self.max_pose_spread_rad, self.max_object_error_m,
                    self.max_object_error_rad)  # fmt: skip
+        if not 0.0 < self.projection_threshold <= 1.0:
+            raise ConfigError(f"projection_threshold {self.projection_threshold} must be in (0, 1]")
         if not (min(spreads) > 0 and self.mu_0 > 0 and self.stop_repeats >= 1):
             raise ConfigError(
                 "max_pose_spread_m/_rad, max_object_error_m/_rad and mu_0 must be > 0, "
