@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -31,6 +33,17 @@ def _levels(rng: np.random.Generator, n: int, ms: list[int]) -> list[TaskLevel]:
             J = np.hstack([J, rng.normal(size=(m, 3))])[:, :n]
         out.append(TaskLevel(f"L{k}", J, rng.normal(size=m), a))
     return out
+
+
+def _update_both(ref: Any, jit: Any, model: YoubotModel, names: tuple[str, ...]) -> None:
+    """Update task ``ref`` on its numpy reference and ``jit`` on the kernels at ``model``;
+    the arrays ``names`` agree to 1e-12."""
+    ref.jit = False
+    assert jit.jit
+    ref.update(model)
+    jit.update(model)
+    for name in names:
+        np.testing.assert_allclose(getattr(jit, name), getattr(ref, name), rtol=0, atol=1e-12)
 
 
 @needs_jit
@@ -107,12 +120,7 @@ def test_obstacle_kernel_equals_numpy_reference(
         obs.append(Hemisphere((float(c[0]), float(c[1]), 0.0), float(rng.uniform(0.05, 0.4))))
     ref = ObstacleTask(obs, joints=joints, links=links, base=base)
     jit = ObstacleTask(obs, joints=joints, links=links, base=base)
-    ref.jit = False
-    assert jit.jit
-    ref.update(model)
-    jit.update(model)
-    for name in ("x", "xdot", "a_int", "J", "points"):
-        np.testing.assert_allclose(getattr(jit, name), getattr(ref, name), rtol=0, atol=1e-12)
+    _update_both(ref, jit, model, ("x", "xdot", "a_int", "J", "points"))
 
 
 @needs_jit
@@ -144,12 +152,7 @@ def test_object_kernel_equals_numpy_reference(seed: int, count: int, box: bool) 
     )  # fmt: skip
     ref = ObjectAvoidanceTask(shape, obs, delta=float(rng.uniform(0.05, 0.5)))
     jit = ObjectAvoidanceTask(shape, obs, delta=ref.delta)
-    ref.jit = False
-    assert jit.jit
-    ref.update(model)
-    jit.update(model)
-    for name in ("x", "xdot", "a_int", "points"):
-        np.testing.assert_allclose(getattr(jit, name), getattr(ref, name), rtol=0, atol=1e-12)
+    _update_both(ref, jit, model, ("x", "xdot", "a_int", "points"))
     # an obstacle centre inside the box has no normal (its direction is rounding noise)
     defined = np.linalg.norm(ref.points - ref.centers, axis=1) > 1e-9
     np.testing.assert_allclose(jit.J[defined], ref.J[defined], rtol=0, atol=1e-12)
@@ -171,12 +174,7 @@ def test_joint_limits_kernel_equals_numpy_reference(seed: int, near: float) -> N
     q[:5] = np.where(rng.uniform(size=5) < near, edge, rng.uniform(lo, hi))
     model.update(q)
     ref, jit = JointLimitsTask(lo, hi), JointLimitsTask(lo, hi)
-    ref.jit = False
-    assert jit.jit
-    ref.update(model)
-    jit.update(model)
-    for name in ("x", "xdot", "a_int", "J"):
-        np.testing.assert_allclose(getattr(jit, name), getattr(ref, name), rtol=0, atol=1e-12)
+    _update_both(ref, jit, model, ("x", "xdot", "a_int", "J"))
 
 
 @needs_jit

@@ -30,6 +30,7 @@ from youbot_hil.tools.rehearse.plan import (
     EMULATOR_IF,
     MASTER_IF,
     MIN_HOST_CLOCK_S,
+    bootable,
     clock_offsets,
     deployment,
     robot_cpus,
@@ -98,7 +99,7 @@ def test_plan_puts_every_host_on_its_own_clock() -> None:
     assert [h.role for h in hosts] == ["coordinator", "mocap", "robot", "robot"]
     offsets = [h.clock_offset_s for h in hosts]
     assert len(set(offsets)) == len(offsets) and offsets[-1] == SKEW_S
-    assert clock_offsets(4, -600.0, now_s=1e5) == [-150.0, -300.0, -450.0, -600.0]
+    assert clock_offsets(4, -600.0) == [-150.0, -300.0, -450.0, -600.0]
     robot = hosts[2]
     assert [s.child for s in robot.steps] == ["calibrate-a", "a"]
     assert robot.steps[0].one_shot and "--write" in robot.steps[0].argv
@@ -111,11 +112,11 @@ def test_a_machine_up_for_less_than_the_skew_keeps_the_hosts_apart() -> None:
     the kernel refuses): every host is raised by the same amount, the slowest one starting
     near MIN_HOST_CLOCK_S, and the differences between hosts stay as asked."""
     for now in (0.5, 65.0, 599.0):
-        offsets = clock_offsets(4, -600.0, now_s=now)
+        offsets = bootable(clock_offsets(4, -600.0), now_s=now)
         assert now + min(offsets) >= MIN_HOST_CLOCK_S
         assert now + min(offsets) < MIN_HOST_CLOCK_S + 1.0
         assert [o - offsets[0] for o in offsets] == [0.0, -150.0, -300.0, -450.0]
-    assert clock_offsets(4, 3600.0, now_s=0.5) == [900.0, 1800.0, 2700.0, 3600.0]
+    assert bootable(clock_offsets(4, 3600.0), now_s=0.5) == [900.0, 1800.0, 2700.0, 3600.0]
     with pytest.raises(ConfigError, match="finite"):
         clock_offsets(4, math.nan)
 

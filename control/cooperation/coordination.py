@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from youbot_hil.common.errors import CommandError, ConfigError
+from youbot_hil.control.solvers.pinv import sv_damping
 
 FloatArray = NDArray[np.float64]
 
@@ -128,14 +129,13 @@ def constraint_matrix(admissible: Sequence[ArrayLike]) -> FloatArray:
 
 def projection_gain(s: FloatArray, threshold: float = PROJECTION_THRESHOLD) -> FloatArray:
     """g(s) = s^2 / (s^2 + p(s)) of singular values ``s`` >= 0 (module docstring): 0 at
-    s = 0, rising smoothly (monotone, continuous) to 1 at ``threshold`` and 1 above."""
+    s = 0, rising smoothly (monotone, continuous) to 1 at ``threshold`` and 1 above. p is
+    iCAT's damping law (``pinv.sv_damping``) with lambda = threshold^2."""
     if not threshold > 0.0:
         raise ConfigError(f"projection threshold must be > 0, got {threshold}")
-    s = np.abs(np.asarray(s, dtype=np.float64))
-    damping = 0.5 * threshold**2 * (1.0 + np.cos(np.minimum(s, threshold) * (np.pi / threshold)))
-    den = s * s + damping
-    out = np.ones_like(s)
-    np.divide(s * s, den, out=out, where=den > 0.0)
+    s2 = np.square(np.asarray(s, dtype=np.float64))
+    den = s2 + sv_damping(np.sqrt(s2), threshold**2, threshold)  # > 0 (lambda at s = 0)
+    out: FloatArray = s2 / den
     return out
 
 

@@ -36,7 +36,7 @@ from youbot_hil.control.model.levels import ARM_DOF, FloatArray
 from youbot_hil.control.model.youbot import YoubotModel
 from youbot_hil.control.solvers import kernels
 from youbot_hil.control.tasks.base import Task, check_positive
-from youbot_hil.control.tasks.obstacle import Hemisphere, closest_on_segment
+from youbot_hil.control.tasks.obstacle import Hemisphere, closest_on_segment, normal_rows_into
 
 TOOL_BODY = ARM_DOF - 1  # the tool (object) frame rides on the child link of arm joint 5
 
@@ -174,7 +174,6 @@ class ObjectAvoidanceTask(Task):
             self.a_int, self.J,
         )  # fmt: skip
         if active:
-            kernels.obstacle_jacobian_c(
-                self._bodies, self.points, self._d, self._dist, self.a_int,
-                model.spatial_jacobian(), model.body_columns, model.base_map(), self.J,
-            )  # fmt: skip
+            normal_rows_into(
+                model, self._bodies, self.points, self._d, self._dist, self.a_int, self.J
+            )

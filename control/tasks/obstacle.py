@@ -28,6 +28,7 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import NDArray
 
 from youbot_hil.common.errors import ConfigError
 from youbot_hil.control.model.activation import bell_into
@@ -55,6 +56,24 @@ def closest_on_segment(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArra
     s = 0.0 if den <= 0.0 else min(max(float((c - a) @ ab) / den, 0.0), 1.0)
     out: FloatArray = a + s * ab
     return out
+
+
+def normal_rows_into(
+    model: YoubotModel,
+    bodies: NDArray[np.int64],
+    points: FloatArray,
+    d: FloatArray,
+    dist: FloatArray,
+    a_int: FloatArray,
+    J: FloatArray,
+) -> None:
+    """Rows n^T J_pos(p) (n = d / dist) of the active rows (``a_int`` > 0) into ``J``, for
+    points attached to ``bodies`` (arm joint 0..4, -1 base), in one compiled call
+    (``kernels.obstacle_jacobian``)."""
+    kernels.obstacle_jacobian_c(
+        bodies, points, d, dist, a_int,
+        model.spatial_jacobian(), model.body_columns, model.base_map(), J,
+    )  # fmt: skip
 
 
 class ObstacleTask(Task):
@@ -151,10 +170,7 @@ class ObstacleTask(Task):
             self.points, self._d, self.x, self.xdot, self.a_int, self.J,
         )  # fmt: skip
         if active:
-            kernels.obstacle_jacobian_c(
-                self.bodies, self.points, self._d, self.x, self.a_int,
-                model.spatial_jacobian(), model.body_columns, model.base_map(), self.J,
-            )  # fmt: skip
+            normal_rows_into(model, self.bodies, self.points, self._d, self.x, self.a_int, self.J)
 
     def detour(
         self, direction: FloatArray, toward: FloatArray, speed: float, cone: float = 0.35

@@ -89,28 +89,31 @@ class HostPlan:
 MIN_HOST_CLOCK_S = 10.0
 
 
-def clock_offsets(n: int, skew_s: float, now_s: float | None = None) -> list[float]:
+def clock_offsets(n: int, skew_s: float) -> list[float]:
     """Host k of n runs ``skew_s * (k + 1) / n`` ahead of the machine, rounded to whole
     seconds (what ``unshare --monotonic`` takes) [s]: every host on its own clock, the last
-    one ``skew_s`` off (negative: behind).
-
-    A host cannot run further behind than the machine has been up: its clock would read
-    less than zero. ``now_s`` is the machine's monotonic clock [s] (default: read it). When
-    a negative skew would take a host below :data:`MIN_HOST_CLOCK_S`, every offset is raised
-    by the same whole number of seconds: the hosts' clocks keep the same differences from
-    each other, which is all that the protocol between them sees, and the slowest host
-    starts at about ``MIN_HOST_CLOCK_S`` as if it had just booted."""
+    one ``skew_s`` off (negative: behind). :func:`bootable` makes them possible here."""
     if n < 1:
         raise ConfigError("a deployment needs at least one host")
     if not math.isfinite(skew_s):
         raise ConfigError(f"clock skew must be a finite number of seconds, got {skew_s}")
-    offsets = [float(round(skew_s * (k + 1) / n)) for k in range(n)]
+    return [float(round(skew_s * (k + 1) / n)) for k in range(n)]
+
+
+def bootable(offsets: Sequence[float], now_s: float | None = None) -> list[float]:
+    """``offsets`` [s] raised alike so that no host's clock reads below
+    :data:`MIN_HOST_CLOCK_S`.
+
+    A host cannot run further behind than the machine has been up: its clock would read
+    less than zero. ``now_s`` is the machine's monotonic clock [s] (default: read it). When
+    a negative skew would take a host below the minimum, every offset is raised by the same
+    whole number of seconds: the hosts' clocks keep their differences, which is all that
+    the protocol between them sees, and the slowest host starts at about
+    ``MIN_HOST_CLOCK_S`` as if it had just booted."""
     now = time.monotonic() if now_s is None else now_s
     short = MIN_HOST_CLOCK_S - (now + min(offsets))
-    if short > 0.0:
-        lift = float(math.ceil(short))
-        offsets = [o + lift for o in offsets]
-    return offsets
+    lift = float(math.ceil(short)) if short > 0.0 else 0.0
+    return [o + lift for o in offsets]
 
 
 def robot_cpus(k: int, robots: int, available: Sequence[int] | None = None) -> tuple[int, ...]:
@@ -133,7 +136,7 @@ def deployment(scenario: Scenario, skew_s: float, ethercat: bool = False) -> lis
     ``ethercat``: each robot host first starts its body (the robot's emulated EtherCAT chain
     on its veth ``ecat1``, tools/demo/processes/body.py); its agent drives it on ``ecat0``."""
     n = 2 + len(scenario.robots)
-    offsets = clock_offsets(n, skew_s)
+    offsets = bootable(clock_offsets(n, skew_s))
     tools = ("-m", "youbot_hil.tools")
     hosts = [
         HostPlan("coordinator", "coordinator", None, offsets[0], (

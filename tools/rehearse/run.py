@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import signal
 import socket
 import subprocess
@@ -100,7 +99,7 @@ class Rehearsal(ProcessDemo):
                                   "demo's agent process: rehearse it with --robot-bus "
                                   "in-process")  # fmt: skip
         self.plan: list[HostPlan] = deployment(scenario, skew_s, ethercat)
-        asked = clock_offsets(len(self.plan), skew_s, now_s=math.inf)
+        asked = clock_offsets(len(self.plan), skew_s)
         lift = self.plan[0].clock_offset_s - asked[0]
         if lift and self._verbose:
             print(f"rehearse: this machine has been up {time.monotonic():.0f} s, too short for "
