@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Collection, Mapping
 
-from youbot_hil.common.errors import ConfigError, MailboxError
+from youbot_hil.common.errors import ConfigError, MailboxTimeout
 from youbot_hil.driver.process_image import COMMAND_SIZE, STATUS_SIZE, JointCommand, JointStatus
 from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest
 from youbot_hil.driver.transport import Transport, check_reply
@@ -107,7 +107,7 @@ class DirectTransport(Transport):
         ctrl = self._sim.answering(node) if node in self.nodes else None
         if ctrl is None:
             self.stats.mailbox_timeouts += 1
-            raise MailboxError(
+            raise MailboxTimeout(
                 f"node {node}: no reply to TMCL command {request.command} type "
                 f"{request.type} within {timeout * 1000:.0f} ms"
             )

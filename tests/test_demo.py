@@ -185,11 +185,14 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "tools" / "demo" / "scenarios"
 #: robots, the weight leaning to the avoiding agent). ``grasp_m`` is that scenario's bound
 #: where it is not met yet (measured figure in the comment).
 LIBRARY = {
-    "default": {"grasp_m": 0.005, "weight": 0.8},  # 2.84 mm, 0.0034 rad, w 0.822
-    "obstacle-b": {"grasp_m": 0.005, "weight": 0.8},  # 1.6 mm, 0.0032 rad, w 0.826
-    "obstacle-ahead": {"grasp_m": 0.007, "weight": 0.8},  # 5.03 mm, 0.0051 rad, w 0.975
-    "two-obstacles": {"grasp_m": 0.005, "weight": None},  # 2.84 mm, 0.0048 rad
-    "noisy-mocap": {"grasp_m": 0.006, "weight": 0.8},  # 4.03 mm, 0.0052 rad, w 0.820
+    "default": {"grasp_m": 0.005, "weight": 0.8},  # 2.77 mm, w 0.82
+    "obstacle-b": {"grasp_m": 0.005, "weight": 0.8},  # 1.59 mm
+    "obstacle-ahead": {"grasp_m": 0.005, "weight": 0.8},  # 3.89 mm
+    "two-obstacles": {"grasp_m": 0.005, "weight": None},  # 2.88 mm
+    "noisy-mocap": {"grasp_m": 0.005, "weight": 0.8},  # 3.61 mm
+    "lossy-can": {"grasp_m": 0.005, "weight": 0.8},  # 3.18 mm
+    "three-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "c")},  # 4.98 mm
+    "four-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "d")},  # 6.29 mm
 }
 
 
@@ -207,8 +210,9 @@ def _run_packaged(name: str) -> dict[str, Any]:
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(LIBRARY))
 def test_scenario_library(name: str) -> None:
-    """Each packaged two-robot scenario: the goal, positive clearances of every body kind and
-    of the object, the grasp at the grippers, the avoiding base's heading, the weights."""
+    """Each packaged scenario: the goal, positive clearances of every body kind and of the
+    object, the grasp at the grippers, the avoiding base's heading, the weights, and
+    whether the projection of eqs. 10-11 acts."""
     bounds = LIBRARY[name]
     res = _run_packaged(name)
     assert res["goal_reached"] is True and res["faults"] == [] and res["failure"] is None
@@ -220,6 +224,17 @@ def test_scenario_library(name: str) -> None:
     assert max(res["max_heading_change_rad"].values()) < math.radians(30.0)
     if bounds["weight"] is not None:
         assert res["mean_weight_toward_avoiding_agent"] > bounds["weight"]
+    # three or four robots: the end robots' arms reach the object frame's roll only through
+    # the lever arm, their H lose that direction and eqs. 10-11 act on (almost) every tick
+    projects = bounds.get("projects", ())
+    proj = res["projection"]
+    if projects:
+        ranks = proj["min_admissible_rank"]
+        assert all(ranks[name] < 5.9 for name in projects), ranks
+        assert proj["projected_ticks"] > 0.5 * res["run"]["sim_time_s"] * 50
+        assert 0.0 < proj["max_projected_share"] < 0.5
+    else:
+        assert proj["projected_ticks"] == 0
 
 
 @pytest.mark.slow

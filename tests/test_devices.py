@@ -16,7 +16,7 @@ from collections.abc import Iterator
 import can
 import pytest
 
-from youbot_hil.common.errors import CommandError, DeviceFault, DeviceStateError
+from youbot_hil.common.errors import CommandError, ConfigError, DeviceFault, DeviceStateError
 from youbot_hil.driver import can_codec as cc
 from youbot_hil.driver.can_transport import CanTransport
 from youbot_hil.driver.devices import (
@@ -50,12 +50,16 @@ class Controllers:
         self.history: list[dict[int, JointCommand]] = []
         self.requests: list[tuple[int, MailboxRequest]] = []
         self.mailbox_values: dict[tuple[int, int, int], int] = {}
+        self.lose_requests: dict[int, int] = {}  # node -> how many next requests are lost
 
     def _handle(self, msg: can.Message) -> None:
         frame = cc.decode_frame(msg.arbitration_id, msg.data)
         if isinstance(frame, cc.CommandFrame):
             self.commands[frame.node] = frame.command
         elif isinstance(frame, cc.MailboxRequestFrame) and frame.node not in self.silent:
+            if self.lose_requests.get(frame.node, 0) > 0:  # lost on the bus: no reply
+                self.lose_requests[frame.node] -= 1
+                return
             req = frame.request
             self.requests.append((frame.node, req))
             value = self.mailbox_values.get((req.command, req.type, req.motor), req.value)
@@ -340,6 +344,31 @@ def test_configure_names_a_dead_node(arm_rig: Rig) -> None:
         arm_rig.configure()
     assert info.value.node == 6
     assert arm.state is DeviceState.CONNECTED
+
+
+def test_configure_asks_again_when_a_request_is_lost(arm_rig: Rig) -> None:
+    """A lossy bus: node 5 loses two requests in a row; with the default three attempts
+    configure() still succeeds, each loss counted as a mailbox timeout."""
+    arm = _arm(arm_rig)
+    arm.config = DeviceConfig(mailbox_timeout=0.05)
+    assert arm.config.mailbox_attempts == 3
+    arm_rig.ctl.lose_requests[5] = 2
+    arm_rig.configure()
+    assert arm.state is DeviceState.CONFIGURED
+    assert arm.transport.stats.mailbox_timeouts == 2
+    assert arm_rig.ctl.lose_requests[5] == 0
+
+
+def test_configure_gives_up_after_its_attempts(arm_rig: Rig) -> None:
+    arm = _arm(arm_rig)
+    arm.config = DeviceConfig(mailbox_timeout=0.05, mailbox_attempts=2)
+    arm_rig.ctl.lose_requests[6] = 2
+    with pytest.raises(DeviceFault, match=r"node 6.*\(2 attempts\)") as info:
+        arm_rig.configure()
+    assert info.value.node == 6
+    assert arm.state is DeviceState.CONNECTED
+    with pytest.raises(ConfigError, match="mailbox_attempts"):
+        DeviceConfig(mailbox_attempts=0)
 
 
 # --- the stop path -----------------------------------------------------------------------

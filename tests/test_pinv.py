@@ -10,6 +10,7 @@ from tpik_problems import N, well_conditioned
 
 from youbot_hil.common.errors import SolverError
 from youbot_hil.control.solvers.pinv import (
+    achieved_range_projector,
     damped_gain,
     damped_range_projector,
     icat_null_projector,
@@ -87,6 +88,43 @@ def test_damped_range_projector_is_the_svd_formula(seed: int, rank: int, damping
     np.testing.assert_array_equal(h, h.T)
     with pytest.raises(SolverError, match="damping"):
         damped_range_projector(x, 0.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seeds, st.integers(0, 6), st.sampled_from([1e-3, 0.1, 0.3, 1.0]))
+def test_achieved_range_projector_is_what_the_damped_solve_delivers(
+    seed: int, rank: int, scale: float
+) -> None:
+    """H = X X^{#,A=1} for X (6, 8) of any rank and scale (eqs. 10-11's H_i as the iCAT
+    solve of a top-level task realises it): 1 on strong directions, the damped fraction on
+    weak ones, symmetric, eigenvalues in [0, 1]."""
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(6, rank)) @ rng.normal(size=(rank, 8)) * scale
+    h = achieved_range_projector(x, LAM, STH)
+    np.testing.assert_allclose(h, x @ icat_pinv(x, np.ones(6), None, LAM, STH), atol=1e-9)
+    np.testing.assert_allclose(h, h.T, atol=1e-12)
+    w = np.linalg.eigvalsh(h)
+    assert w.min() > -1e-9 and w.max() < 1.0 + 1e-9
+    # a direction whose bracket eigenvalue w is at or above s_th is delivered whole
+    u, s, _ = np.linalg.svd(x, full_matrices=False)
+    for k in np.flatnonzero(s**2 >= STH):
+        np.testing.assert_allclose(h @ u[:, k], u[:, k], atol=1e-9)
+
+
+def test_achieved_range_projector_fades_a_direction_continuously() -> None:
+    """One singular value swept from 1 to 0: the delivered fraction falls monotonically from
+    1 (at s^2 >= s_th) to 0, with no step."""
+    base = np.zeros((6, 8))
+    base[:5, :5] = np.eye(5)
+    fractions = []
+    for s in np.linspace(1.0, 0.0, 4001):
+        x = base.copy()
+        x[5, 5] = s
+        fractions.append(achieved_range_projector(x, LAM, STH)[5, 5])
+    f = np.array(fractions)
+    assert f[0] == pytest.approx(1.0) and f[-1] == pytest.approx(0.0, abs=1e-12)
+    assert np.all(np.diff(f) <= 1e-12)  # monotone
+    assert np.max(np.abs(np.diff(f))) < 0.01  # continuous: no jump between neighbours
 
 
 @settings(max_examples=40, deadline=None)

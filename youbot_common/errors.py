@@ -60,6 +60,12 @@ class MailboxError(DriverError):
     """A TMCL mailbox request timed out or was answered with an error status."""
 
 
+class MailboxTimeout(MailboxError):
+    """No TMCL reply within the timeout: the request or its reply may have been lost on the
+    bus, or the node is gone. A device retries an idempotent configuration request
+    (``DeviceConfig.mailbox_attempts``) before it gives up."""
+
+
 class EtherCATError(BusError):
     """The EtherCAT master could not find, check or keep the youBot's slaves."""
 

@@ -25,7 +25,7 @@ from dataclasses import replace
 
 import can
 
-from youbot_hil.common.errors import BusError, FrameError, MailboxError
+from youbot_hil.common.errors import BusError, FrameError, MailboxTimeout
 from youbot_hil.driver.can_codec import (
     FlagsFrame,
     MailboxReplyFrame,
@@ -217,7 +217,7 @@ class CanTransport(Transport):
                 if node in self._replies:
                     break
                 self.stats.mailbox_timeouts += 1
-                raise MailboxError(
+                raise MailboxTimeout(
                     f"node {node}: no reply to TMCL command {request.command} type "
                     f"{request.type} within {timeout * 1000:.0f} ms"
                 )

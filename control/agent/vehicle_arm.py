@@ -17,9 +17,16 @@ Cooperation (seed 3.3, TPIK.md). Every slow tick, agent i:
    ``r.admissible`` is H_i (6, 6) = (J_t Q)(J_t Q)^#, Q the iCAT projector left after the
    levels ABOVE the tool level (``SolveResult.projectors``; Q = I if the tool level is the
    first one solved), so H_i excludes the tool directions the safety levels (joint limits,
-   obstacles, ...) already hold. The pseudo-inverse is damped for continuity:
-   H = U diag(s^2 / (s^2 + h_damping^2)) U^T with X = J_t Q = U S V^T, computed as
-   (X X^T + h_damping^2 I)^-1 X X^T (``pinv.damped_range_projector``).
+   obstacles, ...) already hold. With an iCAT solver H is what that solver's own damping
+   delivers of a velocity asked along J_t Q: H = X X^# = U diag(w^2 / (w^2 + p(w))) U^T
+   with X = J_t Q, w the eigenvalues of X X^T and p the solver's damping law
+   (``pinv.achieved_range_projector``). A tool direction the agent moves well (w >= s_th)
+   counts whole; one it moves poorly (an arm near a singularity; a far object frame,
+   where the missing roll of the 5-DOF arm is reached only through the lever arm) counts
+   by the fraction the damped solve would deliver, so the coordinator's projection
+   (eqs. 10-11) keeps it out of x_tilde instead of asking what this agent would not do.
+   With another solver (QP): the damped projector U diag(s^2 / (s^2 + h_damping^2)) U^T
+   (``pinv.damped_range_projector``).
 2. sends (x_dot_t,i, H_i) to the coordinator, receives x_tilde;
 3. ``ctrl.tpik1(q, t, x_tilde=x_tilde)`` -> base twist; fast ticks:
    ``ctrl.tpik2(q, v_measured, t, x_tilde=x_tilde)`` -> arm joint velocities.
@@ -58,7 +65,7 @@ from youbot_hil.control.model.levels import (
 from youbot_hil.control.model.youbot import YoubotModel
 from youbot_hil.control.solvers import kernels
 from youbot_hil.control.solvers.icat import IcatConfig, IcatSolver
-from youbot_hil.control.solvers.pinv import damped_range_projector
+from youbot_hil.control.solvers.pinv import achieved_range_projector, damped_range_projector
 from youbot_hil.control.tasks import BaseVelocityLimitTask, CooperativeVelocityTask, Task
 from youbot_hil.control.tasks.actions import ActionManager, Level, LevelStack
 from youbot_hil.control.tasks.velocity import DampingTask, VehicleVelocityTask
@@ -141,8 +148,9 @@ class VehicleArmController:
             the REDUCED hierarchy (see :meth:`tpik2`). None: TPIK2 stacks the vehicle
             velocity level literally on top and uses ``solver``.
         limits: the hard bounds.
-        h_damping: damping of the pseudo-inverse in H (singular values of J_t Q below it
-            count as not admissible) [m/s per unit y_dot].
+        h_damping: damping of the pseudo-inverse in H when ``solver`` is not iCAT (singular
+            values of J_t Q below it count as not admissible) [m/s per unit y_dot]; an iCAT
+            solver's H uses that solver's own damping law instead.
     """
 
     def __init__(
@@ -392,14 +400,19 @@ class VehicleArmController:
     def _admissible(
         self, result: SolveResult, j_t: FloatArray, levels: Sequence[TaskLevel]
     ) -> FloatArray:
-        """H = (J_t Q)(J_t Q)^# with Q the projector after the levels above the tool level."""
+        """H = (J_t Q)(J_t Q)^# with Q the projector after the levels above the tool level,
+        its pseudo-inverse damped as the solver damps (module docstring)."""
         tool_at = self._tool_index + 2  # stack index: vehicle, cooperative, hierarchy...
         solved_above = sum(1 for lv in levels if self._level_index[lv.name] < tool_at)
         if solved_above == 0 or not result.projectors:
             proj = np.eye(N_DOF)
         else:
             proj = result.projectors[min(solved_above, len(result.projectors)) - 1]
-        return damped_range_projector(j_t @ proj, self.h_damping)
+        x = j_t @ proj
+        if isinstance(self.solver, IcatSolver):
+            cfg = self.solver.config
+            return achieved_range_projector(x, cfg.lambda_, cfg.s_th)
+        return damped_range_projector(x, self.h_damping)
 
 
 def _checked(ydot: FloatArray, n: int, what: str) -> FloatArray:

@@ -44,6 +44,9 @@ avoiding agent averaged 0.799 while it avoided, with 1e-4 0.822 (the same runs' 
 2.92 -> 2.84 mm)."""
 PROJECTION_THRESHOLD = 0.1
 """s_th of the projector: C's singular values at or above it are removed exactly [-]."""
+SHARE_FLOOR = 1e-4
+"""||x_hat|| [m/s and rad/s in one norm] below which ``CooperativeVelocity.projected`` is 0:
+the group at rest (start, goal) has x_hat of 1e-15 and a share of it is noise."""
 TWIST = 6
 
 
@@ -66,9 +69,10 @@ class CooperativeVelocity:
     @property
     def projected(self) -> float:
         """||x_hat - x_tilde|| / ||x_hat||: the share of the compromise that the projection
-        removed (0 when x_hat is 0 or every agent can produce all of it)."""
+        removed (0 when every agent can produce all of it, or when x_hat is below
+        ``SHARE_FLOOR``: a share of a standstill says nothing)."""
         norm = float(np.linalg.norm(self.weighted))
-        if norm < 1e-12:
+        if norm < SHARE_FLOOR:
             return 0.0
         return float(np.linalg.norm(self.weighted - self.velocity)) / norm
 

@@ -126,3 +126,25 @@ def damped_range_projector(x: FloatArray, damping: float) -> FloatArray:
     h = np.linalg.solve(m + damping * damping * np.eye(m.shape[0]), m)
     out: FloatArray = 0.5 * (h + h.T)
     return out
+
+
+def achieved_range_projector(
+    x: FloatArray, lambda_: float = DEFAULT_LAMBDA, s_th: float = DEFAULT_S_TH
+) -> FloatArray:
+    """``X X^#`` with ``X^# = (X^T X)^{#,P} X^T`` the damped inverse of this module: the map
+    from a velocity asked of a task with Jacobian ``x`` (m, n) to the part the damped solve
+    delivers, ``U diag(w g(w)) U^T`` = ``U diag(w^2 / (w^2 + p(w))) U^T`` over the
+    eigenvalues ``w = s^2`` of ``x x^T`` (the bracket's; ``g`` = :func:`damped_gain`).
+
+    A direction with ``w >= s_th`` is delivered whole (1); below, the fraction falls
+    continuously to 0 with ``w``: what the solver's own damping leaves of it. One (m, m)
+    eigendecomposition. Raises SolverError if LAPACK fails.
+    """
+    m = x @ x.T
+    w, u, info = lapack.dsyevd(m, compute_v=1, lower=0)
+    if info != 0:
+        raise SolverError(f"symmetric eigendecomposition failed (LAPACK dsyevd info={info})")
+    w = np.maximum(w, 0.0)  # x x^T is PSD; round-off may leave -1e-17
+    f = w * damped_gain(w, lambda_, s_th)
+    out: FloatArray = (u * f) @ u.T
+    return out

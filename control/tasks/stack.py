@@ -24,6 +24,18 @@ from youbot_hil.control.tasks.obstacle import Hemisphere, ObstacleTask
 from youbot_hil.control.tasks.tool import ToolPoseTask
 from youbot_hil.control.tasks.velocity import BaseVelocityLimitTask, DampingTask
 
+SHAPE_GAIN = 0.1
+"""Gain [1/s] of the arm preferred-shape task in the default stack (time constant 10 s).
+
+The shape task sits below the tool (or cooperative) task, so it acts through the tool's
+null space: every return of the arm toward its shape is a motion of the base as well (the
+base moves so that the tool stays). At 0.5/s the arm's return after an avoidance turned the
+avoiding base's yaw rate from -0.05 to +0.12 rad/s within 0.2 s (obstacle-ahead, t = 16.9 s),
+and the grasp felt the base's lag: gripper displacement 5.0 mm there, 10.2 mm with four
+robots; at 0.1/s 3.9 mm and 6.3 mm, the seed 2.8 mm either way (docs/object-avoidance.md).
+The arm still holds its shape against the slow drift of the minimum-norm split (about
+0.016 rad at the seed's 0.15 m/s)."""
+
 
 @dataclass
 class DefaultStack:
@@ -67,7 +79,7 @@ def default_stack(
     heading = BaseHeadingTask()
     manip = ManipulabilityTask()
     tool = ToolPoseTask(target if target is not None else model.tool_placement())
-    shape = ArmShapeTask(np.array(READY_POSE))
+    shape = ArmShapeTask(np.array(READY_POSE), gain=SHAPE_GAIN)
     damping = DampingTask()
     levels = {"physical": Level("physical", [joint_limits, base_limits])}
     if obs is not None:

@@ -37,6 +37,7 @@ from youbot_hil.common.errors import (
     DeviceFault,
     DeviceStateError,
     MailboxError,
+    MailboxTimeout,
 )
 from youbot_hil.driver import limits as lim
 from youbot_hil.driver.devices.plausibility import Plausibility, Violation
@@ -236,10 +237,27 @@ class MotorDevice:
         self._state = DeviceState.CONFIGURED
         log.info("%s: configured nodes %s", self.name, self.nodes)
 
+    def _ask(self, node: int, request: MailboxRequest) -> int:
+        """One configuration request (idempotent: read a value, set a parameter, clear a
+        flag), asked up to ``config.mailbox_attempts`` times while it times out: on a
+        lossy bus one lost request or reply is a timeout, not a dead node. A refusal or
+        any other error is not retried."""
+        attempts = self.config.mailbox_attempts
+        for attempt in range(1, attempts + 1):
+            try:
+                return self.transport.mailbox(node, request, self.config.mailbox_timeout).value
+            except MailboxTimeout as exc:
+                if attempt == attempts:
+                    raise MailboxTimeout(f"{exc} ({attempts} attempts)") from exc
+                log.warning(
+                    "%s: %s; asking again (%d of %d)", self.name, exc, attempt + 1, attempts
+                )
+        raise MailboxTimeout(f"node {node}: no attempt made")  # attempts >= 1 (config check)
+
     def _read_firmware(self, node: int) -> int | None:
         request = MailboxRequest(TmclCommand.FIRMWARE_VERSION, 1, 0, 0)
         try:
-            return self.transport.mailbox(node, request, self.config.mailbox_timeout).value
+            return self._ask(node, request)
         except MailboxError as exc:
             if "refused" in str(exc):  # the node answered, it just has no such command
                 return None
@@ -247,7 +265,7 @@ class MotorDevice:
 
     def _mailbox(self, node: int, request: MailboxRequest) -> int:
         try:
-            return self.transport.mailbox(node, request, self.config.mailbox_timeout).value
+            return self._ask(node, request)
         except (MailboxError, BusError) as exc:
             raise DeviceFault(f"{self.name}: mailbox failed ({exc})", node) from exc
 

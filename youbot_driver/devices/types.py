@@ -65,6 +65,9 @@ class DeviceConfig:
         controller_timeout: the controllers' own communication timeout, written to TMCL
             parameter 90 by ``configure()`` [s]; 0 leaves it alone.
         mailbox_timeout: wait for one TMCL reply [s].
+        mailbox_attempts: tries of one configuration request while it times out (a lost
+            frame on a lossy bus costs one ``mailbox_timeout``; a dead node faults the
+            device after ``mailbox_attempts`` of them).
         period: nominal cycle time [s]; the braking envelope never assumes a shorter one.
         max_step: longest time step used for one acceleration step [s] (a late cycle does
             not allow a bigger jump than this).
@@ -108,6 +111,7 @@ class DeviceConfig:
     node_timeout_cycles: int = 5
     controller_timeout: float = 0.1
     mailbox_timeout: float = 0.1
+    mailbox_attempts: int = 3
     period: float = 0.004
     max_step: float = 0.02
     brake_cycles: int = 2
@@ -132,8 +136,9 @@ class DeviceConfig:
             raise ConfigError(f"device config: timeouts and periods must be > 0, got {times}")
         if not (math.isfinite(self.controller_timeout) and self.controller_timeout >= 0):
             raise ConfigError("device config: controller_timeout must be >= 0")
-        if min(self.node_timeout_cycles, self.over_current_cycles, self.brake_cycles) < 1:
-            raise ConfigError("device config: cycle counts must be >= 1")
+        if min(self.node_timeout_cycles, self.over_current_cycles, self.brake_cycles,
+               self.mailbox_attempts) < 1:  # fmt: skip
+            raise ConfigError("device config: cycle counts and mailbox_attempts must be >= 1")
         if not self.position_gain > 0:
             raise ConfigError("device config: position_gain must be > 0")
         counts = (self.overspeed_cycles, self.following_lag_cycles, self.following_cycles,
