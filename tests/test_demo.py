@@ -191,8 +191,8 @@ LIBRARY = {
     "two-obstacles": {"grasp_m": 0.005, "weight": None},  # 2.88 mm
     "noisy-mocap": {"grasp_m": 0.005, "weight": 0.8},  # 3.61 mm
     "lossy-can": {"grasp_m": 0.005, "weight": 0.8},  # 3.18 mm
-    "three-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "c")},  # 4.98 mm
-    "four-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "d")},  # 6.29 mm
+    "three-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "c")},  # 4.91 mm
+    "four-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "d")},  # 6.18 mm
 }
 
 

@@ -17,16 +17,16 @@ Cooperation (seed 3.3, TPIK.md). Every slow tick, agent i:
    ``r.admissible`` is H_i (6, 6) = (J_t Q)(J_t Q)^#, Q the iCAT projector left after the
    levels ABOVE the tool level (``SolveResult.projectors``; Q = I if the tool level is the
    first one solved), so H_i excludes the tool directions the safety levels (joint limits,
-   obstacles, ...) already hold. With an iCAT solver H is what that solver's own damping
-   delivers of a velocity asked along J_t Q: H = X X^# = U diag(w^2 / (w^2 + p(w))) U^T
-   with X = J_t Q, w the eigenvalues of X X^T and p the solver's damping law
-   (``pinv.achieved_range_projector``). A tool direction the agent moves well (w >= s_th)
-   counts whole; one it moves poorly (an arm near a singularity; a far object frame,
-   where the missing roll of the 5-DOF arm is reached only through the lever arm) counts
-   by the fraction the damped solve would deliver, so the coordinator's projection
-   (eqs. 10-11) keeps it out of x_tilde instead of asking what this agent would not do.
-   With another solver (QP): the damped projector U diag(s^2 / (s^2 + h_damping^2)) U^T
-   (``pinv.damped_range_projector``).
+   obstacles, ...) already hold, damped for continuity: H_Q = U diag(s^2 / (s^2 +
+   h_damping^2)) U^T with X = J_t Q = U S V^T (``pinv.damped_range_projector``). With an
+   iCAT solver H also says what that solver's own damping delivers along J_t: with
+   K = J_t J_t^# = V diag(w^2 / (w^2 + p(w))) V^T over the eigenvalues w of J_t J_t^T and p
+   the solver's damping law (``pinv.achieved_range_projector``), H = K^1/2 H_Q K^1/2. A tool
+   direction the arm and base move well (w >= s_th) keeps H_Q; one they move poorly (an arm
+   near a singularity; a far object frame, where the 5-DOF arm reaches the object's roll
+   only through the lever arm) counts by the fraction the damped solve would deliver, so
+   the coordinator's projection (eqs. 10-11) keeps it out of x_tilde instead of asking what
+   this agent would not do. With another solver (QP): H = H_Q.
 2. sends (x_dot_t,i, H_i) to the coordinator, receives x_tilde;
 3. ``ctrl.tpik1(q, t, x_tilde=x_tilde)`` -> base twist; fast ticks:
    ``ctrl.tpik2(q, v_measured, t, x_tilde=x_tilde)`` -> arm joint velocities.
@@ -408,11 +408,13 @@ class VehicleArmController:
             proj = np.eye(N_DOF)
         else:
             proj = result.projectors[min(solved_above, len(result.projectors)) - 1]
-        x = j_t @ proj
-        if isinstance(self.solver, IcatSolver):
-            cfg = self.solver.config
-            return achieved_range_projector(x, cfg.lambda_, cfg.s_th)
-        return damped_range_projector(x, self.h_damping)
+        h = damped_range_projector(j_t @ proj, self.h_damping)
+        if not isinstance(self.solver, IcatSolver):
+            return h
+        cfg = self.solver.config  # what the damped solve delivers along J_t (module docstring)
+        k = achieved_range_projector(j_t, cfg.lambda_, cfg.s_th, power=0.5)
+        out: FloatArray = k @ h @ k
+        return out
 
 
 def _checked(ydot: FloatArray, n: int, what: str) -> FloatArray:

@@ -128,7 +128,7 @@ COORDINATOR = Section(
 MISSION = Section(
     "mission",
     (
-        Key("goal_position", "floats", REQUIRED, "m", -100.0, 100.0, length=3,
+        Key("goal_position", "floats", REQUIRED, "m", -1000.0, 1000.0, length=3,
             doc="object goal position, world"),
         Key("goal_quaternion", "floats", [0.0, 0.0, 0.0, 1.0], "", -1.0, 1.0, length=4,
             doc="object goal orientation (x, y, z, w)"),

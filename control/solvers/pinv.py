@@ -129,7 +129,7 @@ def damped_range_projector(x: FloatArray, damping: float) -> FloatArray:
 
 
 def achieved_range_projector(
-    x: FloatArray, lambda_: float = DEFAULT_LAMBDA, s_th: float = DEFAULT_S_TH
+    x: FloatArray, lambda_: float = DEFAULT_LAMBDA, s_th: float = DEFAULT_S_TH, power: float = 1.0
 ) -> FloatArray:
     """``X X^#`` with ``X^# = (X^T X)^{#,P} X^T`` the damped inverse of this module: the map
     from a velocity asked of a task with Jacobian ``x`` (m, n) to the part the damped solve
@@ -138,7 +138,8 @@ def achieved_range_projector(
 
     A direction with ``w >= s_th`` is delivered whole (1); below, the fraction falls
     continuously to 0 with ``w``: what the solver's own damping leaves of it. One (m, m)
-    eigendecomposition. Raises SolverError if LAPACK fails.
+    eigendecomposition. ``power``: the same map raised to it (0.5: its symmetric square
+    root, for composing it with another projector). Raises SolverError if LAPACK fails.
     """
     m = x @ x.T
     w, u, info = lapack.dsyevd(m, compute_v=1, lower=0)
@@ -146,5 +147,7 @@ def achieved_range_projector(
         raise SolverError(f"symmetric eigendecomposition failed (LAPACK dsyevd info={info})")
     w = np.maximum(w, 0.0)  # x x^T is PSD; round-off may leave -1e-17
     f = w * damped_gain(w, lambda_, s_th)
+    if power != 1.0:
+        f = np.power(f, power)
     out: FloatArray = (u * f) @ u.T
     return out

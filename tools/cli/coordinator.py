@@ -182,12 +182,15 @@ def run(args: argparse.Namespace) -> int:
     except BaseException:
         transport.close()
         raise
-    ticks: list[dict[str, Any]] = []
+    # one JSON line per tick, streamed to a file next to the summary: a long run (the soak)
+    # does not hold every tick in memory
+    ticks_path = ticks_file(args.summary) if args.summary is not None else None
+    ticks = ticks_path.open("w", encoding="utf-8") if ticks_path is not None else None
     tel = CoordinatorTelemetry(part, names, coordinator) if part is not None else None
 
     def record(r: TickRecord) -> None:
-        if args.summary is not None:
-            ticks.append(_tick_row(r))
+        if ticks is not None:
+            ticks.write(json.dumps(_tick_row(r)) + "\n")
         if tel is not None:
             tel.tick(r)
 
@@ -205,8 +208,10 @@ def run(args: argparse.Namespace) -> int:
         transport.close()
         if tracker is not None:
             tracker.close()
+        if ticks is not None:
+            ticks.close()
         if args.summary is not None:
-            _write_summary(args.summary, coordinator, ticks, tracker)
+            _write_summary(args.summary, coordinator, tracker)
         if part is not None:
             part.close()
     code = _report(coordinator)
@@ -291,7 +296,27 @@ class ObjectTracker:
             self.client.close()
 
 
-def _write_summary(path: Path, coordinator: Coordinator, ticks: list[dict[str, Any]],
+def ticks_file(summary: Path) -> Path:
+    """Where the coordinator streams its tick rows (JSON lines) next to ``summary``."""
+    return summary.with_name(summary.stem + ".ticks.jsonl")
+
+
+def read_ticks(summary: Path) -> list[dict[str, Any]]:
+    """The tick rows streamed next to ``summary`` (a torn last line is left out)."""
+    path = ticks_file(summary)
+    rows: list[dict[str, Any]] = []
+    if not path.exists():
+        return rows
+    with path.open(encoding="utf-8") as f:
+        for line in f:
+            try:
+                rows.append(json.loads(line))
+            except ValueError:
+                break
+    return rows
+
+
+def _write_summary(path: Path, coordinator: Coordinator,
                    tracker: ObjectTracker | None = None) -> None:  # fmt: skip
     cause = coordinator.stop_cause
     doc = {
@@ -305,7 +330,7 @@ def _write_summary(path: Path, coordinator: Coordinator, ticks: list[dict[str, A
         "period_s": coordinator.config.period_s,
         "sessions": _sessions(coordinator),
         "object_check": coordinator.object_check.as_dict() if tracker is not None else None,
-        "ticks": ticks,
+        "ticks_file": ticks_file(path).name,
     }
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(doc), encoding="utf-8")

@@ -66,6 +66,8 @@ COMMANDS: tuple[Command, ...] = (
             "measure and write calibration values (grasp: the tool -> object offset)"),
     Command("rehearse", "youbot_hil.tools.cli.rehearse:configure",
             "the documented deployment in network namespaces, each host on its own clock"),
+    Command("soak", "youbot_hil.tools.cli.soak:configure",
+            "a long process-mode run toward a far goal: misses and memory over time"),
 )  # fmt: skip
 BENCH: tuple[Command, ...] = (
     Command("driver", "youbot_hil.tools.bench.driver:configure",

@@ -15,7 +15,8 @@ avoidance never activated), deadline_miss_ratio (on the loop clock: the virtual 
 lockstep), cpu_overrun_ratio (steps whose measured CPU time exceeded the period, per step),
 faults [..], injected [..], stops {..}, limits {..}, timing {loop: .. with cpu_overruns,
 cpu_step_p99_us}, can {agent: counters}, wire {..}, mocap {agent: ..}, telemetry {..}, run
-{..}.
+{..}. Process mode adds restarts [..] and memory {process: {samples, rss_settled_kb,
+rss_end_kb, rss_max_kb, growth_after_settle}} (tools/demo/processes/memory.py).
 """
 
 from __future__ import annotations

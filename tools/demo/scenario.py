@@ -54,9 +54,9 @@ SECTIONS = (
             doc="drawing only"),
     ), doc="the carried object"),
     Section("goal", (
-        Key("offset", "floats", [2.5, 0.0, 0.0], "m", -100.0, 100.0, length=3,
+        Key("offset", "floats", [2.5, 0.0, 0.0], "m", -1000.0, 1000.0, length=3,
             doc="goal from the object's start position"),
-        Key("position", "floats", None, "m", -100.0, 100.0, length=3,
+        Key("position", "floats", None, "m", -1000.0, 1000.0, length=3,
             doc="or: the goal position, world"),
         Key("rotation", "floats", [0.0, 0.0, 0.0], "rad", -3.2, 3.2, length=3,
             doc="goal orientation: roll, pitch, yaw about the object's start axes"),

@@ -61,8 +61,10 @@ import numpy as np
 from youbot_hil.common.errors import YoubotHilError
 from youbot_hil.control.link.keys import generate_group, write_group
 from youbot_hil.control.model.youbot import YoubotModel
+from youbot_hil.tools.cli.coordinator import read_ticks
 from youbot_hil.tools.demo import world
 from youbot_hil.tools.demo.lockstep import Progress
+from youbot_hil.tools.demo.processes.memory import MemoryWatch
 from youbot_hil.tools.demo.processes.results import (
     load_samples,
     shift_times,
@@ -184,6 +186,8 @@ class ProcessDemo:
         self._agent_argv: dict[str, list[str]] = {}  # agent -> its argv (restarts)
         self._relays: dict[str, tuple[str, int]] = {}  # agent -> its relay's control address
         self.watch = Watch()
+        self.memory = MemoryWatch()
+        """Every child's resident memory, sampled while the group runs (results["memory"])."""
         self.models = {
             r.name: YoubotModel(tool_offset=world.agent_params(scenario, self.layout, r)
                                 .tool_offset_se3())
@@ -461,6 +465,7 @@ class ProcessDemo:
                                            f"logs in {self.dir}")  # fmt: skip
                 continue
             t = now - w.t0
+            self.memory.maybe_sample(now, self.children)
             while faults and faults[0].at_s <= t:
                 self._inject(faults.pop(0), t)
             self._restarts(now, t)
@@ -654,12 +659,14 @@ class ProcessDemo:
         avoiding = self.scenario.avoiding_agent or names[0]
         avoid_id = self.scenario.robot(avoiding).agent_id
         c_off = self._offset("coordinator")
-        ticks = [{**r, "t": float(r["t"]) - c_off} for r in coord["ticks"]] if coord else []
+        rows = read_ticks(self.dir / "coordinator.json") if coord else []
+        ticks = [{**r, "t": float(r["t"]) - c_off} for r in rows]
         cf = _coordinator_faults(coord, ids, t0 + c_off, w.ended_by_parent)
         telemetry = self._finish_telemetry()
         restarts = self._restart_results(coord, t0 + c_off)
         return {**self._build(names, coord, summaries, metrics, cf, faults, samples, ticks,
-                              avoiding, avoid_id, t0, telemetry), "restarts": restarts}  # fmt: skip
+                              avoiding, avoid_id, t0, telemetry), "restarts": restarts,
+                "memory": self.memory.summary(w.t0)}  # fmt: skip
 
     def _restart_results(self, coord: dict[str, Any] | None, c0: float) -> list[dict[str, Any]]:
         """Per restarted agent: the parent's times (kill, restart, replay) from t0 [s], the
