@@ -148,9 +148,9 @@ class VehicleArmController:
             the REDUCED hierarchy (see :meth:`tpik2`). None: TPIK2 stacks the vehicle
             velocity level literally on top and uses ``solver``.
         limits: the hard bounds.
-        h_damping: damping of the pseudo-inverse in H when ``solver`` is not iCAT (singular
-            values of J_t Q below it count as not admissible) [m/s per unit y_dot]; an iCAT
-            solver's H uses that solver's own damping law instead.
+        h_damping: damping of the pseudo-inverse of J_t Q in H (singular values below it
+            count as not admissible) [m/s per unit y_dot]; with an iCAT solver H is also
+            limited to what that solver's own damping delivers along J_t (module docstring).
     """
 
     def __init__(
@@ -400,8 +400,9 @@ class VehicleArmController:
     def _admissible(
         self, result: SolveResult, j_t: FloatArray, levels: Sequence[TaskLevel]
     ) -> FloatArray:
-        """H = (J_t Q)(J_t Q)^# with Q the projector after the levels above the tool level,
-        its pseudo-inverse damped as the solver damps (module docstring)."""
+        """H = K^1/2 (J_t Q)(J_t Q)^# K^1/2 with Q the projector after the levels above the
+        tool level and K what an iCAT solver's damping delivers along J_t (module
+        docstring); K = I with another solver."""
         tool_at = self._tool_index + 2  # stack index: vehicle, cooperative, hierarchy...
         solved_above = sum(1 for lv in levels if self._level_index[lv.name] < tool_at)
         if solved_above == 0 or not result.projectors:
