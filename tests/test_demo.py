@@ -175,6 +175,15 @@ def test_with_agents_adds_robots_on_the_line() -> None:
     assert [r.name for r in sc.robots] == ["a", "b", "c"]
     assert sc.robots[2].base_pose[1] == pytest.approx(-1.35)
     assert dataclasses.replace(sc).robots[2].agent_id == 3
+    # the bar reaches the added grasp: it overhangs c as it overhung a and b (0.05 m)
+    assert sc.object_half_sizes == pytest.approx((0.03, 0.95, 0.02))
+    four = with_agents(load_scenario(), 4)
+    packaged = load_scenario(SCENARIOS / "four-robots.toml")
+    assert four.object_half_sizes == pytest.approx(packaged.object_half_sizes)
+    for ours, theirs in zip(four.robots, packaged.robots, strict=True):
+        assert ours.base_pose == pytest.approx(theirs.base_pose)
+    # taking fewer robots than the scenario has keeps its box
+    assert with_agents(packaged, 2).object_half_sizes == packaged.object_half_sizes
 
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "tools" / "demo" / "scenarios"

@@ -399,7 +399,8 @@ MAX_AGENTS = 16
 
 def with_agents(scenario: Scenario, n: int) -> Scenario:
     """The scenario with its first ``n`` robots, or with robots added side by side
-    (``AGENT_SPACING_M`` apart, continuing the line of the last two) up to ``n``."""
+    (``AGENT_SPACING_M`` apart, continuing the line of the last two) up to ``n``; the
+    carried box is then lengthened to reach the added grasps (:func:`_lengthened`)."""
     if not 2 <= n <= MAX_AGENTS:
         raise ConfigError(f"a cooperative group has 2 to {MAX_AGENTS} agents, got {n}")
     robots = list(scenario.robots[:n])
@@ -412,7 +413,44 @@ def with_agents(scenario: Scenario, n: int) -> Scenario:
         pose = (last.base_pose[0] + step[0], last.base_pose[1] + step[1], last.base_pose[2])
         next_id = max(r.agent_id for r in robots) + 1
         robots.append(RobotSpec(_next_name(robots), next_id, pose, last.arm))
-    return replace(scenario, robots=tuple(robots))
+    added = replace(scenario, robots=tuple(robots))
+    if len(robots) > len(scenario.robots):
+        added = replace(added, object_half_sizes=_lengthened(scenario, robots))
+    return added
+
+
+def _lengthened(scenario: Scenario, robots: list[RobotSpec]) -> tuple[float, float, float]:
+    """The object box's half sizes [m] grown along its axis closest to the robots' line, so
+    that it overhangs the outermost of ``robots`` by as much as it overhung the scenario's
+    own. Unchanged when the object has an explicit position (its frame does not follow the
+    grasps then) or when no box axis lies within about 25 degrees of the line."""
+    half = scenario.object_half_sizes
+    if scenario.object_position is not None:
+        return half
+    x, y, z, w = scenario.object_quaternion
+    axes = (  # the box axes in world coordinates (columns of the rotation), x y only
+        (1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y + z * w)),
+        (2.0 * (x * y - z * w), 1.0 - 2.0 * (x * x + z * z)),
+        (2.0 * (x * z + y * w), 2.0 * (y * z - x * w)),
+    )
+    first, last = robots[0].base_pose, robots[-1].base_pose
+    dx, dy = last[0] - first[0], last[1] - first[1]
+    norm = math.hypot(dx, dy)
+    if norm == 0.0:
+        return half
+    align = [abs(a[0] * dx + a[1] * dy) / norm for a in axes]
+    k = max(range(3), key=lambda i: align[i])
+    if align[k] < 0.9:
+        return half
+
+    def span(rs: tuple[RobotSpec, ...] | list[RobotSpec]) -> float:
+        proj = [r.base_pose[0] * axes[k][0] + r.base_pose[1] * axes[k][1] for r in rs]
+        return max(proj) - min(proj)
+
+    overhang = max(0.0, half[k] - 0.5 * span(scenario.robots))
+    out = list(half)
+    out[k] = max(half[k], 0.5 * span(robots) + overhang)
+    return (out[0], out[1], out[2])
 
 
 def _next_name(robots: list[RobotSpec]) -> str:
