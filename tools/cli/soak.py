@@ -24,12 +24,10 @@ from __future__ import annotations
 
 import argparse
 import math
-import signal
 import sys
 from dataclasses import replace
 from importlib import resources
 from pathlib import Path
-from types import FrameType
 from typing import Any, TextIO
 
 from youbot_hil.tools.cli import args as cli_args
@@ -64,7 +62,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the soak, print its figures; the exit code says whether its goals were met."""
-    from youbot_hil.tools.demo.processes.run import ProcessDemo
+    from youbot_hil.tools.demo.processes.run import ProcessDemo, run_to_results
 
     seconds = 60.0 * float(args.minutes)
     scenario = load_scenario(args.scenario if args.scenario is not None else soak_scenario_path())
@@ -73,22 +71,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"soak: {args.minutes:g} min of {scenario.name} in processes; figures at the end "
               "(Ctrl-C stops early and prints them)", file=sys.stderr)  # fmt: skip
     demo = ProcessDemo(scenario, seed=args.seed, progress=None if args.quiet else sys.stderr)
-
-    def on_term(_signum: int, _frame: FrameType | None) -> None:
-        raise KeyboardInterrupt
-
-    previous = signal.signal(signal.SIGTERM, on_term)
-    ok = False
-    try:
-        demo.start()
-        demo.run(seconds)
-        results = demo.results()
-        ok = not results["run"]["process_failures"]
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        demo.close(ok)
-        if not ok:
-            print(f"soak: logs kept in {demo.dir}", file=sys.stderr)
+    results = run_to_results(demo, seconds, "soak")
     figures = soak_figures(results)
     print_soak(figures, sys.stdout)
     if args.json is not None:

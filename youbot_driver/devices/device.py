@@ -242,17 +242,18 @@ class MotorDevice:
         flag), asked up to ``config.mailbox_attempts`` times while it times out: on a
         lossy bus one lost request or reply is a timeout, not a dead node. A refusal or
         any other error is not retried."""
-        attempts = self.config.mailbox_attempts
-        for attempt in range(1, attempts + 1):
+        attempts, timeout = self.config.mailbox_attempts, self.config.mailbox_timeout
+        for attempt in range(1, attempts):
             try:
-                return self.transport.mailbox(node, request, self.config.mailbox_timeout).value
+                return self.transport.mailbox(node, request, timeout).value
             except MailboxTimeout as exc:
-                if attempt == attempts:
-                    raise MailboxTimeout(f"{exc} ({attempts} attempts)") from exc
                 log.warning(
                     "%s: %s; asking again (%d of %d)", self.name, exc, attempt + 1, attempts
                 )
-        raise MailboxTimeout(f"node {node}: no attempt made")  # attempts >= 1 (config check)
+        try:  # the last attempt
+            return self.transport.mailbox(node, request, timeout).value
+        except MailboxTimeout as exc:
+            raise MailboxTimeout(f"{exc} ({attempts} attempts)") from exc
 
     def _read_firmware(self, node: int) -> int | None:
         request = MailboxRequest(TmclCommand.FIRMWARE_VERSION, 1, 0, 0)

@@ -833,6 +833,15 @@ def run_processes(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any
         scenario, seed=args.seed, progress=None if args.quiet else sys.stderr,
         workdir=getattr(args, "workdir", None), telemetry=outputs,
     )  # fmt: skip
+    results = run_to_results(demo, args.duration, "process demo")
+    _print_telemetry(results["telemetry"])
+    return results
+
+
+def run_to_results(demo: ProcessDemo, duration_s: float | None, label: str) -> dict[str, Any]:
+    """Start ``demo``, run it for ``duration_s`` [s] (None: the scenario's), return its
+    results; SIGTERM stops it as Ctrl-C does; always cleans up (the work directory is kept,
+    and said on stderr under ``label``, when a process failed)."""
 
     def on_term(_signum: int, _frame: FrameType | None) -> None:
         raise KeyboardInterrupt
@@ -841,16 +850,15 @@ def run_processes(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any
     ok = False
     try:
         demo.start()
-        demo.run(args.duration)
+        demo.run(duration_s)
         results = demo.results()
         ok = not results["run"]["process_failures"]
-        _print_telemetry(results["telemetry"])
         return results
     finally:
         signal.signal(signal.SIGTERM, previous)
         demo.close(ok)
         if not ok:
-            print(f"process demo: logs kept in {demo.dir}", file=sys.stderr)
+            print(f"{label}: logs kept in {demo.dir}", file=sys.stderr)
 
 
 def _print_telemetry(info: dict[str, Any]) -> None:
