@@ -69,6 +69,19 @@ object frame, up to ~2x more at the grippers) caught the drift, still far from a
 object."""
 
 
+def _stall_stop(fault: dict[str, Any]) -> bool:
+    """A stop that a held-back loop causes: one of STALL_STOPS, or the driver's fault on a
+    motor controller that reports its own communication timeout and nothing else (TMCL
+    TIMEOUT: no command for ``controller_timeout``, 100 ms, because the agent's loop was
+    held that long; the controller stopped its motor itself)."""
+    if fault["code"] in STALL_STOPS:
+        return True
+    return (
+        fault["code"] == "DRIVER"
+        and re.search(r"error flags TIMEOUT \(", fault["reason"]) is not None
+    )
+
+
 def assert_ran_clean_or_stopped_for_a_stall(results: dict[str, Any]) -> bool:
     """The run reached its duration without a fault; or the machine held an agent's loop
     back, as measured by its own timer, and the group stopped safely for it: more late arm
@@ -85,10 +98,10 @@ def assert_ran_clean_or_stopped_for_a_stall(results: dict[str, Any]) -> bool:
         f"stopped with the loops on time ({worst} late arm ticks in a row, {ratio:.1%} of "
         f"them late): {results['faults']}"
     )
-    own = {f["source"] for f in results["faults"] if f["code"] in STALL_STOPS}
+    own = {f["source"] for f in results["faults"] if _stall_stop(f)}
     for f in results["faults"]:
         # the coordinator's AGENT_FAULT relays an agent's own fault: explained with it
-        caused = f["code"] in STALL_STOPS or (f["code"] == "AGENT_FAULT" and f["agent"] in own)
+        caused = _stall_stop(f) or (f["code"] == "AGENT_FAULT" and f["agent"] in own)
         assert caused, f"a fault that lateness does not explain: {f}"
     assert {s["state"] for s in results["stops"].values()} <= {"stopped", "fault"}
     return False
