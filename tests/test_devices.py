@@ -199,6 +199,11 @@ def test_velocity_is_ramped_and_converted(arm_rig: Rig) -> None:
     assert sent[5] == JointCommand(ControllerMode.VELOCITY, ARM_JOINTS[0].velocity_to_rpm(step))
     assert sent[9] == JointCommand(ControllerMode.VELOCITY, ARM_JOINTS[4].velocity_to_rpm(-step))
     assert sent[5].value < 0  # joint 1 is an inverse joint
+    # what was commanded, in SI and the joints' own sense (the ramp starts there next time)
+    commanded = arm.commanded_velocities
+    assert commanded[0] == ARM_JOINTS[0].rpm_to_velocity(sent[5].value)
+    assert commanded[0] == pytest.approx(step, abs=1e-3) and commanded[1:4] == (0.0, 0.0, 0.0)
+    assert commanded[4] == pytest.approx(-step, abs=1e-3)
     for _ in range(400):
         arm.set_joint_velocities([10.0, 0.0, 0.0, 0.0, 0.0])  # far above the limit
         sent = arm_rig.step()

@@ -9,7 +9,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from youbot_hil.common.errors import CommandError, ConfigError
-from youbot_hil.control.agent.vehicle_arm import YOUBOT_ICAT, VehicleArmController
+from youbot_hil.control.agent.vehicle_arm import (
+    YOUBOT_ICAT,
+    ControllerLimits,
+    VehicleArmController,
+)
 from youbot_hil.control.model.youbot import (
     BASE_BOTTOM_Z,
     BASE_LENGTH,
@@ -221,6 +225,58 @@ def test_cooperation_report_and_top_priority_x_tilde() -> None:
     np.testing.assert_allclose(j_t @ r2.ydot, x_tilde, atol=1e-3)
     arm = ctrl.tpik2(q, r2.base_twist, 1.0, x_tilde=x_tilde)
     np.testing.assert_allclose(j_t @ np.concatenate([arm, r2.base_twist]), x_tilde, atol=1e-3)
+
+
+def _reach_controller(limits: ControllerLimits | None) -> tuple[VehicleArmController, np.ndarray]:
+    m = YoubotModel()
+    st_ = default_stack(m, m.tool_placement())
+    ctrl = VehicleArmController(
+        m, st_.manager, st_.tool, IcatSolver(), IcatSolver(n=5), limits=limits
+    )
+    return ctrl, ctrl.model.neutral()
+
+
+ACC = (1.5, 1.5, 1.5, 1.5, 1.5)  # the driver's arm ramp [rad/s^2]
+
+
+def test_tpik2_commands_only_reachable_arm_velocities() -> None:
+    """The arm runs at the velocity the hierarchy asks, but joint 3 lags by 0.1 rad/s: it is
+    held at what it reaches in one period, and the other joints take over what they can."""
+    x_tilde = np.array([0.12, 0.04, -0.03, 0.0, 0.08, 0.0])
+    free, q = _reach_controller(None)
+    wanted = free.tpik2(q, np.zeros(3), 1.0, x_tilde)
+    held, _ = _reach_controller(ControllerLimits(arm_acceleration=ACC))
+    now = wanted.copy()
+    now[2] -= 0.1
+    dt = 0.004
+    out = held.tpik2(q, np.zeros(3), 1.0, x_tilde, arm_velocity=now, dt=dt)
+    step = np.array(ACC) * dt
+    assert np.all(out >= now - step - 1e-12) and np.all(out <= now + step + 1e-12)
+    assert held.reach_limited == 1
+    # holding and solving again is no worse for the top task than clipping each joint
+    j_t = held.model.tool_jacobian()
+    clipped = np.clip(wanted, now - step, now + step)
+    miss_clip = np.linalg.norm(j_t[:, :5] @ clipped - x_tilde)
+    assert held.last_residual <= miss_clip + 1e-9
+    assert held.last_residual < 0.999 * miss_clip  # ... and here strictly better
+
+
+def test_tpik2_reachable_box_changes_nothing_it_does_not_bind() -> None:
+    x_tilde = np.array([0.05, -0.02, 0.01, 0.0, 0.0, 0.1])
+    free, q = _reach_controller(None)
+    wanted = free.tpik2(q, np.zeros(3), 1.0, x_tilde)
+    held, _ = _reach_controller(ControllerLimits(arm_acceleration=ACC))
+    out = held.tpik2(q, np.zeros(3), 1.0, x_tilde, arm_velocity=wanted, dt=0.004)
+    np.testing.assert_array_equal(out, wanted)
+    assert held.reach_limited == 0
+    # without the arm's velocity (or with dt = 0) nothing is limited either
+    np.testing.assert_array_equal(held.tpik2(q, np.zeros(3), 1.0, x_tilde), wanted)
+
+
+@pytest.mark.parametrize("acc", [(1.5,) * 4, (1.5, 1.5, 0.0, 1.5, 1.5), (1.5, np.nan, 1, 1, 1)])
+def test_controller_limits_reject_bad_arm_accelerations(acc: tuple[float, ...]) -> None:
+    with pytest.raises(ConfigError, match=r"arm acceleration|finite and > 0"):
+        ControllerLimits(arm_acceleration=acc)
 
 
 def test_admissible_space_shrinks_when_a_safety_level_is_active() -> None:

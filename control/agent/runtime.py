@@ -261,8 +261,12 @@ def sharpen_admissible(h: FloatArray, lo: float = 0.05, hi: float = 0.95) -> Flo
     return out
 
 
-def build_controller(params: AgentParams) -> tuple[VehicleArmController, DefaultStack]:
-    """The agent's model (tool frame = object frame), default stack and controller."""
+def build_controller(
+    params: AgentParams, arm_acceleration: Sequence[float] | None = None
+) -> tuple[VehicleArmController, DefaultStack]:
+    """The agent's model (tool frame = object frame), default stack and controller.
+    ``arm_acceleration``: the driver's acceleration limit per arm joint [rad/s^2] (TPIK2
+    then commands only what the joints can reach; None: not taken into account)."""
     model = YoubotModel(tool_offset=params.tool_offset_se3())
     stack = default_stack(
         model,
@@ -276,7 +280,10 @@ def build_controller(params: AgentParams) -> tuple[VehicleArmController, Default
         solver, arm_solver = HqpSolver(), HqpSolver(n=ARM_DOF)
     else:
         solver, arm_solver = IcatSolver(), IcatSolver(n=ARM_DOF)
-    limits = ControllerLimits(base_velocity=params.base_velocity)
+    limits = ControllerLimits(
+        base_velocity=params.base_velocity,
+        arm_acceleration=None if arm_acceleration is None else tuple(arm_acceleration),
+    )
     ctrl = VehicleArmController(model, stack.manager, stack.tool, solver, arm_solver, limits)
     return ctrl, stack
 
@@ -310,10 +317,13 @@ class Agent:
         self.mocap, self.estimator = mocap, estimator
         self.link, self.clock = link, clock
         self.poll_mocap = poll_mocap
-        self.ctrl, self.stack = build_controller(params)
+        self.ctrl, self.stack = build_controller(
+            params, [lim.max_acceleration for lim in arm.limits]
+        )
         self.state = AgentState.INIT
         self.records: list[AgentRecord] = []
         self.stop_time_s: float | None = None
+        self._arm_period = 1.0 / params.arm_rate_hz
         self.fast_timer = LoopTimer(f"{params.name}_arm", 1.0 / params.arm_rate_hz)
         self.slow_timer = LoopTimer(f"{params.name}_base", 1.0 / params.base_rate_hz)
         self.sample = AgentSample()
@@ -554,7 +564,14 @@ class Agent:
             if q is None:
                 raise MocapTimeout("no arm state")
             twist = self.base.predicted_twist
-            qdot = self.ctrl.tpik2(q, np.array([twist.vx, twist.vy, twist.wz]), now, x_tilde)
+            qdot = self.ctrl.tpik2(
+                q,
+                np.array([twist.vx, twist.vy, twist.wz]),
+                now,
+                x_tilde,
+                np.asarray(self.arm.commanded_velocities),
+                self._arm_period,
+            )
             res = self.ctrl.last_residual
             self.residual_max = max(self.residual_max, res)
             self.residual_sum += res

@@ -103,14 +103,26 @@ class ControllerLimits:
         arm_velocity: |q_dot| limit per arm joint [rad/s] (URDF: pi/2).
         base_velocity: |vx| [m/s], |vy| [m/s], |wz| [rad/s] limits of the base twist.
         brake_gain: position-limit braking gain [1/s]: q_dot <= brake_gain (upper - q).
+        arm_acceleration: the acceleration [rad/s^2] at which the driver ramps each arm
+            joint's velocity (``youbot_driver`` AxisLimits.max_acceleration), five values;
+            TPIK2 then only commands what the joints can reach by the next write (see
+            :meth:`VehicleArmController.tpik2`). None: not taken into account.
     """
 
     arm_velocity: float = np.pi / 2
     base_velocity: tuple[float, float, float] = (0.6, 0.6, 1.2)
     brake_gain: float = 10.0
+    arm_acceleration: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
-        vals = (self.arm_velocity, *self.base_velocity, self.brake_gain)
+        vals: tuple[float, ...] = (self.arm_velocity, *self.base_velocity, self.brake_gain)
+        if self.arm_acceleration is not None:
+            if len(self.arm_acceleration) != ARM_DOF:
+                raise ConfigError(
+                    f"controller limits: {len(self.arm_acceleration)} arm accelerations "
+                    f"for {ARM_DOF} joints"
+                )
+            vals = (*vals, *self.arm_acceleration)
         if not all(np.isfinite(v) and v > 0.0 for v in vals):
             raise ConfigError(f"controller limits must be finite and > 0: {self}")
 
@@ -230,6 +242,20 @@ class VehicleArmController:
             dtype=np.intp,
         )
         self._y2 = np.zeros(N_DOF)
+        acc = self.limits.arm_acceleration
+        self._acc = None if acc is None else np.asarray(acc, dtype=np.float64)
+        self._reach = np.zeros((2, ARM_DOF))  # rows: lower, upper of the reachable velocities
+        self._reach_from: FloatArray | None = None  # the arm's velocity now, when in force
+        self._reach_dt = 0.0
+        self._last_idx: list[int] = []  # the levels of the last solve (stack indices)
+        self.reach_limited = 0
+        """TPIK2 solves in which a joint was held at its reachable velocity (see tpik2)."""
+        self._j_held = np.zeros_like(self._j_arm)
+        self._x_held = np.zeros_like(st.xdot)
+        self._held_box = np.zeros((2, ARM_DOF))
+        self._held_bounds = VelocityBounds.__new__(VelocityBounds)
+        self._held_bounds.lower, self._held_bounds.upper = self._held_box[0], self._held_box[1]
+        self._keep_f = self._keep_rows.astype(np.float64)
 
     # --- bounds --------------------------------------------------------------------------
     def _bounds(self, base_extra: FloatArray | None) -> VelocityBounds:
@@ -301,10 +327,25 @@ class VehicleArmController:
         base_twist: FloatArray,
         t: float,
         x_tilde: FloatArray | None = None,
+        arm_velocity: FloatArray | None = None,
+        dt: float = 0.0,
     ) -> FloatArray:
         """TPIK2 at configuration ``q`` (8,), MEASURED base twist ``base_twist``
         [vx m/s, vy m/s, wz rad/s] (base frame) and time ``t`` [s] -> arm joint
         velocities (5,) [rad/s].
+
+        With ``arm_velocity`` (5,) [rad/s], the velocities the driver last commanded, a
+        ``dt`` > 0 [s] to the next write, and ``ControllerLimits.arm_acceleration``, the
+        result stays within what the joints can reach by then,
+        ``arm_velocity +- arm_acceleration * dt`` (inside the velocity bounds). The driver
+        ramps every joint at that acceleration anyway; left to it, a joint asked for more
+        lags alone and the tool leaves the hierarchy's solution (measured: a 28 mrad grasp
+        rotation in 0.4 s while a base turned). Here, when the solution asks a joint for
+        more than it can reach, that joint is held at its reachable velocity and the whole
+        hierarchy is solved again over the other joints, which take over what they can
+        (saturation in the null space, one joint at a time, at most five solves; Flacco,
+        De Luca, Khatib 2012). Counted in ``reach_limited``. Applies to the reduced
+        solve (``arm_solver``); a QP arm solver gets the reachable box as its bounds.
 
         With an ``arm_solver`` the top level (base twist = measured, J = [0 I3], always
         feasible and full rank) is eliminated exactly instead of solved: its solution
@@ -328,6 +369,9 @@ class VehicleArmController:
         self.vehicle.set_measured(base_twist)
         v = self.vehicle.xdot
         self.model.update(q)
+        self._reach_from = None
+        if self._acc is not None and arm_velocity is not None and dt > 0.0:
+            self._reach_from, self._reach_dt = arm_velocity, float(dt)
         self._ap2[0] = 1.0
         self._ap2[2:] = self.actions.activations(t)
         self._set_cooperative(x_tilde, self._ap2, 1)
@@ -346,6 +390,8 @@ class VehicleArmController:
         qdot = _checked(result.ydot, ARM_DOF, "TPIK2").copy()
         if prior is not None:
             qdot += prior
+        if self._reach_from is not None and type(self.arm_solver) is IcatSolver:
+            qdot = self._hold_reachable(self.arm_solver, qdot, prior)
         if x_tilde is not None:  # the cooperative row holds J_t of this update
             self._y2[ARM_SLICE] = qdot
             self._y2[BASE_SLICE] = v
@@ -382,6 +428,8 @@ class VehicleArmController:
                     for sl in self._damping_rows:
                         self._xred[sl] = 0.0
             self._bounds(None)
+            if self._reach_from is not None:
+                self._reachable(type(solver) is not IcatSolver)
             if prior is not None:
                 self._lower[ARM_SLICE] -= prior
                 self._upper[ARM_SLICE] -= prior
@@ -391,10 +439,63 @@ class VehicleArmController:
             bounds, views = self._bounds(v), st.task_levels
             J, xdot = st.J, st.xdot
         levels = [views[i] for i in idx]
+        self._last_idx = idx
         if type(solver) is IcatSolver:
             starts, ends = st.row_ranges(idx)
             return solver.solve_rows(J, xdot, st.A, starts, ends, bounds), levels
         return solver.solve(levels, bounds), levels
+
+    def _reachable(self, as_bounds: bool) -> None:
+        """The velocities [rad/s] the arm joints can reach by the next write, inside this
+        solve's velocity bounds (so never outside them); with ``as_bounds`` they replace the
+        arm bounds (a QP keeps them itself)."""
+        lower, upper = self._lower[ARM_SLICE], self._upper[ARM_SLICE]
+        step = self._acc * self._reach_dt  # type: ignore[operator]
+        now = self._reach_from
+        np.clip(now - step, lower, upper, out=self._reach[0])  # type: ignore[operator]
+        np.clip(now + step, lower, upper, out=self._reach[1])  # type: ignore[operator]
+        if as_bounds:
+            lower[:] = self._reach[0]
+            upper[:] = self._reach[1]
+
+    def _hold_reachable(
+        self, solver: IcatSolver, qdot: FloatArray, prior: FloatArray | None
+    ) -> FloatArray:
+        """``qdot`` (5,) [rad/s] with every joint inside its reachable velocities: the joint
+        furthest outside is held at its reachable bound and the hierarchy solved again over
+        the others, until none is outside (see :meth:`tpik2`)."""
+        lo, hi = self._reach
+        tol = 1e-9
+        if bool(np.all(qdot >= lo - tol)) and bool(np.all(qdot <= hi + tol)):
+            return qdot
+        self.reach_limited += 1
+        st = self._stack
+        starts, ends = st.row_ranges(self._last_idx)
+        held_j, held_x = self._j_held, self._x_held
+        np.copyto(held_j, self._j_arm)
+        np.copyto(held_x, self._xred)
+        np.copyto(self._held_box, self._box_arm)  # this solve's bounds (shifted by prior)
+        base = prior if prior is not None else np.zeros(ARM_DOF)
+        held = np.zeros(ARM_DOF, dtype=bool)
+        values = np.zeros(ARM_DOF)
+        for _ in range(ARM_DOF):
+            excess = np.maximum(qdot - hi, lo - qdot)
+            excess[held] = -np.inf
+            j = int(np.argmax(excess))
+            if excess[j] <= tol:
+                break
+            values[j] = hi[j] if qdot[j] > hi[j] else lo[j]
+            held[j] = True
+            # the held joint's motion is known: move it to the references, drop its column
+            held_x -= self._keep_f * (held_j[:, j] * (values[j] - base[j]))
+            held_j[:, j] = 0.0
+            self._held_box[0, j], self._held_box[1, j] = -_FREE, _FREE
+            result = solver.solve_rows(held_j, held_x, st.A, starts, ends, self._held_bounds)
+            qdot = _checked(result.ydot, ARM_DOF, "TPIK2").copy()
+            qdot += base
+            qdot[held] = values[held]
+        out: FloatArray = np.clip(qdot, lo, hi)
+        return out
 
     # --- cooperation -----------------------------------------------------------------------
     def _admissible(
@@ -416,6 +517,10 @@ class VehicleArmController:
         k = achieved_range_projector(j_t, cfg.lambda_, cfg.s_th, power=0.5)
         out: FloatArray = k @ h @ k
         return out
+
+
+_FREE = 1e9
+"""The bound [rad/s] of a held joint's column in the re-solve (its column is zero there)."""
 
 
 def _checked(ydot: FloatArray, n: int, what: str) -> FloatArray:

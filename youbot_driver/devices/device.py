@@ -166,6 +166,13 @@ class MotorDevice:
         return self._last_stop
 
     @property
+    def commanded_velocities(self) -> tuple[float, ...]:
+        """The velocity [rad/s] each axis was commanded by the last ``write()``, after the
+        limits (velocity, braking, acceleration ramp, rpm rounding): where the next
+        ``write()`` ramps from. 0 for an axis in CONFIGURED or not yet written."""
+        return tuple(self._commanded)
+
+    @property
     def last_commands(self) -> dict[int, JointCommand]:
         """The output images sent by the last ``write()``, node -> command."""
         return dict(self._last_commands)
