@@ -8,7 +8,8 @@ links, base}}, min_object_clearance_m (None: no obstacle), max_grasp_error_m /
 max_grasp_error_rad (gripper frames, every pair), grasp_error_pairs {"a-b": {m, rad}},
 max_object_frame_error_m / _rad (the tool frames at the object centre, relative to the first
 robot), max_heading_change_rad {agent: rad} (base yaw from its start), cooperative_residual
-{agent: {max, mean} [m/s, rad/s combined norm]}, projection {max_projected_share (of x_hat
+{agent: {max, mean} [m/s, rad/s combined norm], reach_limited (TPIK2 solves that held a joint
+at the velocity it can reach by the next write)}, projection {max_projected_share (of x_hat
 that eqs. 10-11 removed), projected_ticks, min_admissible_rank {agent: smallest trace H_i}},
 peak_avoidance_activation {agent: value}, mean_weight_toward_avoiding_agent (None when the
 avoidance never activated), deadline_miss_ratio (on the loop clock: the virtual clock in
@@ -47,6 +48,7 @@ def agent_summary(agent: Agent, sim_stats: Mapping[str, int] | None = None) -> d
         "cooperative_residual": {
             "max": agent.residual_max,
             "mean": agent.residual_sum / max(agent.residual_count, 1),
+            "reach_limited": agent.ctrl.reach_limited,
         },
         "wire": {**agent.link.stats.as_dict(), "sent": agent.link.counters.sent},
         "mocap": {
@@ -255,6 +257,13 @@ def print_table(results: Mapping[str, Any], stream: TextIO) -> None:
         (
             "max cooperative residual",
             {k: v.get("max", 0.0) for k, v in results.get("cooperative_residual", {}).items()},
+        ),
+        (
+            "TPIK2 solves held at reachable velocity",
+            {
+                k: v.get("reach_limited", 0)
+                for k, v in results.get("cooperative_residual", {}).items()
+            },
         ),
         (
             "projection: max share removed, ticks",
