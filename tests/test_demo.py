@@ -194,14 +194,16 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "tools" / "demo" / "scenarios"
 #: robots, the weight leaning to the avoiding agent). ``grasp_m`` is that scenario's bound
 #: where it is not met yet (measured figure in the comment).
 LIBRARY = {
-    "default": {"grasp_m": 0.005, "weight": 0.8},  # 2.77 mm, w 0.82
-    "obstacle-b": {"grasp_m": 0.005, "weight": 0.8},  # 1.59 mm
-    "obstacle-ahead": {"grasp_m": 0.005, "weight": 0.8},  # 3.89 mm
-    "two-obstacles": {"grasp_m": 0.005, "weight": None},  # 2.88 mm
-    "noisy-mocap": {"grasp_m": 0.005, "weight": 0.8},  # 3.61 mm
-    "lossy-can": {"grasp_m": 0.005, "weight": 0.8},  # 3.18 mm
-    "three-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "c")},  # 4.91 mm
-    "four-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "d")},  # 6.18 mm
+    "default": {"grasp_m": 0.005, "weight": 0.8},  # 2.68 mm, w 0.84
+    "obstacle-b": {"grasp_m": 0.005, "weight": 0.8},  # 1.60 mm
+    "obstacle-ahead": {"grasp_m": 0.005, "weight": 0.8},  # 3.75 mm
+    "two-obstacles": {"grasp_m": 0.005, "weight": None},  # 2.79 mm
+    "noisy-mocap": {"grasp_m": 0.005, "weight": 0.8},  # 3.49 mm
+    "lossy-can": {"grasp_m": 0.005, "weight": 0.8},  # 2.82 mm
+    "three-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "c")},  # 4.96 mm
+    "four-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "d")},  # 6.19 mm
+    # both bases step aside and turn under the bar; the projection acts on some ticks
+    "diagonal-over": {"grasp_m": 0.005, "weight": None, "projects": None},  # 4.88 mm
 }
 
 
@@ -237,7 +239,9 @@ def test_scenario_library(name: str) -> None:
     # the lever arm, their H lose that direction and eqs. 10-11 act on (almost) every tick
     projects = bounds.get("projects", ())
     proj = res["projection"]
-    if projects:
+    if projects is None:  # may act on some ticks: its share stays bounded
+        assert proj["max_projected_share"] < 0.5
+    elif projects:
         ranks = proj["min_admissible_rank"]
         assert all(ranks[name] < 5.9 for name in projects), ranks
         assert proj["projected_ticks"] > 0.5 * res["run"]["sim_time_s"] * 50
