@@ -261,6 +261,20 @@ def test_tpik2_commands_only_reachable_arm_velocities() -> None:
     assert held.last_residual < 0.999 * miss_clip  # ... and here strictly better
 
 
+def test_tpik2_holding_a_joint_compiles_nothing_in_the_tick() -> None:
+    """The re-solves run on arrays of the types jit.warmup compiled for: a held joint on a
+    fresh machine must not start a compile inside a control tick."""
+    from youbot_hil.control import jit
+    from youbot_hil.control.solvers import kernels
+
+    if not kernels.JIT_ENABLED:
+        pytest.skip("the compiled kernels are disabled here")
+    jit.warmup()
+    before = set(kernels.icat_solve_rows_c.signatures)
+    test_tpik2_commands_only_reachable_arm_velocities()
+    assert set(kernels.icat_solve_rows_c.signatures) == before
+
+
 def test_tpik2_reachable_box_changes_nothing_it_does_not_bind() -> None:
     x_tilde = np.array([0.05, -0.02, 0.01, 0.0, 0.0, 0.1])
     free, q = _reach_controller(None)

@@ -250,7 +250,9 @@ class VehicleArmController:
         self._last_idx: list[int] = []  # the levels of the last solve (stack indices)
         self.reach_limited = 0
         """TPIK2 solves in which a joint was held at its reachable velocity (see tpik2)."""
-        self._j_held = np.zeros_like(self._j_arm)
+        # the arm columns' own layout: the re-solves pass the compiled solve the array types
+        # jit.warmup compiled for (tests: no compile inside a tick)
+        self._j_held = np.zeros_like(st.J)[:, ARM_SLICE]
         self._x_held = np.zeros_like(st.xdot)
         self._held_box = np.zeros((2, ARM_DOF))
         self._held_bounds = VelocityBounds.__new__(VelocityBounds)
