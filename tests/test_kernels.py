@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from youbot_hil.control import jit as control_jit
-from youbot_hil.control.agent.vehicle_arm import YOUBOT_ICAT, VehicleArmController
+from youbot_hil.control.agent.vehicle_arm import VehicleArmController, youbot_solvers
 from youbot_hil.control.model.levels import TaskLevel, VelocityBounds
 from youbot_hil.control.model.youbot import YoubotModel
 from youbot_hil.control.solvers import kernels
@@ -224,9 +224,7 @@ def _controller(jit: bool) -> VehicleArmController:
     target = model.tool_placement()
     target.translation += np.array([0.4, 0.2, -0.1])
     stack = default_stack(model, target, [Hemisphere((0.9, 0.3, 0.0), 0.25)])
-    ctrl = VehicleArmController(
-        model, stack.manager, stack.tool, IcatSolver(YOUBOT_ICAT), IcatSolver(YOUBOT_ICAT, n=5)
-    )
+    ctrl = VehicleArmController(model, stack.manager, stack.tool, *youbot_solvers())
     if not jit:
         ctrl._stack.jit = False
         for solver in (ctrl.solver, ctrl.arm_solver):

@@ -10,9 +10,10 @@ from hypothesis import strategies as st
 
 from youbot_hil.common.errors import CommandError, ConfigError
 from youbot_hil.control.agent.vehicle_arm import (
-    YOUBOT_ICAT,
+    YOUBOT_ICAT_ARM,
     ControllerLimits,
     VehicleArmController,
+    youbot_solvers,
 )
 from youbot_hil.control.model.youbot import (
     BASE_BOTTOM_Z,
@@ -49,9 +50,7 @@ def make(
     if qp:
         ctrl = VehicleArmController(m, st_.manager, st_.tool, HqpSolver(), HqpSolver(n=5))
     else:
-        ctrl = VehicleArmController(
-            m, st_.manager, st_.tool, IcatSolver(YOUBOT_ICAT), IcatSolver(YOUBOT_ICAT, n=5)
-        )
+        ctrl = VehicleArmController(m, st_.manager, st_.tool, *youbot_solvers())
     return ctrl, st_, target
 
 
@@ -187,11 +186,10 @@ def test_reduced_tpik2_equals_stacked(dq: list[float], v: list[float]) -> None:
     target = m.tool_placement()
     target.translation += np.array([0.3, 0.2, 0.0])
     st1 = default_stack(m, target)
-    reduced = VehicleArmController(
-        m, st1.manager, st1.tool, IcatSolver(YOUBOT_ICAT), IcatSolver(YOUBOT_ICAT, n=5)
-    )
+    reduced = VehicleArmController(m, st1.manager, st1.tool, *youbot_solvers())
     st2 = default_stack(m, target)
-    stacked = VehicleArmController(m, st2.manager, st2.tool, IcatSolver(YOUBOT_ICAT))
+    # the stacked form solves TPIK2 with its one solver: the arm tuning, to compare alike
+    stacked = VehicleArmController(m, st2.manager, st2.tool, IcatSolver(YOUBOT_ICAT_ARM))
     a = reduced.tpik2(q, np.array(v), 5.0)
     b = stacked.tpik2(q, np.array(v), 5.0)
     np.testing.assert_allclose(a, b, atol=2e-3)
@@ -230,9 +228,7 @@ def test_cooperation_report_and_top_priority_x_tilde() -> None:
 def _reach_controller(limits: ControllerLimits | None) -> tuple[VehicleArmController, np.ndarray]:
     m = YoubotModel()
     st_ = default_stack(m, m.tool_placement())
-    ctrl = VehicleArmController(
-        m, st_.manager, st_.tool, IcatSolver(), IcatSolver(n=5), limits=limits
-    )
+    ctrl = VehicleArmController(m, st_.manager, st_.tool, *youbot_solvers(), limits=limits)
     return ctrl, ctrl.model.neutral()
 
 

@@ -63,14 +63,18 @@ from youbot_hil.common.errors import (
 )
 from youbot_hil.control.agent.realtime import GcControl
 from youbot_hil.control.agent.timing import LoopTimer
-from youbot_hil.control.agent.vehicle_arm import ControllerLimits, Solver, VehicleArmController
+from youbot_hil.control.agent.vehicle_arm import (
+    ControllerLimits,
+    Solver,
+    VehicleArmController,
+    youbot_solvers,
+)
 from youbot_hil.control.link.agent_link import CoordinatorLink
 from youbot_hil.control.link.wire import Action, AgentReport, AgentStatus, CoordinatorCommand
 from youbot_hil.control.model.activation import increasing
 from youbot_hil.control.model.levels import ARM_DOF, FloatArray
 from youbot_hil.control.model.youbot import YoubotModel
 from youbot_hil.control.solvers.hqp import HqpSolver
-from youbot_hil.control.solvers.icat import IcatSolver
 from youbot_hil.control.tasks import Hemisphere
 from youbot_hil.control.tasks.carried import ObjectShape
 from youbot_hil.control.tasks.stack import DefaultStack, default_stack
@@ -279,7 +283,7 @@ def build_controller(
     if params.solver == "qp":
         solver, arm_solver = HqpSolver(), HqpSolver(n=ARM_DOF)
     else:
-        solver, arm_solver = IcatSolver(), IcatSolver(n=ARM_DOF)
+        solver, arm_solver = youbot_solvers()
     limits = ControllerLimits(
         base_velocity=params.base_velocity,
         arm_acceleration=None if arm_acceleration is None else tuple(arm_acceleration),

@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import numpy as np
@@ -70,12 +70,30 @@ from youbot_hil.control.tasks import BaseVelocityLimitTask, CooperativeVelocityT
 from youbot_hil.control.tasks.actions import ActionManager, Level, LevelStack
 from youbot_hil.control.tasks.velocity import DampingTask, VehicleVelocityTask
 
-YOUBOT_ICAT = IcatConfig(s_th=1e-3, lambda_=1e-4)
-"""iCAT parameters for the youBot hierarchy: damping starts below s_th = 1e-3 in the squared
-units of X^T A X (sigma < 0.03). The youBot tool Jacobian's weakest useful directions have
-sigma ~ 0.1 (its small arm: 0.155 m and 0.135 m links); the generic s_th = 0.01 would damp
-them, and an inexactly projected tool level lets the lower levels (arm shape) leak into it
-(measured: 4 cm tool drift in the reach simulation, 7 mm with this setting)."""
+YOUBOT_ICAT = IcatConfig(s_th=1e-2, lambda_=1e-4)
+"""iCAT parameters of TPIK1 on the youBot (all 8 columns): the reference code's s_th = 0.01
+in the squared units of X^T A X (damping below sigma = 0.1). With three or four robots the
+end robots reach the object frame's roll only through the lever arm (sigma 0.063 at 1.35 m):
+damped here, and H (eqs. 10-11) counts it as the fraction the solve delivers. With 1e-3 here
+too the group asks that roll of them: gripper displacement seed 6.1 mm, three robots 10.4 mm,
+four 18.8 mm, against 2.7, 4.7 and 5.4 mm (docs/object-avoidance.md, "One tuning")."""
+
+YOUBOT_ICAT_ARM = IcatConfig(s_th=1e-3, lambda_=1e-4)
+"""iCAT parameters of TPIK2 on the youBot (the 5 arm columns, the base measured): damping
+below sigma = 0.03. A 6-D tool or cooperative task on 5 joints leaves no null space, so
+whatever its damping withholds goes to the levels below it: with s_th = 0.01 the joint-limit
+level leaked into the cooperative correction (residual 2.4 mm/s where TPIK1 left 0.6 mm/s)
+and the shape level held the reached tool 2.5 cm off its target (7.7 mm with this)."""
+
+
+def youbot_solvers(copy_result: bool = True) -> tuple[IcatSolver, IcatSolver]:
+    """The youBot's one iCAT tuning, as used by the agent, the tests and the bench:
+    (TPIK1 solver over 8 columns, TPIK2 solver over the 5 arm columns). ``copy_result``:
+    see :class:`IcatConfig`."""
+    return (
+        IcatSolver(replace(YOUBOT_ICAT, copy_result=copy_result)),
+        IcatSolver(replace(YOUBOT_ICAT_ARM, copy_result=copy_result), n=ARM_DOF),
+    )
 
 
 CORRECTION_LEVELS = frozenset({"physical", "obstacles", "damping"})

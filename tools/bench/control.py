@@ -22,7 +22,6 @@ VelocityLimit (the same joint position and velocity limits).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -34,11 +33,10 @@ import numpy as np
 from youbot_hil.common.errors import SolverError
 from youbot_hil.common.optional import require
 from youbot_hil.control import jit
-from youbot_hil.control.agent.vehicle_arm import YOUBOT_ICAT, Solver, VehicleArmController
+from youbot_hil.control.agent.vehicle_arm import Solver, VehicleArmController, youbot_solvers
 from youbot_hil.control.model.levels import FloatArray
 from youbot_hil.control.model.youbot import READY_POSE, YoubotModel
 from youbot_hil.control.solvers.hqp import HqpSolver
-from youbot_hil.control.solvers.icat import IcatSolver
 from youbot_hil.control.tasks import Hemisphere
 from youbot_hil.control.tasks.stack import default_stack
 from youbot_hil.tools.cli import args as cli_args
@@ -59,7 +57,7 @@ def _controller(solver: Solver, arm_solver: Solver | None = None) -> VehicleArmC
 
 def _record(n: int) -> list[tuple[FloatArray, FloatArray]]:
     """(q, measured base twist) along a closed-loop run."""
-    ctrl = _controller(IcatSolver(YOUBOT_ICAT), IcatSolver(YOUBOT_ICAT, n=5))
+    ctrl = _controller(*youbot_solvers())
     q = ctrl.model.neutral()
     out = []
     for k in range(n):
@@ -108,7 +106,7 @@ def _pink_step(
     from pink.limits import ConfigurationLimit, VelocityLimit
     from pink.tasks import FrameTask, PostureTask
 
-    ctrl = _controller(IcatSolver(YOUBOT_ICAT))
+    ctrl = _controller(youbot_solvers()[0])
     model = ctrl.model
     target = ctrl.tool_task.target  # type: ignore[attr-defined]
     ready = model.to_pinocchio(np.array([*READY_POSE, 0.0, 0.0, 0.0]))
@@ -161,11 +159,11 @@ def run(iterations: int = 2000, warmup: int = 100) -> dict[str, Any]:
     }
     samples = _record(max(50, min(iterations, 400)))
     steps: dict[str, Callable[[int], object]] = {}
-    icat = dataclasses.replace(YOUBOT_ICAT, copy_result=False)
+    tpik1, tpik2 = youbot_solvers(copy_result=False)
     pairs: dict[str, tuple[Solver, Solver | None]] = {
-        "icat": (IcatSolver(icat), IcatSolver(icat, n=5)),
+        "icat": (tpik1, tpik2),
         "qp": (HqpSolver(), HqpSolver(n=5)),
-        "icat_stacked": (IcatSolver(icat), None),
+        "icat_stacked": (youbot_solvers(copy_result=False)[0], None),
     }
     breakdown: dict[str, float] = {}
     for name, (solver, arm_solver) in pairs.items():
