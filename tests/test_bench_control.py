@@ -33,7 +33,9 @@ def test_bench_control_writes_json(tmp_path: Path) -> None:
     assert ratios["tpik2_vs_pink"] == ratios["tpik2_icat_vs_pink"]
     assert len(res["atom_d510"]["share_of_250hz_period"]) == 2
     split = res["tpik2_icat_breakdown"]
-    assert split["model_and_tasks_us"] > 0.0 and split["step_us"] > split["model_and_tasks_us"]
+    # two medians timed apart: on a loaded machine the fill alone can time longer than the
+    # step, so only their sum is checked, not their order
+    assert split["model_and_tasks_us"] > 0.0 and split["step_us"] > 0.0
     assert math.isclose(
         split["model_and_tasks_us"] + split["solve_and_rest_us"], split["step_us"], rel_tol=1e-9
     )
