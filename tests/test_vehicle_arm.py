@@ -235,18 +235,28 @@ def _reach_controller(limits: ControllerLimits | None) -> tuple[VehicleArmContro
 ACC = (1.5, 1.5, 1.5, 1.5, 1.5)  # the driver's arm ramp [rad/s^2]
 
 
-def test_tpik2_commands_only_reachable_arm_velocities() -> None:
-    """The arm runs at the velocity the hierarchy asks, but joint 3 lags by 0.1 rad/s: it is
-    held at what it reaches in one period, and the other joints take over what they can."""
+Lag = tuple[VehicleArmController, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _joint_3_lags() -> Lag:
+    """The arm runs at the velocity the hierarchy asks, but joint 3 lags by 0.1 rad/s; one
+    TPIK2 of a controller that knows the arm's 1.5 rad/s^2 -> (controller, its output,
+    x_tilde, the velocities asked without that knowledge, the arm's velocities now)."""
     x_tilde = np.array([0.12, 0.04, -0.03, 0.0, 0.08, 0.0])
     free, q = _reach_controller(None)
     wanted = free.tpik2(q, np.zeros(3), 1.0, x_tilde)
     held, _ = _reach_controller(ControllerLimits(arm_acceleration=ACC))
     now = wanted.copy()
     now[2] -= 0.1
-    dt = 0.004
-    out = held.tpik2(q, np.zeros(3), 1.0, x_tilde, arm_velocity=now, dt=dt)
-    step = np.array(ACC) * dt
+    out = held.tpik2(q, np.zeros(3), 1.0, x_tilde, arm_velocity=now, dt=0.004)
+    return held, out, x_tilde, wanted, now
+
+
+def test_tpik2_commands_only_reachable_arm_velocities() -> None:
+    """Joint 3 is held at what it reaches in one period (4 ms), and the other joints take
+    over what they can."""
+    held, out, x_tilde, wanted, now = _joint_3_lags()
+    step = np.array(ACC) * 0.004
     assert np.all(out >= now - step - 1e-12) and np.all(out <= now + step + 1e-12)
     assert held.reach_limited == 1
     # holding and solving again is no worse for the top task than clipping each joint
@@ -267,7 +277,8 @@ def test_tpik2_holding_a_joint_compiles_nothing_in_the_tick() -> None:
         pytest.skip("the compiled kernels are disabled here")
     jit.warmup()
     before = set(kernels.icat_solve_rows_c.signatures)
-    test_tpik2_commands_only_reachable_arm_velocities()
+    held, *_ = _joint_3_lags()
+    assert held.reach_limited == 1
     assert set(kernels.icat_solve_rows_c.signatures) == before
 
 

@@ -263,8 +263,6 @@ class VehicleArmController:
         acc = self.limits.arm_acceleration
         self._acc = None if acc is None else np.asarray(acc, dtype=np.float64)
         self._reach = np.zeros((2, ARM_DOF))  # rows: lower, upper of the reachable velocities
-        self._reach_from: FloatArray | None = None  # the arm's velocity now, when in force
-        self._reach_dt = 0.0
         self._last_idx: list[int] = []  # the levels of the last solve (stack indices)
         self.reach_limited = 0
         """TPIK2 solves in which a joint was held at its reachable velocity (see tpik2)."""
@@ -389,9 +387,9 @@ class VehicleArmController:
         self.vehicle.set_measured(base_twist)
         v = self.vehicle.xdot
         self.model.update(q)
-        self._reach_from = None
+        reach = None  # (the arm's velocity now [rad/s], the step it can take [rad/s])
         if self._acc is not None and arm_velocity is not None and dt > 0.0:
-            self._reach_from, self._reach_dt = arm_velocity, float(dt)
+            reach = (arm_velocity, self._acc * float(dt))
         self._ap2[0] = 1.0
         self._ap2[2:] = self.actions.activations(t)
         self._set_cooperative(x_tilde, self._ap2, 1)
@@ -406,11 +404,11 @@ class VehicleArmController:
         )
         if prior is not None:
             self._ap2[self._optional] = 0.0  # the correction keeps only the safety levels
-        result, _ = self._solve(self.arm_solver, self._ap2, v, True, prior)
+        result, _ = self._solve(self.arm_solver, self._ap2, v, True, prior, reach)
         qdot = _checked(result.ydot, ARM_DOF, "TPIK2").copy()
         if prior is not None:
             qdot += prior
-        if self._reach_from is not None and type(self.arm_solver) is IcatSolver:
+        if reach is not None and type(self.arm_solver) is IcatSolver:
             qdot = self._hold_reachable(self.arm_solver, qdot, prior)
         if x_tilde is not None:  # the cooperative row holds J_t of this update
             self._y2[ARM_SLICE] = qdot
@@ -427,10 +425,12 @@ class VehicleArmController:
         v: FloatArray | None,
         reduced: bool,
         prior: FloatArray | None = None,
+        reach: tuple[FloatArray, FloatArray] | None = None,
     ) -> tuple[SolveResult, list[TaskLevel]]:
         """Fill the stack at activations ``ap`` and solve it (the full 8 columns, or with
         ``reduced`` the arm columns with x_dot_k - J_k,base v); returns the result and the
-        levels solved. An IcatSolver solves the stack rows in one compiled call."""
+        levels solved. An IcatSolver solves the stack rows in one compiled call. ``reach``:
+        (arm velocity now, step) [rad/s] of a reduced solve, see :meth:`tpik2`."""
         st = self._stack
         idx = st.fill_indices(self.model, ap)
         if reduced and v is not None:
@@ -448,8 +448,8 @@ class VehicleArmController:
                     for sl in self._damping_rows:
                         self._xred[sl] = 0.0
             self._bounds(None)
-            if self._reach_from is not None:
-                self._reachable(type(solver) is not IcatSolver)
+            if reach is not None:
+                self._reachable(*reach, as_bounds=type(solver) is not IcatSolver)
             if prior is not None:
                 self._lower[ARM_SLICE] -= prior
                 self._upper[ARM_SLICE] -= prior
@@ -465,15 +465,13 @@ class VehicleArmController:
             return solver.solve_rows(J, xdot, st.A, starts, ends, bounds), levels
         return solver.solve(levels, bounds), levels
 
-    def _reachable(self, as_bounds: bool) -> None:
-        """The velocities [rad/s] the arm joints can reach by the next write, inside this
-        solve's velocity bounds (so never outside them); with ``as_bounds`` they replace the
-        arm bounds (a QP keeps them itself)."""
+    def _reachable(self, now: FloatArray, step: FloatArray, as_bounds: bool) -> None:
+        """The velocities [rad/s] the arm joints can reach by the next write, ``now`` +-
+        ``step``, inside this solve's velocity bounds (so never outside them); with
+        ``as_bounds`` they replace the arm bounds (a QP keeps them itself)."""
         lower, upper = self._lower[ARM_SLICE], self._upper[ARM_SLICE]
-        step = self._acc * self._reach_dt  # type: ignore[operator]
-        now = self._reach_from
-        np.clip(now - step, lower, upper, out=self._reach[0])  # type: ignore[operator]
-        np.clip(now + step, lower, upper, out=self._reach[1])  # type: ignore[operator]
+        np.clip(now - step, lower, upper, out=self._reach[0])
+        np.clip(now + step, lower, upper, out=self._reach[1])
         if as_bounds:
             lower[:] = self._reach[0]
             upper[:] = self._reach[1]
@@ -511,8 +509,7 @@ class VehicleArmController:
             held_j[:, j] = 0.0
             self._held_box[0, j], self._held_box[1, j] = -_FREE, _FREE
             result = solver.solve_rows(held_j, held_x, st.A, starts, ends, self._held_bounds)
-            qdot = _checked(result.ydot, ARM_DOF, "TPIK2").copy()
-            qdot += base
+            qdot = _checked(result.ydot, ARM_DOF, "TPIK2") + base
             qdot[held] = values[held]
         out: FloatArray = np.clip(qdot, lo, hi)
         return out
