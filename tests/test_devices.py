@@ -204,6 +204,10 @@ def test_velocity_is_ramped_and_converted(arm_rig: Rig) -> None:
     assert commanded[0] == ARM_JOINTS[0].rpm_to_velocity(sent[5].value)
     assert commanded[0] == pytest.approx(step, abs=1e-3) and commanded[1:4] == (0.0, 0.0, 0.0)
     assert commanded[4] == pytest.approx(-step, abs=1e-3)
+    # the next write ramps over the time since this one (a late cycle: further)
+    cfg = arm.config
+    assert arm.ramp_interval(arm_rig.now + 2.5 * cfg.period) == pytest.approx(2.5 * cfg.period)
+    assert arm.ramp_interval(arm_rig.now + 100.0) == cfg.max_step
     for _ in range(400):
         arm.set_joint_velocities([10.0, 0.0, 0.0, 0.0, 0.0])  # far above the limit
         sent = arm_rig.step()

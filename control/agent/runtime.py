@@ -327,7 +327,6 @@ class Agent:
         self.state = AgentState.INIT
         self.records: list[AgentRecord] = []
         self.stop_time_s: float | None = None
-        self._arm_period = 1.0 / params.arm_rate_hz
         self.fast_timer = LoopTimer(f"{params.name}_arm", 1.0 / params.arm_rate_hz)
         self.slow_timer = LoopTimer(f"{params.name}_base", 1.0 / params.base_rate_hz)
         self.sample = AgentSample()
@@ -574,7 +573,7 @@ class Agent:
                 now,
                 x_tilde,
                 np.asarray(self.arm.commanded_velocities),
-                self._arm_period,
+                self.arm.ramp_interval(now),  # late ticks: the driver ramps further
             )
             res = self.ctrl.last_residual
             self.residual_max = max(self.residual_max, res)

@@ -172,6 +172,13 @@ class MotorDevice:
         ``write()`` ramps from. 0 for an axis in CONFIGURED or not yet written."""
         return tuple(self._commanded)
 
+    def ramp_interval(self, now: float) -> float:
+        """The interval [s] a ``write(now)`` ramps the commands over (at the acceleration
+        limit): the time since the last write, within [1e-6, ``config.max_step``]; the
+        nominal period before the first write."""
+        dt = self.config.period if self._last_write is None else now - self._last_write
+        return min(max(dt, 1e-6), self.config.max_step)
+
     @property
     def last_commands(self) -> dict[int, JointCommand]:
         """The output images sent by the last ``write()``, node -> command."""
@@ -406,8 +413,7 @@ class MotorDevice:
         if self._state is DeviceState.CONNECTED:
             raise DeviceStateError(f"{self.name}: write() before configure()")
         self._now = now
-        dt = self.config.period if self._last_write is None else now - self._last_write
-        dt = min(max(dt, 1e-6), self.config.max_step)
+        dt = self.ramp_interval(now)
         self._last_write = now
         self._check_application(now)
         self._predict(now)
