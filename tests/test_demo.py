@@ -191,20 +191,19 @@ SCENARIOS = Path(__file__).resolve().parents[1] / "tools" / "demo" / "scenarios"
 
 #: The packaged scenarios and the bounds each run is held to (issue 13's "done when": the
 #: goal, positive clearances, gripper displacement at most 5 mm / 0.5 degree with two
-#: robots, the weight leaning to the avoiding agent). ``grasp_m`` is that scenario's bound
-#: where it is not met yet (measured figure in the comment).
+#: robots, at most 10 mm with three or four, the weight leaning to the avoiding agent;
+#: measured figures in the comments).
 LIBRARY = {
-    "default": {"grasp_m": 0.005, "weight": 0.8},  # 2.69 mm, w 0.84
-    "obstacle-b": {"grasp_m": 0.005, "weight": 0.8},  # 1.81 mm
-    "obstacle-ahead": {"grasp_m": 0.005, "weight": 0.8},  # 3.71 mm
-    "two-obstacles": {"grasp_m": 0.005, "weight": None},  # 2.77 mm
-    "noisy-mocap": {"grasp_m": 0.005, "weight": 0.8},  # 3.49 mm
-    "lossy-can": {"grasp_m": 0.005, "weight": 0.8},  # 2.99 mm
-    "three-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "c")},  # 4.73 mm
-    "four-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "d")},  # 5.41 mm
-    # both bases step aside and turn under the bar; the projection acts on some ticks. Not
-    # met yet: 5.15 mm, the avoiding arm held at its 1.5 rad/s^2 for 0.4 s
-    "diagonal-over": {"grasp_m": 0.0055, "weight": None, "projects": None},  # 5.15 mm
+    "default": {"grasp_m": 0.005, "weight": 0.8},  # 1.17 mm
+    "obstacle-b": {"grasp_m": 0.005, "weight": 0.8},  # 1.13 mm
+    "obstacle-ahead": {"grasp_m": 0.005, "weight": 0.8},  # 1.30 mm
+    "two-obstacles": {"grasp_m": 0.005, "weight": None},  # 1.19 mm
+    "noisy-mocap": {"grasp_m": 0.005, "weight": 0.8},  # 2.69 mm
+    "lossy-can": {"grasp_m": 0.005, "weight": 0.8},  # 1.13 mm
+    "three-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "c")},  # 2.28 mm
+    "four-robots": {"grasp_m": 0.010, "weight": None, "projects": ("a", "d")},  # 2.10 mm
+    # both bases step aside and turn under the bar; the projection acts on some ticks
+    "diagonal-over": {"grasp_m": 0.005, "weight": None, "projects": None},  # 2.33 mm
 }
 
 

@@ -522,28 +522,46 @@ def test_homing_ignores_a_current_spike_while_the_joint_moves() -> None:
     assert homing.finished
 
 
-def test_base_predicted_twist_adds_the_commands_written_since_the_read(base_rig: Rig) -> None:
-    """TPIK2 runs between base reads: the prediction is the measured twist plus the change
-    of the command written since, so a blocked base stays blocked in it."""
+def test_base_predicted_twist_ramps_to_the_commands_written_since_the_read(base_rig: Rig) -> None:
+    """TPIK2 runs between base reads: the prediction ramps from where the wheels were at a
+    write to its command, at the driver's acceleration limit; a measurement inside that
+    ramp restarts it, one beyond it (a blocked base) stays in it as an offset, so a blocked
+    base stays blocked in the prediction."""
     base = base_rig.dev
     assert isinstance(base, Base)
     base_rig.enabled()
     base.set_twist(0.2, 0.0, 0.0)
     base_rig.now += DT
-    base.write(base_rig.now)  # written, not yet measured
+    written = base_rig.now
+    base.write(written)  # written, not yet measured: the wheels have not moved
     assert base.twist.vx == 0.0
-    first = base.predicted_twist.vx
+    assert base.predicted_twist_at(written).vx == pytest.approx(0.0, abs=1e-9)
+    first = base.predicted_twist_at(written + 10 * DT).vx  # the ramp done: the command
     assert 0.0 < first <= 0.2  # the slewed command's first step
+    one = base.predicted_twist_at(written + DT).vx  # (the command is rounded to whole rpm)
+    assert one == pytest.approx(first, rel=0.05)
+    half = base.predicted_twist_at(written + DT / 2).vx
+    assert half == pytest.approx(one / 2, rel=1e-6)  # ramping at the acceleration limit
     base_rig.ctl.respond()
     base.read(base_rig.now, timeout=0.2)
-    assert base.predicted_twist.vx == pytest.approx(base.twist.vx, abs=1e-9)  # measured now
-    assert base.twist.vx == pytest.approx(first, rel=1e-2)
+    assert base.twist.vx == pytest.approx(first, rel=1e-2)  # this firmware answers at once
+    now = base.predicted_twist_at(base_rig.now).vx
+    assert now == pytest.approx(base.twist.vx, abs=1e-9)  # the measurement wins
     base_rig.ctl.stalled.update({1, 2, 3, 4})  # the wheels are held: they report 0 rpm
     base.set_twist(0.2, 0.0, 0.0)
     base_rig.step()
-    assert base.twist.vx == 0.0 and base.predicted_twist.vx == 0.0  # the measurement wins
+    assert base.twist.vx == 0.0
+    assert base.predicted_twist_at(base_rig.now).vx == pytest.approx(0.0, abs=1e-9)
+    for _ in range(5):  # blocked: the commands ramp on, the prediction does not follow
+        base.set_twist(0.2, 0.0, 0.0)
+        base_rig.step()
+        assert base.predicted_twist_at(base_rig.now).vx == pytest.approx(0.0, abs=1e-9)
+    commanded = base.commanded_velocities
     base.set_twist(0.2, 0.0, 0.0)
     base_rig.now += DT
     base.write(base_rig.now)
-    step = base.predicted_twist.vx
-    assert 0.0 < step < first + 1e-9  # only the new command's change is added
+    assert abs(base.commanded_velocities[0]) > abs(commanded[0])  # still ramping up
+    step = base.predicted_twist_at(base_rig.now + DT).vx
+    # only the commands' change since the sample the last status shows is added (the
+    # status was sampled as the write before this one arrived: two steps of the ramp)
+    assert 0.0 < step < 2 * first + 1e-9

@@ -566,7 +566,7 @@ class Agent:
             q = self._configuration(now)
             if q is None:
                 raise MocapTimeout("no arm state")
-            twist = self.base.predicted_twist
+            twist = self.base.predicted_twist_at(now)
             qdot = self.ctrl.tpik2(
                 q,
                 np.array([twist.vx, twist.vy, twist.wz]),

@@ -53,7 +53,14 @@ class Base(MotorDevice):
         super().__init__(transport, specs, config if config is not None else BASE_CONFIG, name)
         self.geometry = geometry
         self.odometry = WheelOdometry(geometry)
-        self._commanded_at_read = [0.0] * 4
+        # the wheel ramp model behind predicted_twist_at (per wheel, [rad/s]): the command
+        # before the last write, the last write's command and time, the modelled velocity
+        # at that write, and the tracking offset the statuses show against the model
+        self._cmd_before = [0.0] * 4
+        self._cmd_last = [0.0] * 4
+        self._written_at: float | None = None
+        self._ramp_from = [0.0] * 4
+        self._offset = [0.0] * 4
 
     def set_twist(self, vx: float, vy: float, wz: float) -> None:
         """Base velocity: vx [m/s] forward, vy [m/s] left, wz [rad/s] counterclockwise.
@@ -97,24 +104,49 @@ class Base(MotorDevice):
             return Twist2D()
         return wheels_to_twist(WheelVector(*velocities), self.geometry)
 
-    @property
-    def predicted_twist(self) -> Twist2D:
-        """The base twist now: the measured one plus what the commands written since that
-        measurement changed (per wheel, ``w_measured + (w_commanded - w_commanded_then)``).
+    def predicted_twist_at(self, now: float) -> Twist2D:
+        """The base twist [m/s, m/s, rad/s] at ``now`` [s]: the wheels' ramp toward the
+        commands written, corrected by what the last statuses showed.
 
-        The wheel statuses arrive at the base rate and the command goes out after them, so
-        between two reads the measured twist is up to one base period behind a base that
-        accelerates: a fast arm loop that compensates the base's motion (TPIK2) would
-        compensate the old twist. The prediction keeps what the measurement shows (slip,
-        a blocked wheel, a ramp the firmware has not finished) and adds the known change
-        of the input; with no command written since the read it is the measured twist.
+        The wheel statuses arrive at the base rate, and each one was sampled when the
+        controller took the command it answers, before that command acted (cyclic process
+        data: outputs and inputs in one exchange). A fast arm loop that compensates the
+        base's motion (TPIK2) between two base reads would compensate a twist one base
+        period old. Here each wheel is modelled as ramping from where it was at the last
+        write toward that write's command at the driver's acceleration limit (the
+        controller's own ramp is at least as fast, see ``DeviceConfig.following_lag_
+        cycles``), so the prediction follows the base through the period. A measured
+        velocity between the command before the last write and the last one is a ramp in
+        progress (the model restarts from it); beyond them, a tracking offset (slip, a
+        blocked wheel) that the prediction keeps: a blocked base stays blocked in it, and
+        only the change of the commands is added. The measured twist before the first
+        write, zero before the first status.
         """
-        velocities = self.joint_state.velocities
-        if any(math.isnan(v) for v in velocities):
+        if any(math.isnan(v) for v in self.joint_state.velocities):
             return Twist2D()
-        then = self._commanded_at_read
-        wheels = [m + c - t for m, c, t in zip(velocities, self._commanded, then, strict=True)]
+        if self._written_at is None:
+            return self.twist
+        since = max(0.0, now - self._written_at)
+        wheels = [
+            o + lim.slew(c, b, lm.max_acceleration, since)
+            for o, c, b, lm in zip(
+                self._offset, self._cmd_last, self._ramp_from, self.limits, strict=True
+            )
+        ]
         return wheels_to_twist(WheelVector(*wheels), self.geometry)
+
+    def write(self, now: float) -> None:
+        """:meth:`MotorDevice.write`, and the ramp model of :meth:`predicted_twist_at` moved
+        to this write's commands."""
+        if self._written_at is not None:
+            since = max(0.0, now - self._written_at)
+            for i, lm in enumerate(self.limits):
+                self._ramp_from[i] = lim.slew(
+                    self._cmd_last[i], self._ramp_from[i], lm.max_acceleration, since
+                )
+        super().write(now)
+        self._cmd_before, self._cmd_last = self._cmd_last, list(self._commanded)
+        self._written_at = now
 
     def reset_odometry(self, pose: Pose2D | None = None) -> None:
         """Restart the odometry at ``pose`` (default: the origin)."""
@@ -128,6 +160,11 @@ class Base(MotorDevice):
         return list(lim.slew_vector(capped, self._commanded, accels, dt))
 
     def _after_read(self, now: float, fresh: dict[int, JointStatus]) -> None:
-        self._commanded_at_read = list(self._commanded)
+        velocities = self.joint_state.velocities
+        for i, node in enumerate(self.nodes):
+            if node in fresh and not math.isnan(velocities[i]):
+                lo, hi = sorted((self._cmd_before[i], self._cmd_last[i]))
+                ramp = min(max(velocities[i], lo), hi)  # the ramp in progress at the sample
+                self._ramp_from[i], self._offset[i] = ramp, velocities[i] - ramp
         if all(n in fresh for n in self.nodes):
             self.odometry.update(WheelVector(*self.joint_state.positions))
