@@ -469,12 +469,13 @@ class VehicleArmController:
         """The velocities [rad/s] the arm joints can reach by the next write, ``now`` +-
         ``step``, inside this solve's velocity bounds (so never outside them); with
         ``as_bounds`` they replace the arm bounds (a QP keeps them itself)."""
-        lower, upper = self._lower[ARM_SLICE], self._upper[ARM_SLICE]
-        np.clip(now - step, lower, upper, out=self._reach[0])
-        np.clip(now + step, lower, upper, out=self._reach[1])
+        box, reach = self._box_arm, self._reach  # rows: lower, upper
+        np.subtract(now, step, out=reach[0])
+        np.add(now, step, out=reach[1])
+        np.maximum(reach, box[0], out=reach)
+        np.minimum(reach, box[1], out=reach)
         if as_bounds:
-            lower[:] = self._reach[0]
-            upper[:] = self._reach[1]
+            box[:] = reach
 
     def _hold_reachable(
         self, solver: IcatSolver, qdot: FloatArray, prior: FloatArray | None
@@ -484,7 +485,12 @@ class VehicleArmController:
         the others, until none is outside (see :meth:`tpik2`)."""
         lo, hi = self._reach
         tol = 1e-9
-        if bool(np.all(qdot >= lo - tol)) and bool(np.all(qdot <= hi + tol)):
+        # plain floats: on 5 elements numpy's comparisons cost ten times more (this runs
+        # every arm tick)
+        if all(
+            a - tol <= v <= b + tol
+            for v, a, b in zip(qdot.tolist(), lo.tolist(), hi.tolist(), strict=True)
+        ):
             return qdot
         self.reach_limited += 1
         st = self._stack
