@@ -186,7 +186,7 @@ def test_with_agents_adds_robots_on_the_line() -> None:
     assert with_agents(packaged, 2).object_half_sizes == packaged.object_half_sizes
 
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "tools" / "demo" / "scenarios"
+SCENARIOS = Path(__file__).resolve().parents[1] / "tools" / "scenarios"
 
 
 #: The packaged scenarios and the bounds each run is held to (issue 13's "done when": the

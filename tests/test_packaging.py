@@ -20,7 +20,7 @@ PACKAGE_DIR: dict[str, str] = CFG["tool"]["setuptools"]["package-dir"]
 PACKAGES: list[str] = CFG["tool"]["setuptools"]["packages"]
 OLD_NAMES = ("control", "tools", "mocap", "sim_backend", "youbot_driver", "youbot_common")
 DATA = ("youbot_hil/driver/youbot.dbc", "youbot_hil/control/model/youbot.urdf",
-        "youbot_hil/tools/demo/scenarios/default.toml", "youbot_hil/control/py.typed")  # fmt: skip
+        "youbot_hil/tools/scenarios/default.toml", "youbot_hil/control/py.typed")  # fmt: skip
 
 
 def _on_disk() -> set[str]:

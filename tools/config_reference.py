@@ -59,7 +59,7 @@ KINDS: tuple[FileKind, ...] = (
     FileKind(
         "Demo scenario",
         "`youbot-hil demo --scenario FILE`",
-        "`tools/demo/scenarios/default.toml` (docs/scenarios.md)",
+        "`tools/scenarios/default.toml` (docs/scenarios.md)",
         scenario.SECTIONS,
     ),
 )

@@ -45,7 +45,7 @@ MAX_MEMORY_GROWTH = 0.05
 
 def soak_scenario_path() -> Path:
     """The packaged soak scenario."""
-    return Path(str(resources.files("youbot_hil.tools.demo").joinpath("scenarios/soak.toml")))
+    return Path(str(resources.files("youbot_hil.tools").joinpath("scenarios/soak.toml")))
 
 
 def configure(p: argparse.ArgumentParser) -> None:

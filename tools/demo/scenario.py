@@ -1,7 +1,7 @@
 """Demo scenarios in TOML: robots, the carried object, obstacles, goal, rates, noise, faults.
 
 The format is documented in ``docs/scenarios.md``; the default scenario ships with the
-package (``tools/demo/scenarios/default.toml``). Unknown sections and keys are errors (a typo must
+package (``tools/scenarios/default.toml``). Unknown sections and keys are errors (a typo must
 not silently fall back to a default); every error names the file and the entry.
 """
 
@@ -384,7 +384,7 @@ def parse_scenario(doc: Mapping[str, Any], source: str = "<scenario>") -> Scenar
 
 def default_scenario_path() -> Path:
     """The packaged default scenario."""
-    return Path(str(resources.files("youbot_hil.tools.demo").joinpath("scenarios/default.toml")))
+    return Path(str(resources.files("youbot_hil.tools").joinpath("scenarios/default.toml")))
 
 
 def load_scenario(path: str | Path | None = None) -> Scenario:
