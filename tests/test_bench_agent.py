@@ -9,17 +9,64 @@ from typing import Any
 
 import pytest
 
-from youbot_hil.tools.bench.agent import ARM_PHASES, BASE_PHASES
+from youbot_hil.common.errors import BusError
+from youbot_hil.tools.bench import agent as agent_bench
+from youbot_hil.tools.bench.agent import LOCKSTEP_BACKENDS, run_ethercat
+from youbot_hil.tools.bench.phases import ARM_PHASES, BASE_PHASES, Phases, summaries
 from youbot_hil.tools.cli.main import main
 
 
-def test_bench_agent_writes_every_phase(tmp_path: Path) -> None:
+@pytest.mark.parametrize("backend", LOCKSTEP_BACKENDS)
+def test_bench_agent_writes_every_phase(tmp_path: Path, backend: str) -> None:
     out = tmp_path / "agent.json"
-    assert main(["bench", "agent", "--duration", "1.5", "--skip", "0.5", "--json", str(out)]) == 0
+    argv = ["bench", "agent", "--duration", "1.5", "--skip", "0.5", "--backend", backend]
+    assert main([*argv, "--json", str(out)]) == 0
     runs = json.loads(out.read_text())["backends"]
-    assert set(runs) == {"direct", "can-virtual"}
-    for backend, res in runs.items():
-        _check(res, backend)
+    assert set(runs) == {backend}
+    _check(runs[backend], backend)
+    assert runs[backend]["simulator_step"]["n"] >= runs[backend]["arm_tick"]["tick"]["n"]
+
+
+def test_bench_agent_over_ethercat_reports_the_rehearsed_robots_phases(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The ethercat backend reads robot a's phases and real-time settings out of a
+    rehearsal's results (the rehearsal itself, with --profile-phases on real pysoem, is
+    test_rehearse's); here a rehearsal's results are built from timed calls."""
+    import youbot_hil.tools.rehearse.run as rehearse_run
+
+    monkeypatch.setitem(__import__("sys").modules, "pysoem", object())  # require() passes
+    arm, base = Phases(ARM_PHASES), Phases(BASE_PHASES)
+    arm_tick = arm.tick(arm.timed("tpik2", lambda: None), lambda: True)
+    base_tick = base.tick(base.timed("tpik1", lambda: None), lambda: True)
+    for k in range(10):
+        arm_tick()
+        if k % 5 == 0:
+            base_tick()
+    seen: dict[str, Any] = {}
+
+    def rehearsal(scenario: Any, args: Any) -> dict[str, Any]:
+        seen.update(vars(args))
+        return {"phases": {"a": summaries(arm, base)},
+                "realtime": {"a": {"applied": ["SCHED_FIFO 80"], "refused": []}}}  # fmt: skip
+
+    monkeypatch.setattr(rehearse_run, "run_rehearsal", rehearsal)
+    res = run_ethercat(3.0)
+    assert seen["profile_phases"] is True and seen["robot_bus"] == "ethercat"
+    assert seen["duration"] == 3.0
+    assert res["backend"] == "ethercat" and res["arm_tick"]["tick"]["n"] == 10
+    _check(res, "ethercat")
+    agent_bench._print(res)
+    assert "real-time settings: wall clock (rehearsal, robot host a): SCHED_FIFO 80" in (
+        capsys.readouterr().out
+    )
+
+    def no_tick(scenario: Any, args: Any) -> dict[str, Any]:
+        return {"phases": {"a": None}}
+
+    monkeypatch.setattr(rehearse_run, "run_rehearsal", no_tick)
+    with pytest.raises(BusError, match="never became ACTIVE"):
+        run_ethercat(3.0)
 
 
 def _check(res: dict[str, Any], backend: str) -> None:
@@ -36,4 +83,3 @@ def _check(res: dict[str, Any], backend: str) -> None:
         assert parts == pytest.approx(figures["tick"]["mean_us"], rel=1e-6)
     assert res["arm_tick"]["tick"]["n"] > 4 * res["base_tick"]["tick"]["n"]  # 250 Hz vs 50 Hz
     assert res["backend"] == backend
-    assert res["simulator_step"]["n"] >= res["arm_tick"]["tick"]["n"]

@@ -21,6 +21,7 @@ from typing import Any
 import pytest
 
 from youbot_hil.common.errors import ConfigError
+from youbot_hil.tools.bench.phases import ARM_PHASES, BASE_PHASES
 from youbot_hil.tools.cli.main import main
 from youbot_hil.tools.demo.processes.run import MAX_CONSECUTIVE_MISSES
 from youbot_hil.tools.demo.results import print_table
@@ -158,7 +159,7 @@ def _rehearse(
         lan.open()
         demo = Rehearsal(dataclasses.replace(load_scenario(), duration_s=6.0), lan,
                          skew_s=SKEW_S, seed=1, workdir=folder, max_consecutive_misses=100,
-                         ethercat=ethercat)  # fmt: skip
+                         ethercat=ethercat, profile_phases=ethercat)  # fmt: skip
         demo.start()
         demo.run()
         results = demo.results()
@@ -303,6 +304,28 @@ def test_ethercat_rehearsal_moves_the_group_over_the_emulated_chains(
     text = table.getvalue()
     assert re.search(r"^a EtherCAT link, cycles, failed, lost +up, \d+, \d+, 0$", text, re.M)
     assert re.search(r"^b EtherCAT frames sent/recv/errors +\d+ / \d+ / 0$", text, re.M)
+
+
+def test_ethercat_rehearsal_times_the_agents_ticks_phase_by_phase(
+    ethercat_rehearsal: tuple[dict[str, Any], Path, str],
+) -> None:
+    """``youbot-hil agent --profile-phases`` on each robot host: the phases of its ACTIVE
+    ticks in its summary, gathered by the rehearsal (``bench agent --backend ethercat``);
+    and each host's real-time settings, applied or refused."""
+    results = ethercat_rehearsal[0]
+    for name in ("a", "b"):
+        argv = next(c for c in results["hosts"] if c["name"] == f"robot-{name}")["commands"]
+        assert any("--profile-phases" in cmd for cmd in argv)
+        phases = results["phases"][name]
+        for tick, parts in (("arm_tick", ARM_PHASES), ("base_tick", BASE_PHASES)):
+            figures = phases[tick]
+            n = figures["tick"]["n"]
+            assert n > 0 and all(figures[p]["n"] == n for p in (*parts, "rest"))
+            total = sum(figures[p]["mean_us"] for p in (*parts, "rest"))
+            assert total == pytest.approx(figures["tick"]["mean_us"], rel=1e-6)
+        assert phases["arm_tick"]["tick"]["n"] > 4 * phases["base_tick"]["tick"]["n"]
+        rt = results["realtime"][name]
+        assert set(rt) == {"applied", "refused"} and rt["applied"] + rt["refused"]
 
 
 def test_ethercat_rehearsal_removes_everything(

@@ -24,68 +24,25 @@ import argparse
 import gc
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from youbot_hil.tools.bench.stats import summarize, table, write_json
+from youbot_hil.common.errors import BusError, ConfigError
+from youbot_hil.tools.bench.phases import ARM_PHASES, BASE_PHASES, Phases, instrument
+from youbot_hil.tools.bench.stats import table, write_json
 from youbot_hil.tools.cli import args as cli_args
+from youbot_hil.tools.rehearse.netns import NotPermittedError
 
-ARM_PHASES = ("bus_read", "tpik2", "bus_write")
-BACKENDS = ("direct", "can-virtual")
-"""In-process backends timed (tools.demo.world): the firmware below the CAN framing, and
-CAN frames on a python-can virtual bus. EtherCAT against the emulator and CAN across
-processes need a network namespace and a second process: not timed here."""
-BASE_PHASES = ("bus_read", "estimator", "link", "tpik1", "bus_write")
-
-
-class _Phases:
-    """Per-phase wall times [s] of the current tick, appended to lists at tick end."""
-
-    def __init__(self, names: tuple[str, ...]) -> None:
-        self.names = names
-        self.current = dict.fromkeys(names, 0.0)
-        self.samples: dict[str, list[float]] = {n: [] for n in (*names, "rest", "tick")}
-
-    def timed(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
-        current = self.current
-
-        def wrapper(*a: Any, **k: Any) -> Any:
-            t0 = time.perf_counter()
-            try:
-                return fn(*a, **k)
-            finally:
-                current[name] += time.perf_counter() - t0
-
-        return wrapper
-
-    def tick(self, fn: Callable[..., Any], keep: Callable[[], bool]) -> Callable[..., Any]:
-        def wrapper(*a: Any, **k: Any) -> Any:
-            for n in self.names:
-                self.current[n] = 0.0
-            t0 = time.perf_counter()
-            try:
-                return fn(*a, **k)
-            finally:
-                total = time.perf_counter() - t0
-                if keep():
-                    parts = 0.0
-                    for n in self.names:
-                        self.samples[n].append(self.current[n])
-                        parts += self.current[n]
-                    self.samples["rest"].append(max(total - parts, 0.0))
-                    self.samples["tick"].append(total)
-
-        return wrapper
-
-    def summary(self) -> dict[str, dict[str, float]]:
-        """median_us, p99_us, max_us, mean_us and n per phase that has samples."""
-        out: dict[str, dict[str, float]] = {}
-        for name, values in self.samples.items():
-            if values:
-                s = summarize([v * 1e6 for v in values])
-                out[name] = {f"{k}_us": v for k, v in s.items()} | {"n": len(values)}
-        return out
+LOCKSTEP_BACKENDS = ("direct", "can-virtual")
+"""In-process backends timed in lockstep (tools.demo.world): the firmware below the CAN
+framing, and CAN frames on a python-can virtual bus."""
+BACKENDS = (*LOCKSTEP_BACKENDS, "ethercat")
+"""``ethercat``: the deployment rehearsed on this machine (``youbot-hil rehearse``: every
+host in its own network namespace, each robot's agent on real pysoem against its emulated
+EtherCAT chain in another process, on the wall clock, with the robot config's real-time
+settings) with ``youbot-hil agent --profile-phases``; the ticks of robot ``a`` while it is
+ACTIVE are timed. Needs root (namespaces) and pysoem: skipped with the reason otherwise.
+CAN across processes is not timed: no deployment carries the robot's bus over a network."""
 
 
 def run(duration_s: float = 8.0, skip_s: float = 1.0, backend: str = "direct") -> dict[str, Any]:
@@ -101,23 +58,8 @@ def run(duration_s: float = 8.0, skip_s: float = 1.0, backend: str = "direct") -
     def keep() -> bool:
         return demo.clock.now() >= skip_s
 
-    arm, base = _Phases(ARM_PHASES), _Phases(BASE_PHASES)
-    agent.arm.read = arm.timed("bus_read", agent.arm.read)  # type: ignore[method-assign]
-    agent.arm.write = arm.timed("bus_write", agent.arm.write)  # type: ignore[method-assign]
-    agent.base.read = base.timed("bus_read", agent.base.read)  # type: ignore[method-assign]
-    agent.base.write = base.timed("bus_write", agent.base.write)  # type: ignore[method-assign]
-    ctrl = agent.ctrl
-    # TPIK2 runs in the arm tick, TPIK1 in the base tick: one wrapper each
-    ctrl.tpik2 = arm.timed("tpik2", ctrl.tpik2)  # type: ignore[method-assign]
-    ctrl.tpik1 = base.timed("tpik1", ctrl.tpik1)  # type: ignore[method-assign]
-    est = agent.estimator
-    est.add_odometry = base.timed("estimator", est.add_odometry)  # type: ignore[method-assign]
-    est.estimate = base.timed("estimator", est.estimate)  # type: ignore[method-assign]
-    agent.link.poll = base.timed("link", agent.link.poll)  # type: ignore[method-assign]
-    agent.link.report = base.timed("link", agent.link.report)  # type: ignore[method-assign]
-    agent.fast_tick = arm.tick(agent.fast_tick, keep)  # type: ignore[method-assign]
-    agent.slow_tick = base.tick(agent.slow_tick, keep)  # type: ignore[method-assign]
-    sim_step = _Phases(())
+    arm, base = instrument(agent, keep)
+    sim_step = Phases(())
     sim.step = sim_step.tick(sim.step, keep)  # type: ignore[method-assign]
     wall0 = time.perf_counter()
     try:
@@ -145,6 +87,41 @@ def run(duration_s: float = 8.0, skip_s: float = 1.0, backend: str = "direct") -
     }
 
 
+def run_ethercat(duration_s: float = 8.0) -> dict[str, Any]:
+    """Robot ``a``'s ticks, phase by phase, in a rehearsal of the seed scenario over
+    EtherCAT lasting ``duration_s`` [s] of wall time after the start-up (see
+    :data:`BACKENDS`). Raises NotPermittedError (namespaces) or ConfigError (no pysoem)."""
+    from youbot_hil.common.optional import require
+    from youbot_hil.tools.demo.scenario import load_scenario
+    from youbot_hil.tools.rehearse.run import run_rehearsal
+
+    require("pysoem", "ethercat")
+    scenario = load_scenario(None)
+    args = argparse.Namespace(clock_skew=0.0, seed=0, quiet=True, duration=duration_s,
+                              robot_bus="ethercat", profile_phases=True)  # fmt: skip
+    wall0 = time.perf_counter()
+    results = run_rehearsal(scenario, args)
+    phases = (results.get("phases") or {}).get("a") or {}
+    if not phases.get("arm_tick"):
+        raise BusError("the rehearsal's robot a never became ACTIVE: no tick was timed")
+    rt = (results.get("realtime") or {}).get("a")
+    return {
+        "scenario": scenario.name,
+        "agent": "a",
+        "backend": "ethercat",
+        "duration_s": duration_s,
+        "skipped_s": 0.0,
+        "wall_s": time.perf_counter() - wall0,
+        "arm_rate_hz": scenario.arm_rate_hz,
+        "base_rate_hz": scenario.base_rate_hz,
+        "arm_tick": phases["arm_tick"],
+        "base_tick": phases["base_tick"],
+        "simulator_step": {},
+        "realtime": {"mode": "wall clock (rehearsal, robot host a)", "settings": rt},
+        "deadline_misses": results.get("timing", {}).get("a_arm"),
+    }
+
+
 def _rows(summary: dict[str, dict[str, float]], names: tuple[str, ...]) -> list[list[Any]]:
     rows = []
     for name in (*names, "rest", "tick"):
@@ -155,9 +132,11 @@ def _rows(summary: dict[str, dict[str, float]], names: tuple[str, ...]) -> list[
 
 
 def _print(res: dict[str, Any]) -> None:
+    span = (f"{res['duration_s']:g} s wall clock (ACTIVE ticks only)"
+            if res["backend"] == "ethercat" else
+            f"{res['duration_s']:g} s simulated ({res['skipped_s']:g} s skipped)")  # fmt: skip
     print(f"agent bench: agent {res['agent']} of {res['scenario']}, backend {res['backend']}, "
-          f"{res['duration_s']:g} s simulated ({res['skipped_s']:g} s skipped), "
-          f"{res['wall_s']:.1f} s wall")  # fmt: skip
+          f"{span}, {res['wall_s']:.1f} s wall")  # fmt: skip
     heads = ["phase", "median [us]", "p99 [us]", "max [us]"]
     print(f"arm tick ({res['arm_rate_hz']:g} Hz):")
     print(table(heads, _rows(res["arm_tick"], ARM_PHASES)))
@@ -167,16 +146,36 @@ def _print(res: dict[str, Any]) -> None:
     if s:
         print(f"simulator step (not paid on a robot): {s['median_us']:.1f} us median, "
               f"{s['p99_us']:.1f} us p99")  # fmt: skip
-    print(f"real-time settings: {res['realtime']['mode']}, GC enabled "
-          f"{res['realtime']['gc_enabled']}")  # fmt: skip
+    rt = res["realtime"]
+    if "settings" in rt:
+        got = rt["settings"] or {}
+        applied = "; ".join(got.get("applied") or []) or "none"
+        refused = "; ".join(got.get("refused") or [])
+        print(f"real-time settings: {rt['mode']}: {applied}"
+              + (f" (NOT applied: {refused})" if refused else ""))  # fmt: skip
+    else:
+        print(f"real-time settings: {rt['mode']}, GC enabled {rt['gc_enabled']}")
 
 
 def _main(args: argparse.Namespace) -> int:
     runs = {}
+    skipped = {}
     for backend in BACKENDS if args.backend == "all" else (args.backend,):
-        print(f"agent bench: the seed scenario in lockstep, backend {backend} ...",
-              file=sys.stderr)  # fmt: skip
-        runs[backend] = run(args.duration, args.skip, backend)
+        if backend == "ethercat":
+            print("agent bench: the seed scenario rehearsed over EtherCAT (namespaces, "
+                  "pysoem; about 40 s) ...", file=sys.stderr)  # fmt: skip
+            try:
+                runs[backend] = run_ethercat(args.duration)
+            except (NotPermittedError, ConfigError) as exc:
+                if args.backend == backend:
+                    raise
+                skipped[backend] = str(exc)
+                print(f"agent bench: backend ethercat skipped: {exc}")
+                continue
+        else:
+            print(f"agent bench: the seed scenario in lockstep, backend {backend} ...",
+                  file=sys.stderr)  # fmt: skip
+            runs[backend] = run(args.duration, args.skip, backend)
         _print(runs[backend])
     if len(runs) > 1:
         pairs = [(b, r["arm_tick"]["tick"]["median_us"], r["base_tick"]["tick"]["median_us"])
@@ -185,7 +184,7 @@ def _main(args: argparse.Namespace) -> int:
             "side by side, median arm tick / base tick [us]: "
             + ", ".join(f"{b} {arm:.0f} / {base:.0f}" for b, arm, base in pairs)
         )
-    res = {"backends": runs}
+    res: dict[str, Any] = {"backends": runs, "skipped": skipped}
     if args.json is not None:
         write_json(Path(args.json), res)
         print(f"wrote {args.json}")
@@ -196,7 +195,8 @@ def configure(p: argparse.ArgumentParser) -> None:
     """The arguments of ``youbot-hil bench agent``."""
     p.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     p.add_argument("--duration", type=cli_args.real(1.0, 600.0, unit="s"), default=8.0,
-                   help="simulated time to run [s] (default 8)")  # fmt: skip
+                   help="simulated time to run [s] (default 8; ethercat: wall-clock time "
+                        "after the rehearsal's start-up)")  # fmt: skip
     p.add_argument("--skip", type=cli_args.real(0.0, 60.0, unit="s"), default=1.0,
                    help="simulated start-up left out of the figures [s] (default 1)")  # fmt: skip
     p.add_argument("--backend", choices=("all", *BACKENDS), default="all",

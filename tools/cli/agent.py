@@ -40,6 +40,7 @@ from youbot_hil.driver.transport import Transport
 from youbot_hil.mocap.client import NatNetClient
 from youbot_hil.mocap.estimator import PoseEstimator
 from youbot_hil.mocap.transform import MocapTransform
+from youbot_hil.tools.bench.phases import instrument, summaries
 from youbot_hil.tools.cli import args as cli_args
 from youbot_hil.tools.cli import status
 from youbot_hil.tools.cli.check import run_check
@@ -60,6 +61,12 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--summary", type=Path, default=None, metavar="FILE",
         help="at exit write the run's summary here (JSON: state, fault records, loop timing, "
              "link, MoCap and driver counters, the EtherCAT link)",
+    )  # fmt: skip
+    p.add_argument(
+        "--profile-phases", action="store_true",
+        help="time each arm and base tick phase by phase while the agent is ACTIVE (bus "
+             "read, TPIK, bus write, ...) and add the figures to --summary (a benchmark's "
+             "option: keeps every sample; youbot-hil bench agent uses it)",
     )  # fmt: skip
     p.add_argument(
         "--status-to", type=_address, default=None, metavar="HOST:PORT",
@@ -248,6 +255,9 @@ def run(args: argparse.Namespace) -> int:
     for line in report.lines():
         print(line, flush=True)
     monitor = RunMonitor(agent, args.status_to)
+    phases = None
+    if args.profile_phases:
+        phases = instrument(agent, lambda: agent.state is AgentState.ACTIVE)
     ctrl_c = False
     t_prepare = time.perf_counter()
     prepare_s: float | None = None
@@ -269,6 +279,8 @@ def run(args: argparse.Namespace) -> int:
             _write_summary(args.summary, agent, {
                 "ethercat": link, "warmup_s": warm_s, "prepare_s": prepare_s,
                 "first_tick_s": monitor.first_tick_s, "active_since_s": monitor.active_since_s,
+                "phases": None if phases is None else summaries(*phases),
+                "realtime": {"applied": report.applied, "refused": report.refused},
             })  # fmt: skip
     for record in agent.records:
         print(f"t={record.time_s:.3f} s {record.code.name}: {record.reason}", flush=True)

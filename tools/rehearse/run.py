@@ -73,6 +73,9 @@ class Rehearsal(ProcessDemo):
         progress, workdir, max_consecutive_misses: as ProcessDemo (the process demo's
             deadline budget by default).
         ethercat: each robot's internal bus is its emulated EtherCAT chain (plan.deployment).
+        profile_phases: the robots' agents time their ticks phase by phase
+            (``youbot-hil agent --profile-phases``; with ``ethercat`` only, where each robot
+            runs the deployment's own agent command); the figures are in ``results()``.
     """
 
     def __init__(
@@ -85,12 +88,16 @@ class Rehearsal(ProcessDemo):
         workdir: Path | None = None,
         max_consecutive_misses: int = MAX_CONSECUTIVE_MISSES,
         ethercat: bool = False,
+        profile_phases: bool = False,
     ) -> None:
         super().__init__(scenario, seed=seed, progress=progress, workdir=workdir,
                          max_consecutive_misses=max_consecutive_misses)  # fmt: skip
         self._verbose = progress is not None
         self.lan = lan
         self.ethercat = ethercat
+        if profile_phases and not ethercat:
+            raise ConfigError("phase profiling needs the robots on their EtherCAT chains")
+        self.profile_phases = profile_phases
         if ethercat:
             self.backend = "ethercat"
             injected = sorted({f.kind for f in scenario.faults if f.kind == "nan_report"})
@@ -206,11 +213,16 @@ class Rehearsal(ProcessDemo):
             step = next(s for h in self.plan for s in h.steps if s.child == robot.name)
             argv = step.command(folder)  # in-process: without --spec FILE (a new one each run)
             self._agent_argv[robot.name] = argv if self.ethercat else argv[:-2]
+            if self.profile_phases:
+                self._agent_argv[robot.name].append("--profile-phases")
             if robot.name in relayed:  # the relay runs on the robot's host
                 self._relay_toml(toml, robot.name)
         steps = [(s.phase, k, host, s) for k, host in enumerate(self.plan) for s in host.steps]
         for _, _, host, step in sorted(steps, key=lambda e: (e[0], e[1])):
-            child = self._spawn(step.child, step.command(folder))
+            argv = step.command(folder)
+            if self.profile_phases and step.child in self._agent_argv:
+                argv = self._agent_argv[step.child]  # with --profile-phases
+            child = self._spawn(step.child, argv)
             if step.ready:
                 self._wait_line(child, step.ready)
             elif step.one_shot:
@@ -274,10 +286,14 @@ class Rehearsal(ProcessDemo):
         out["run"]["mode"] = "rehearse"
         out["run"]["ethercat"] = self.ethercat
         if self.ethercat:  # each agent's EtherCAT link as its process saw it at the end
-            out["ethercat"] = {
-                r.name: (read_json(self.dir / f"summary-{r.name}.json") or {}).get("ethercat")
+            summaries = {
+                r.name: read_json(self.dir / f"summary-{r.name}.json") or {}
                 for r in self.scenario.robots
             }
+            out["ethercat"] = {name: doc.get("ethercat") for name, doc in summaries.items()}
+            out["realtime"] = {name: doc.get("realtime") for name, doc in summaries.items()}
+            if self.profile_phases:
+                out["phases"] = {name: doc.get("phases") for name, doc in summaries.items()}
         coord = read_json(self.dir / "coordinator.json") or {}
         out["object_check"] = coord.get("object_check")
         out["hosts"] = [
@@ -317,7 +333,8 @@ def run_rehearsal(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any
                          progress=None if args.quiet else sys.stderr,
                          workdir=getattr(args, "workdir", None),
                          max_consecutive_misses=misses,
-                         ethercat=getattr(args, "robot_bus", "ethercat") == "ethercat")  # fmt: skip
+                         ethercat=getattr(args, "robot_bus", "ethercat") == "ethercat",
+                         profile_phases=getattr(args, "profile_phases", False))  # fmt: skip
         started = time.monotonic()
         demo.start()
         demo.run(args.duration)

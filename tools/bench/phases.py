@@ -1,0 +1,139 @@
+"""Phase timing of one agent's arm tick and base tick, wherever the agent runs.
+
+:func:`instrument` wraps the calls an agent makes in its ticks with ``perf_counter`` (on that
+agent's own objects: nothing of the agent's code changes, other agents are untouched):
+
+- arm tick (``fast_tick``): bus read (``arm.read``), TPIK2 (``ctrl.tpik2``), bus write
+  (``arm.write``: the driver's limits and the output images), the rest (the MoCap poll,
+  watchdogs, bookkeeping) = tick - the phases;
+- base tick (``slow_tick``): bus read (``base.read``), estimator (odometry and MoCap
+  fusion), link (``link.poll`` + ``link.report``), TPIK (``ctrl.tpik1``), bus write
+  (``base.write``), the rest.
+
+Used by ``youbot-hil bench agent`` in lockstep and by ``youbot-hil agent --profile-phases``
+(a real-time agent, e.g. on a rehearsal's robot host over EtherCAT). The samples are kept in
+lists: a profiled run is a benchmark of seconds to minutes, not a deployment.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from youbot_hil.tools.bench.stats import summarize
+
+ARM_PHASES = ("bus_read", "tpik2", "bus_write")
+BASE_PHASES = ("bus_read", "estimator", "link", "tpik1", "bus_write")
+
+
+class Phases:
+    """Per-phase wall times [s] of the current tick, appended to lists at tick end."""
+
+    def __init__(self, names: tuple[str, ...]) -> None:
+        self.names = names
+        self.current = dict.fromkeys(names, 0.0)
+        self.samples: dict[str, list[float]] = {n: [] for n in (*names, "rest", "tick")}
+
+    def timed(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        """``fn`` with its wall time added to phase ``name`` of the current tick."""
+        current = self.current
+
+        def wrapper(*a: Any, **k: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                current[name] += time.perf_counter() - t0
+
+        return wrapper
+
+    def tick(self, fn: Callable[..., Any], keep: Callable[[], bool]) -> Callable[..., Any]:
+        """``fn`` as one tick: its phases reset before, recorded after while ``keep()``."""
+
+        def wrapper(*a: Any, **k: Any) -> Any:
+            for n in self.names:
+                self.current[n] = 0.0
+            t0 = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                if keep():
+                    self._record(time.perf_counter() - t0)
+
+        return wrapper
+
+    def split_tick(
+        self, begin: Callable[..., Any], finish: Callable[..., Any], keep: Callable[[], bool]
+    ) -> tuple[Callable[..., Any], Callable[..., Any]]:
+        """A tick run in two halves (the agent's base tick on the wall clock: sense and
+        report, then after the next arm tick TPIK1 and the command): its phases reset
+        before ``begin``, recorded after ``finish``; the tick is the two halves' sum."""
+        first = [0.0]
+
+        def begin_wrapper(*a: Any, **k: Any) -> Any:
+            for n in self.names:
+                self.current[n] = 0.0
+            t0 = time.perf_counter()
+            try:
+                return begin(*a, **k)
+            finally:
+                first[0] = time.perf_counter() - t0
+
+        def finish_wrapper(*a: Any, **k: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return finish(*a, **k)
+            finally:
+                if keep():
+                    self._record(first[0] + time.perf_counter() - t0)
+
+        return begin_wrapper, finish_wrapper
+
+    def _record(self, total: float) -> None:
+        parts = 0.0
+        for n in self.names:
+            self.samples[n].append(self.current[n])
+            parts += self.current[n]
+        self.samples["rest"].append(max(total - parts, 0.0))
+        self.samples["tick"].append(total)
+
+    def summary(self) -> dict[str, dict[str, float]]:
+        """median_us, p99_us, max_us, mean_us and n per phase that has samples."""
+        out: dict[str, dict[str, float]] = {}
+        for name, values in self.samples.items():
+            if values:
+                s = summarize([v * 1e6 for v in values])
+                out[name] = {f"{k}_us": v for k, v in s.items()} | {"n": len(values)}
+        return out
+
+
+def instrument(agent: Any, keep: Callable[[], bool]) -> tuple[Phases, Phases]:
+    """Time ``agent``'s arm and base ticks phase by phase (module docstring); ticks count
+    while ``keep()`` is true. Returns the (arm, base) phases."""
+    arm, base = Phases(ARM_PHASES), Phases(BASE_PHASES)
+    agent.arm.read = arm.timed("bus_read", agent.arm.read)
+    agent.arm.write = arm.timed("bus_write", agent.arm.write)
+    agent.base.read = base.timed("bus_read", agent.base.read)
+    agent.base.write = base.timed("bus_write", agent.base.write)
+    ctrl = agent.ctrl
+    # TPIK2 runs in the arm tick, TPIK1 in the base tick: one wrapper each
+    ctrl.tpik2 = arm.timed("tpik2", ctrl.tpik2)
+    ctrl.tpik1 = base.timed("tpik1", ctrl.tpik1)
+    est = agent.estimator
+    est.add_odometry = base.timed("estimator", est.add_odometry)
+    est.estimate = base.timed("estimator", est.estimate)
+    agent.link.poll = base.timed("link", agent.link.poll)
+    agent.link.report = base.timed("link", agent.link.report)
+    agent.fast_tick = arm.tick(agent.fast_tick, keep)
+    agent.slow_tick = base.tick(agent.slow_tick, keep)  # lockstep: one piece
+    # on the wall clock (Agent.run) the base tick runs in two halves
+    agent._slow_begin, agent._slow_finish = base.split_tick(
+        agent._slow_begin, agent._slow_finish, keep
+    )
+    return arm, base
+
+
+def summaries(arm: Phases, base: Phases) -> dict[str, Any]:
+    """``{"arm_tick": ..., "base_tick": ...}``: :meth:`Phases.summary` of both ticks."""
+    return {"arm_tick": arm.summary(), "base_tick": base.summary()}
