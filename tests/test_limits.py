@@ -153,3 +153,46 @@ def test_limits_from_specs_and_validation() -> None:
         AxisLimits("x", None, None, 1.0, -1.0, 1.0)
     with pytest.raises(CommandError, match="expected 5"):
         lim.require_length("arm", [0.0] * 4, 5)
+
+
+def _reference_brake(limits: AxisLimits, v: float, q: float, bdt: float) -> float:
+    """``brake_at_limits`` as its docstring has it, through ``braking_speed``."""
+    if limits.lower is None or limits.upper is None:
+        return v
+    a = limits.max_acceleration
+    if v > 0.0:
+        return min(v, lim.braking_speed(limits.upper - q, a, bdt))
+    if v < 0.0:
+        return max(v, -lim.braking_speed(q - limits.lower, a, bdt))
+    return v
+
+
+def _reference_shape(limits: AxisLimits, target: float, prev: float, q: float, dt: float,
+                     bdt: float) -> float:  # fmt: skip
+    """``shape_velocity`` as its docstring composes it from the public pieces."""
+    v = lim.clamp(lim.require_finite(limits.name, "velocity", target), limits.max_velocity)
+    v = lim.slew(_reference_brake(limits, v, q, bdt), prev, limits.max_acceleration, dt)
+    return _reference_brake(limits, v, q, bdt)
+
+
+def _same(x: float, y: float) -> bool:
+    return (x == y and math.copysign(1.0, x) == math.copysign(1.0, y)) or (
+        math.isnan(x) and math.isnan(y)
+    )
+
+
+WHEEL = AxisLimits("w", None, None, max_velocity=16.8, max_acceleration=21.0, max_current=5.0)
+
+
+@settings(max_examples=400)
+@given(st.sampled_from([J, WHEEL]), st.floats(-20.0, 20.0), st.floats(-20.0, 20.0),
+       st.floats(-3.0, 4.0) | st.just(math.nan), dts, dts)  # fmt: skip
+def test_shape_velocity_is_its_composition_bit_for_bit(
+    limits: AxisLimits, target: float, prev: float, q: float, dt: float, bdt: float
+) -> None:
+    """The inlined per-cycle forms give exactly (sign of zero included) what clamp,
+    brake_at_limits (through braking_speed), slew and brake_at_limits give in turn."""
+    got = lim.shape_velocity(limits, target, prev, q, dt, bdt)
+    assert _same(got, _reference_shape(limits, target, prev, q, dt, bdt))
+    assert _same(lim.brake_at_limits(limits, target, q, bdt),
+                 _reference_brake(limits, target, q, bdt))  # fmt: skip

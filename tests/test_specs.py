@@ -92,3 +92,21 @@ def test_gripper_counts() -> None:
     assert GRIPPER.counts_to_spacing(33000) == pytest.approx(0.0115)
     with pytest.raises(CommandError, match="gripper"):
         GRIPPER.spacing_to_counts(0.03)
+
+
+@given(st.sampled_from(ARM_JOINTS + BASE_WHEELS), st.integers(-(2**31), 2**31 - 1),
+       st.integers(-(2**15), 2**15 - 1), st.integers(-(2**15), 2**15 - 1),
+       st.floats(-50.0, 50.0))  # fmt: skip
+def test_batch_conversions_equal_the_single_ones_bit_for_bit(
+    spec: JointSpec, ticks: int, rpm: int, milliamps: int, omega: float
+) -> None:
+    """``status_to_si`` and ``quantize_velocity`` (one call per status / command on the
+    per-cycle path) give exactly what the single conversions give."""
+    assert spec.status_to_si(ticks, rpm, milliamps) == (
+        spec.ticks_to_angle(ticks), spec.rpm_to_velocity(rpm),
+        spec.milliamps_to_current(milliamps), spec.milliamps_to_torque(milliamps),
+    )  # fmt: skip
+    want = spec.velocity_to_rpm(omega)
+    assert spec.quantize_velocity(omega) == (want, spec.rpm_to_velocity(want))
+    with pytest.raises(CommandError, match="not finite"):
+        spec.quantize_velocity(math.nan)

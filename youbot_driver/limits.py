@@ -117,11 +117,22 @@ def brake_at_limits(limits: AxisLimits, velocity: float, position: float, dt: fl
     """``velocity`` [rad/s] reduced so the axis can stop before its position limits."""
     if limits.lower is None or limits.upper is None:
         return velocity
-    a = limits.max_acceleration
+    return _brake(velocity, position, limits.lower, limits.upper, limits.max_acceleration, dt)
+
+
+def _brake(velocity: float, position: float, lower: float, upper: float, a: float,
+           dt: float) -> float:  # fmt: skip
+    """:func:`brake_at_limits` of an axis with limits, :func:`braking_speed` inlined: the
+    same operations and the same results (``min``/``max`` written out as comparisons,
+    which cost a fraction of the builtins on the per-cycle path)."""
     if velocity > 0.0:
-        return min(velocity, braking_speed(limits.upper - position, a, dt))
+        distance = upper - position
+        speed = 0.0 if distance <= 0.0 else a * (math.sqrt(dt * dt + 2.0 * distance / a) - dt)
+        return speed if speed < velocity else velocity  # min(velocity, speed)
     if velocity < 0.0:
-        return max(velocity, -braking_speed(position - limits.lower, a, dt))
+        distance = position - lower
+        speed = 0.0 if distance <= 0.0 else a * (math.sqrt(dt * dt + 2.0 * distance / a) - dt)
+        return -speed if -speed > velocity else velocity  # max(velocity, -speed)
     return velocity
 
 
@@ -155,10 +166,20 @@ def shape_velocity(
     faster than the envelope allows, the position limit wins over the deceleration.
     """
     bdt = dt if brake_dt is None else brake_dt
-    v = clamp(require_finite(limits.name, "velocity", target), limits.max_velocity)
-    v = brake_at_limits(limits, v, position, bdt)
-    v = slew(v, previous, limits.max_acceleration, dt)
-    return brake_at_limits(limits, v, position, bdt)
+    vmax, a, lower, upper = limits.max_velocity, limits.max_acceleration, limits.lower, limits.upper
+    # clamp() and slew() written out (same operations, min/max as comparisons): per cycle
+    v = require_finite(limits.name, "velocity", target)
+    v = v if v < vmax else vmax
+    v = v if v > -vmax else -vmax
+    if lower is not None and upper is not None:
+        v = _brake(v, position, lower, upper, a, bdt)
+    step = a * dt
+    change = v - previous
+    change = change if change < step else step
+    v = previous + (change if change > -step else -step)
+    if lower is None or upper is None:
+        return v
+    return _brake(v, position, lower, upper, a, bdt)
 
 
 def approach_velocity(

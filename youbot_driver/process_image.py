@@ -11,6 +11,7 @@ Both transports carry exactly this image: EtherCAT byte for byte, CAN split into
 
 from __future__ import annotations
 
+import functools
 import struct
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
@@ -22,6 +23,9 @@ STATUS_SIZE = 32
 _COMMAND = struct.Struct("<iB")
 _STATUS = struct.Struct("<iiiIiiii")
 INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
+#: Velocity commands :func:`velocity_command` keeps (a youBot axis spans a few thousand rpm
+#: either way; beyond that the least recently used are built again).
+VELOCITY_COMMANDS_CACHED = 16384
 
 
 class ControllerMode(IntEnum):
@@ -110,6 +114,14 @@ def _mode(raw: int) -> ControllerMode:
 
 
 STOP_COMMAND = JointCommand(ControllerMode.VELOCITY, 0)
+
+
+@functools.lru_cache(maxsize=VELOCITY_COMMANDS_CACHED)
+def velocity_command(rpm: int) -> JointCommand:
+    """The output image ``JointCommand(VELOCITY, rpm)`` [motor rpm], one shared immutable
+    object per value: a device sends one per axis every cycle, and a frozen dataclass costs
+    more to build than to look up."""
+    return JointCommand(ControllerMode.VELOCITY, rpm)
 
 
 def pack_status(

@@ -92,6 +92,15 @@ class JointSpec:
         _finite(self.name, "velocity", omega)
         return self.sign * iround(omega / (self.gear_ratio * TWO_PI) * 60.0)
 
+    def quantize_velocity(self, omega: float) -> tuple[int, float]:
+        """Joint velocity [rad/s] -> (motor velocity [rpm], the joint velocity [rad/s] that
+        rpm stands for): ``velocity_to_rpm`` and ``rpm_to_velocity`` of its result, bit for
+        bit, in one call (a device quantizes every command of every cycle)."""
+        _finite(self.name, "velocity", omega)
+        sign, gear = self.sign, self.gear_ratio
+        rpm = sign * iround(omega / (gear * TWO_PI) * 60.0)
+        return rpm, sign * rpm / 60.0 * gear * TWO_PI
+
     def torque_to_milliamps(self, torque: float) -> int:
         """Joint torque [Nm] -> motor current setpoint [mA]: current = torque * gear / Kt."""
         _finite(self.name, "torque", torque)
@@ -113,6 +122,22 @@ class JointSpec:
     def milliamps_to_torque(self, milliamps: int) -> float:
         """Motor current [mA] -> joint torque [Nm] (inverse of ``torque_to_milliamps``)."""
         return self.sign * milliamps / 1000.0 * self.torque_constant / self.gear_ratio
+
+    def status_to_si(
+        self, ticks: int, rpm: int, milliamps: int
+    ) -> tuple[float, float, float, float]:
+        """One status in SI: (angle [rad], velocity [rad/s], current [A], torque [Nm]), the
+        values ``ticks_to_angle``, ``rpm_to_velocity``, ``milliamps_to_current`` and
+        ``milliamps_to_torque`` give, bit for bit (the same operations in the same order),
+        in one call: a device converts every status of every cycle."""
+        sign, gear = self.sign, self.gear_ratio
+        amps = sign * milliamps / 1000.0
+        return (
+            sign * ticks / self.ticks_per_rev * gear * TWO_PI,
+            sign * rpm / 60.0 * gear * TWO_PI,
+            amps,
+            amps * self.torque_constant / gear,
+        )
 
     def with_node(self, node: int) -> JointSpec:
         """The same axis on another node number (e.g. an arm alone on slaves 1-5)."""

@@ -11,7 +11,7 @@ from youbot_hil.driver.devices.device import MotorDevice, TargetKind
 from youbot_hil.driver.devices.gripper import Gripper
 from youbot_hil.driver.devices.homing import HOMING_SPEED, DriveToStop, HomingMethod
 from youbot_hil.driver.devices.types import DeviceConfig, DeviceState, StopKind
-from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
+from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus
 from youbot_hil.driver.specs import ARM_JOINTS, GRIPPER, GripperSpec, JointSpec
 from youbot_hil.driver.transport import Transport
 
@@ -125,10 +125,11 @@ class Arm(MotorDevice):
     def _watch_application(self) -> bool:
         return self._homing is None
 
-    def _wanted_velocity(self, i: int, brake_dt: float) -> float:
-        if self._homing is not None and self._state is DeviceState.ENABLED:
-            return self._homing.velocity(i)
-        return super()._wanted_velocity(i, brake_dt)
+    def _wanted_velocities(self, brake_dt: float) -> list[float]:
+        homing = self._homing
+        if homing is not None and self._state is DeviceState.ENABLED:
+            return [homing.velocity(i) for i in range(len(self.specs))]
+        return super()._wanted_velocities(brake_dt)
 
     def _shape_velocities(self, wanted: list[float], dt: float, brake_dt: float) -> list[float]:
         shaped = super()._shape_velocities(wanted, dt, brake_dt)
@@ -163,25 +164,19 @@ class Arm(MotorDevice):
             reason = f"drive-to-stop not done after {homing.timeout:.0f} s (done: {homing.done})"
             self._enter_fault(StopKind.HOMING, reason, None)
 
-    def _fault_mask(self, i: int) -> int:
-        """While a joint homes, and for ``STALL_GRACE`` after it reached its stop, its
-        OVER_CURRENT flag is expected (it pushes into the stop on purpose); every other
-        error bit still faults the arm, and so does the driver's own current limit."""
-        mask = super()._fault_mask(i)
-        homing = self._homing
-        pushing = homing is not None and not homing.done[i]
-        if pushing or self._now < self._stall_until[i]:
-            mask &= ~int(StatusFlag.OVER_CURRENT)
-        return mask
-
-    def _following_reference(self, i: int) -> float | None:
-        """No following-error check while joint ``i`` pushes into its stop on purpose
-        (drive-to-stop homing) or its stall decays (``STALL_GRACE``): there the commanded
-        velocity is meant not to be reached."""
-        homing = self._homing
-        if (homing is not None and not homing.done[i]) or self._now < self._stall_until[i]:
+    def _pushing_axes(self) -> list[bool] | None:
+        """While a joint homes, and for ``STALL_GRACE`` after it reached its stop, it pushes
+        into the stop on purpose: its OVER_CURRENT flag is expected (every other error bit
+        still faults the arm, and so does the driver's own current limit) and its
+        following error is not checked (the commanded velocity is meant not to be
+        reached)."""
+        homing, now = self._homing, self._now
+        if homing is None and now >= max(self._stall_until):
             return None
-        return super()._following_reference(i)
+        return [
+            (homing is not None and not homing.done[i]) or now < self._stall_until[i]
+            for i in range(len(self.specs))
+        ]
 
     # --- gripper -----------------------------------------------------------------------
     @property

@@ -54,7 +54,9 @@ from youbot_hil.driver.process_image import (
     ControllerMode,
     JointCommand,
     JointStatus,
+    StatusFlag,
     describe_flags,
+    velocity_command,
 )
 from youbot_hil.driver.specs import JointSpec, iround
 from youbot_hil.driver.tmcl import (
@@ -75,6 +77,14 @@ CLOSE_STOP_CYCLES = 3
 #: Encoder ticks by which the braking envelope stays inside each position limit: the
 #: reading lags the true position by up to one tick, and the rpm rounding adds a little.
 BRAKE_MARGIN_TICKS = 4
+
+
+#: The SI row of an axis without a status yet.
+_NO_ROW = (math.nan, math.nan, math.nan, math.nan)
+_VELOCITY = ControllerMode.VELOCITY
+_NO_MORE_ACTION = ControllerMode.NO_MORE_ACTION
+_SET_REFERENCE = ControllerMode.SET_POSITION_TO_REFERENCE
+_OVER_CURRENT = int(StatusFlag.OVER_CURRENT)
 
 
 def _brake_limits(spec: JointSpec) -> AxisLimits:
@@ -120,6 +130,8 @@ class MotorDevice:
         self.config = config if config is not None else DeviceConfig()
         self.name = name
         self.nodes: tuple[int, ...] = tuple(s.node for s in specs)
+        self._names = tuple(s.name for s in specs)
+        self._max_currents = tuple(lm.max_current for lm in self.limits)  # [A]
         self.firmware: dict[int, int | None] = {}
         self.history: list[FaultRecord] = []
         self.cycles = 0
@@ -137,6 +149,7 @@ class MotorDevice:
         self._predicted_at = [math.nan] * n  # time of that estimate [s]
         self._status: dict[int, JointStatus] = {}
         self._status_time: dict[int, float] = {}
+        self._rows = [_NO_ROW] * n  # SI (angle, velocity, current, torque) of each status
         self._joint_state: JointStates | None = None  # built on first use after a status
         self._missed = dict.fromkeys(self.nodes, 0)
         self._over = dict.fromkeys(self.nodes, 0)
@@ -177,7 +190,9 @@ class MotorDevice:
         limit): the time since the last write, within [1e-6, ``config.max_step``]; the
         nominal period before the first write."""
         dt = self.config.period if self._last_write is None else now - self._last_write
-        return min(max(dt, 1e-6), self.config.max_step)
+        dt = 1e-6 if dt < 1e-6 else dt  # max(dt, 1e-6), min(dt, max_step): comparisons
+        max_step = self.config.max_step
+        return max_step if max_step < dt else dt
 
     @property
     def last_commands(self) -> dict[int, JointCommand]:
@@ -193,28 +208,18 @@ class MotorDevice:
         return self._joint_state
 
     def _build_joint_state(self) -> JointStates:
-        rows = [self._axis_state(i) for i in range(len(self.specs))]
-        stamps = [self._status_time.get(n, math.nan) for n in self.nodes]
+        positions, velocities, currents, torques = zip(*self._rows, strict=True)
+        status, times = self._status, self._status_time
+        flags = tuple(status[n].flags if n in status else 0 for n in self.nodes)
+        stamps = [times.get(n, math.nan) for n in self.nodes]
         return JointStates(
-            names=tuple(s.name for s in self.specs),
-            positions=tuple(r[0] for r in rows),
-            velocities=tuple(r[1] for r in rows),
-            currents=tuple(r[2] for r in rows),
-            torques=tuple(r[3] for r in rows),
-            flags=tuple(self._status[n].flags if n in self._status else 0 for n in self.nodes),
-            stamp=min(stamps) if stamps else math.nan,
+            self._names, positions, velocities, currents, torques, flags, min(stamps)
         )
 
     def _axis_state(self, i: int) -> tuple[float, float, float, float]:
-        spec, status = self.specs[i], self._status.get(self.specs[i].node)
-        if status is None:
-            return (math.nan, math.nan, math.nan, math.nan)
-        return (
-            spec.ticks_to_angle(status.position),
-            spec.rpm_to_velocity(status.velocity),
-            spec.milliamps_to_current(status.current),
-            spec.milliamps_to_torque(status.current),
-        )
+        """(angle [rad], velocity [rad/s], current [A], torque [Nm]) of axis ``i``'s last
+        accepted status, NaN before any (``JointSpec.status_to_si``, kept from the read)."""
+        return self._rows[i]
 
     def _position(self, i: int) -> float:
         """Position estimate [rad] now: the last status advanced by the velocity commanded
@@ -223,9 +228,11 @@ class MotorDevice:
         return self._predicted[i]
 
     def _predict(self, now: float) -> None:
-        for i in range(len(self.specs)):
-            self._predicted[i] += self._commanded[i] * max(0.0, now - self._predicted_at[i])
-            self._predicted_at[i] = now
+        predicted, at, commanded = self._predicted, self._predicted_at, self._commanded
+        for i, v in enumerate(commanded):
+            elapsed = now - at[i]
+            predicted[i] += v * (elapsed if elapsed > 0.0 else 0.0)  # max(0.0, elapsed)
+            at[i] = now
 
     # --- lifecycle ---------------------------------------------------------------------
     def configure(self) -> None:
@@ -417,7 +424,8 @@ class MotorDevice:
         self._last_write = now
         self._check_application(now)
         self._predict(now)
-        brake_dt = max(dt, self.config.period) * self.config.brake_cycles
+        period = self.config.period
+        brake_dt = (period if period > dt else dt) * self.config.brake_cycles  # max(dt, period)
         commands = self._compute_commands(dt, brake_dt)
         self._last_commands = commands
         try:
@@ -451,8 +459,9 @@ class MotorDevice:
             if self._state is DeviceState.STOPPING and self._all_stopped():
                 self._state = DeviceState.CONFIGURED
                 log.info("%s: stopped", self.name)
-        commands.update(self._overrides)
-        self._overrides = {}
+        if self._overrides:
+            commands.update(self._overrides)
+            self._overrides = {}
         self._note_modes(commands)
         return commands
 
@@ -460,11 +469,12 @@ class MotorDevice:
         """Remember the modes sent (for the mode check) and rebase the jump check of an
         axis sent SET_POSITION_TO_REFERENCE (its encoder is set anew)."""
         self._modes_before, self._modes = self._modes, self._modes_before
+        modes = self._modes
         for i, node in enumerate(self.nodes):
             command = commands.get(node)
-            mode = command.mode if command is not None else ControllerMode.NO_MORE_ACTION
-            self._modes[i] = mode
-            if mode is ControllerMode.SET_POSITION_TO_REFERENCE:
+            mode = command.mode if command is not None else _NO_MORE_ACTION
+            modes[i] = mode
+            if mode is _SET_REFERENCE:
                 self._plaus.rebase(i, self._now)
 
     def _all_stopped(self) -> bool:
@@ -472,46 +482,58 @@ class MotorDevice:
 
     def _shaped_commands(self, dt: float, brake_dt: float) -> dict[int, JointCommand]:
         """Per axis: velocity/position targets through the limits, currents clipped."""
-        wanted = [self._wanted_velocity(i, brake_dt) for i in range(len(self.specs))]
-        velocities = self._shape_velocities(wanted, dt, brake_dt)
+        velocities = self._shape_velocities(self._wanted_velocities(brake_dt), dt, brake_dt)
         commands: dict[int, JointCommand] = {}
-        for i, spec in enumerate(self.specs):
-            kind, value = self._targets[i]
+        commanded, targets = self._commanded, self._targets
+        for i, node in enumerate(self.nodes):
+            kind, value = targets[i]
             if kind is TargetKind.CURRENT:
-                commands[spec.node] = self._current_command(i, value)
+                commands[node] = self._current_command(i, value)
             else:
-                rpm = self._quantize(i, velocities[i], brake_dt)
-                self._commanded[i] = spec.rpm_to_velocity(rpm)
-                commands[spec.node] = JointCommand(ControllerMode.VELOCITY, rpm)
+                rpm, commanded[i] = self._quantize(i, velocities[i], brake_dt)
+                commands[node] = velocity_command(rpm)
         return commands
 
-    def _quantize(self, i: int, velocity: float, brake_dt: float) -> int:
+    def _quantize(self, i: int, velocity: float, brake_dt: float) -> tuple[int, float]:
         """Motor rpm of ``velocity``, rounded as the official driver does, or one rpm
-        toward zero when rounding up would leave the braking envelope."""
+        toward zero when rounding up would leave the braking envelope; and the velocity
+        [rad/s] that rpm is."""
         spec = self.specs[i]
-        rpm = spec.velocity_to_rpm(velocity)
-        vq = spec.rpm_to_velocity(rpm)
+        rpm, vq = spec.quantize_velocity(velocity)
         if (
             rpm
-            and lim.brake_at_limits(self._brake_limits[i], vq, self._position(i), brake_dt) != vq
+            and lim.brake_at_limits(self._brake_limits[i], vq, self._predicted[i], brake_dt) != vq
         ):
             rpm -= 1 if rpm > 0 else -1
-        return rpm
+            vq = spec.rpm_to_velocity(rpm)
+        return rpm, vq
 
-    def _wanted_velocity(self, i: int, brake_dt: float) -> float:
-        kind, value = self._targets[i]
-        if kind is TargetKind.POSITION:
-            return lim.approach_velocity(
-                self._brake_limits[i], value, self._position(i), brake_dt, self.config.position_gain
-            )
-        return value if kind is TargetKind.VELOCITY else 0.0
+    def _wanted_velocities(self, brake_dt: float) -> list[float]:
+        """The velocity [rad/s] each axis' target asks for, before the limits: a velocity
+        target itself, a position target's approach velocity, 0 for a current target."""
+        wanted = []
+        for i, (kind, value) in enumerate(self._targets):
+            if kind is TargetKind.VELOCITY:
+                wanted.append(value)
+            elif kind is TargetKind.POSITION:
+                wanted.append(lim.approach_velocity(
+                    self._brake_limits[i], value, self._predicted[i], brake_dt,
+                    self.config.position_gain,
+                ))  # fmt: skip
+            else:
+                wanted.append(0.0)
+        return wanted
 
     def _shape_velocities(self, wanted: list[float], dt: float, brake_dt: float) -> list[float]:
         """Each axis on its own: velocity limit, braking before limits, acceleration."""
+        shape, brake, commanded, predicted = (
+            lim.shape_velocity,
+            self._brake_limits,
+            self._commanded,
+            self._predicted,
+        )
         return [
-            lim.shape_velocity(
-                self._brake_limits[i], w, self._commanded[i], self._position(i), dt, brake_dt
-            )
+            shape(brake[i], w, commanded[i], predicted[i], dt, brake_dt)
             for i, w in enumerate(wanted)
         ]
 
@@ -522,12 +544,18 @@ class MotorDevice:
         outside_low = limits.lower is not None and q <= limits.lower and amps < 0
         if outside_up or outside_low:
             amps = 0.0
-        measured = self._axis_state(i)[1]
+        measured = self._rows[i][1]
         self._commanded[i] = 0.0 if math.isnan(measured) else measured
         return JointCommand(ControllerMode.CURRENT, spec.sign * iround(amps * 1000.0))
 
     def read(self, now: float, timeout: float = 0.0) -> JointStates:
         """Take the statuses that arrived, update the state, run the node watchdogs.
+
+        Per axis, in axis order: the node watchdog (silent node), the position-jump check
+        (an implausible status is not taken), the error flags, the current limit, then the
+        bus plausibility checks. The violations fault the device in this order: node
+        watchdog, flags and current of every axis first, then position jumps, then
+        plausibility, then the receive budget; the first one wins.
 
         Args:
             now: current time [s] from the device's clock.
@@ -544,98 +572,84 @@ class MotorDevice:
             fresh = self.transport.receive(self.nodes, timeout, plaus.budget)
         except BusError:
             fresh = {}
+        report = self.transport.report
+        answers, flags_fresh = report.answers, report.flags_fresh
+        config = self.config
+        n_silent, over_cycles = config.node_timeout_cycles, config.over_current_cycles
+        mask = config.fault_flags
+        pushing = self._pushing_axes()
+        taken, times, missed, over = self._status, self._status_time, self._missed, self._over
+        rows, targets, commanded = self._rows, self._targets, self._commanded
+        modes, modes_before, max_currents = self._modes, self._modes_before, self._max_currents
+        node_faults: list[Violation] = []  # watchdog, flags, current: entered first
         jumps: list[Violation] = []
+        implausible: list[Violation] = []
         for i, spec in enumerate(self.specs):
             node = spec.node
             status = fresh.get(node)
             if status is None:
-                self._missed[node] += 1
-                continue
-            last_time = self._status_time.get(node, now)
-            jump = plaus.position_jump(i, status, self._status.get(node), now - last_time, now)
-            if jump is not None:  # not taken: nothing downstream sees it
-                jumps.append((StopKind.POSITION_JUMP, jump, node))
-                del fresh[node]
-                continue
-            self._status[node], self._status_time[node] = status, now
-            self._joint_state = None
-            self._predicted[i], self._predicted_at[i] = spec.ticks_to_angle(status.position), now
-            self._missed[node] = 0
-        self._check_nodes(fresh)
-        for violation in jumps:
-            self._enter_fault(*violation)
-        self._check_plausibility(fresh)
-        self._after_read(now, fresh)
-        return self.joint_state
-
-    def _check_plausibility(self, fresh: dict[int, JointStatus]) -> None:
-        """Duplicate answers, overspeed, following error, mode, receive budget (see
-        ``plausibility``); the first violation faults the device."""
-        plaus, report = self._plaus, self.transport.report
-        answers, flags_fresh = report.answers, report.flags_fresh
-        for i, spec in enumerate(self.specs):
-            status = fresh.get(spec.node)
+                missed[node] += 1
+            else:
+                last = taken.get(node)
+                jump = plaus.position_jump(i, status, last, now - times.get(node, now), now)
+                if jump is not None:  # not taken: nothing downstream sees it
+                    jumps.append((StopKind.POSITION_JUMP, jump, node))
+                    del fresh[node]
+                    status = None
             if status is None:
+                if missed[node] >= n_silent:
+                    node_faults.append(self._silent(i))
                 continue
-            modes = (self._modes[i], self._modes_before[i])
+            taken[node], times[node] = status, now
+            self._joint_state = None
+            rows[i] = row = spec.status_to_si(status.position, status.velocity, status.current)
+            self._predicted[i], self._predicted_at[i] = row[0], now
+            missed[node] = 0
+            push = pushing is not None and pushing[i]
+            bad = status.flags & (mask & ~_OVER_CURRENT if push else mask)
+            if bad:
+                reason = f"{spec.name}: error flags {describe_flags(bad)} (0x{status.flags:x})"
+                node_faults.append((StopKind.NODE_ERROR, reason, node))
+            amps = abs(status.current) / 1000.0
+            over[node] = over[node] + 1 if amps > max_currents[i] else 0
+            if over[node] >= over_cycles:
+                node_faults.append((StopKind.OVER_CURRENT,
+                    f"{spec.name}: current {amps:.3f} A above {max_currents[i]} A for "
+                    f"{over[node]} cycles", node))  # fmt: skip
+            follow = None if push or targets[i][0] is TargetKind.CURRENT else commanded[i]
             violation = plaus.check_axis(
-                i, status, self._following_reference(i), modes,
-                spec.node in flags_fresh, answers.get(spec.node, 0),
+                i, status, row[1], follow, (modes[i], modes_before[i]),
+                node in flags_fresh, answers.get(node, 0),
             )  # fmt: skip
             if violation is not None:
-                self._enter_fault(*violation)
+                implausible.append(violation)
+        for violation in node_faults:
+            self._enter_fault(*violation)
+        for violation in jumps:
+            self._enter_fault(*violation)
+        for violation in implausible:
+            self._enter_fault(*violation)
         violation = plaus.check_receive(report.over_budget, report.parsed, report.unparsed)
         if violation is not None:
             self._enter_fault(*violation)
+        self._after_read(now, fresh)
+        return self.joint_state
 
-    def _following_reference(self, i: int) -> float | None:
-        """The velocity axis ``i`` should follow [rad/s], None when it is not commanded in
-        velocity (torque mode; hook for homing)."""
-        if self._targets[i][0] is TargetKind.CURRENT:
-            return None
-        return self._commanded[i]
+    def _silent(self, i: int) -> Violation:
+        """The NODE_SILENT fault of axis ``i`` (its node missed too many reads)."""
+        spec = self.specs[i]
+        last = self._status_time.get(spec.node)
+        since = "never" if last is None else f"last at t={last:.4f}s"
+        link = self.transport.link_problem()
+        cause = f"; {link}" if link else ""
+        reason = f"{spec.name}: no status for {self._missed[spec.node]} cycles ({since}){cause}"
+        return (StopKind.NODE_SILENT, reason, spec.node)
 
-    def _check_nodes(self, fresh: dict[int, JointStatus]) -> None:
-        n_silent = self.config.node_timeout_cycles
-        for i, spec in enumerate(self.specs):
-            node = spec.node
-            if self._missed[node] >= n_silent:
-                last = self._status_time.get(node)
-                since = "never" if last is None else f"last at t={last:.4f}s"
-                link = self.transport.link_problem()
-                cause = f"; {link}" if link else ""
-                self._enter_fault(
-                    StopKind.NODE_SILENT,
-                    f"{spec.name}: no status for {self._missed[node]} cycles ({since}){cause}",
-                    node,
-                )
-            status = fresh.get(node)
-            if status is None:
-                continue
-            bad = status.flags & self._fault_mask(i)
-            if bad:
-                self._enter_fault(
-                    StopKind.NODE_ERROR,
-                    f"{spec.name}: error flags {describe_flags(bad)} (0x{status.flags:x})",
-                    node,
-                )
-            self._check_current(i, status)
-
-    def _fault_mask(self, i: int) -> int:
-        """Status bits of axis ``i`` that fault the device now (hook for homing)."""
-        return self.config.fault_flags
-
-    def _check_current(self, i: int, status: JointStatus) -> None:
-        node, amps = self.specs[i].node, abs(status.current) / 1000.0
-        self._over[node] = self._over[node] + 1 if amps > self.limits[i].max_current else 0
-        if self._over[node] >= self.config.over_current_cycles:
-            self._enter_fault(
-                StopKind.OVER_CURRENT,
-                f"{self.specs[i].name}: current {amps:.3f} "
-                f"A above {self.limits[i].max_current} A for {self._over[node]} "
-                "cycles",
-                node,
-            )
+    def _pushing_axes(self) -> Sequence[bool] | None:
+        """Per axis: True while it pushes into a stop on purpose (hook for homing): its
+        OVER_CURRENT flag is then expected and its following error is not checked. None
+        (the usual case): no axis does."""
+        return None
 
     def _after_read(self, now: float, fresh: dict[int, JointStatus]) -> None:
         """Hook for subclasses (odometry, homing); called after every ``read()``."""

@@ -108,7 +108,7 @@ class Plausibility:
         if last is None or now <= self.rebase_until[i]:
             return None
         step = ((status.position - last.position + 2**31) & 0xFFFFFFFF) - 2**31
-        bound = self.jump_speed[i] * (max(dt, 0.0) + self.config.period)
+        bound = self.jump_speed[i] * ((0.0 if dt < 0.0 else dt) + self.config.period)
         bound += self.config.jump_margin_ticks
         if abs(step) <= bound:
             return None
@@ -124,6 +124,7 @@ class Plausibility:
         self,
         i: int,
         status: JointStatus,
+        velocity: float,
         commanded: float | None,
         modes: tuple[ControllerMode, ControllerMode],
         fresh_flags: bool,
@@ -133,48 +134,59 @@ class Plausibility:
 
         Args:
             status: the status taken this read.
+            velocity: its velocity [rad/s] (``JointSpec.rpm_to_velocity`` of
+                ``status.velocity``, which the device has converted already).
             commanded: the velocity in force [rad/s], or None (torque, homing push: no
                 following-error check).
             modes: controller modes the device sent this cycle and the one before.
             fresh_flags: ``status.flags`` came with this read.
             answers: distinct STATUS answers for the node in this read (0: unknown).
         """
-        cfg, spec = self.config, self.specs[i]
-        node, name = spec.node, spec.name
-        self._dup[i] = self._dup[i] + 1 if answers > 1 else 0
-        if self._dup[i] >= cfg.duplicate_cycles:
+        cfg = self.config
+        dup = self._dup[i] = self._dup[i] + 1 if answers > 1 else 0
+        if dup >= cfg.duplicate_cycles:
+            spec = self.specs[i]
             return (StopKind.DUPLICATE_NODE,
-                    f"{name}: {answers} different STATUS answers in one cycle for "
-                    f"{self._dup[i]} cycles: a second controller with node number {node}, "
-                    "or a second master it answers", node)  # fmt: skip
-        v = spec.rpm_to_velocity(status.velocity)
-        self._over[i] = self._over[i] + 1 if abs(v) > self.overspeed[i] else 0
-        if self._over[i] >= cfg.overspeed_cycles:
+                    f"{spec.name}: {answers} different STATUS answers in one cycle for "
+                    f"{dup} cycles: a second controller with node number {spec.node}, "
+                    "or a second master it answers", spec.node)  # fmt: skip
+        v = velocity
+        over = self._over[i] = self._over[i] + 1 if abs(v) > self.overspeed[i] else 0
+        if over >= cfg.overspeed_cycles:
+            spec = self.specs[i]
             return (StopKind.OVERSPEED,
-                    f"{name}: velocity {v:+.3f} rad/s beyond {self.overspeed[i]:.3f} rad/s "
-                    f"(limit {spec.max_velocity:.3f} + {cfg.overspeed_margin:.0%}) for "
-                    f"{self._over[i]} cycles", node)  # fmt: skip
+                    f"{spec.name}: velocity {v:+.3f} rad/s beyond {self.overspeed[i]:.3f} "
+                    f"rad/s (limit {spec.max_velocity:.3f} + {cfg.overspeed_margin:.0%}) for "
+                    f"{over} cycles", spec.node)  # fmt: skip
         if commanded is None:
             self._follow[i] = 0
         else:
             err = v - commanded
-            self._follow[i] = self._follow[i] + 1 if abs(err) > self.following[i] else 0
-            if self._follow[i] >= cfg.following_cycles:
+            follow = self._follow[i] = self._follow[i] + 1 if abs(err) > self.following[i] else 0
+            if follow >= cfg.following_cycles:
+                spec = self.specs[i]
                 return (StopKind.FOLLOWING_ERROR,
-                        f"{name}: velocity {v:+.3f} rad/s, commanded {commanded:+.3f} rad/s: "
-                        f"following error {err:+.3f} beyond {self.following[i]:.3f} rad/s for "
-                        f"{self._follow[i]} cycles", node)  # fmt: skip
-        if fresh_flags:
-            return self._check_mode(i, status.flags, modes)
-        return None
+                        f"{spec.name}: velocity {v:+.3f} rad/s, commanded {commanded:+.3f} "
+                        f"rad/s: following error {err:+.3f} beyond {self.following[i]:.3f} "
+                        f"rad/s for {follow} cycles", spec.node)  # fmt: skip
+        if not fresh_flags:
+            return None
+        bits = status.flags & _MOTION_BITS
+        if bits == 0 or _MODE_OF_BITS.get(bits) in modes:  # the usual case, inline
+            self._mode[i] = 0
+            return None
+        return self._check_mode(i, status.flags, modes)
 
     def _check_mode(
         self, i: int, flags: int, modes: tuple[ControllerMode, ControllerMode]
     ) -> Violation | None:
         bits = flags & _MOTION_BITS
         reported = _MODE_OF_BITS.get(bits)
+        if bits == 0 or (reported is not None and reported in modes):  # the usual case
+            self._mode[i] = 0
+            return None
         expected = [m for m in modes if m in _MOTION_MODES]
-        if bits == 0 or not expected or reported in expected:
+        if not expected:
             self._mode[i] = 0
             return None
         self._mode[i] += 1
