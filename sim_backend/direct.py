@@ -80,6 +80,11 @@ class DirectTransport(Transport):
     # --- the driver's side -------------------------------------------------------------
     def send_commands(self, commands: Mapping[int, JointCommand]) -> None:
         """Post one output image per node (applied at the simulator's next step)."""
+        if not self._closed and self.nodes.issuperset(commands):  # the usual case: all ours
+            self._posted.update(commands)
+            self.stats.frames_sent += len(commands)
+            self.stats.bits_sent += _BITS_OUT * len(commands)
+            return
         for node, command in commands.items():
             if node in self.nodes and not self._closed:
                 self._posted[node] = command

@@ -211,8 +211,10 @@ def scale_to_limits(targets: Sequence[float], bounds: Sequence[float]) -> tuple[
     """
     factor = 1.0
     for t, b in zip(targets, bounds, strict=True):
-        if abs(t) > b:
-            factor = min(factor, b / abs(t))
+        size = abs(t)
+        if size > b:
+            ratio = b / size
+            factor = ratio if ratio < factor else factor  # min(factor, ratio)
     return tuple(t * factor for t in targets)
 
 
@@ -225,5 +227,6 @@ def slew_vector(
     for t, p, a in zip(targets, previous, accelerations, strict=True):
         change = abs(t - p)
         if change > a * dt:
-            factor = min(factor, a * dt / change)
+            ratio = a * dt / change
+            factor = ratio if ratio < factor else factor  # min(factor, ratio)
     return tuple(p + factor * (t - p) for t, p in zip(targets, previous, strict=True))

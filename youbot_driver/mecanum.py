@@ -15,6 +15,7 @@ exactly as the driver's formulas have them:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -88,9 +89,9 @@ class WheelVector(NamedTuple):
     rb: float
 
 
-def _require_finite(what: str, values: tuple[float, ...]) -> None:
-    if not all(math.isfinite(v) for v in values):
-        raise CommandError(f"mecanum: {what} {values} is not finite")
+def _require_finite(what: str, values: Sequence[float]) -> None:
+    if not all(map(math.isfinite, values)):
+        raise CommandError(f"mecanum: {what} {tuple(values)} is not finite")
 
 
 def twist_to_wheels(twist: Twist2D, geometry: MecanumGeometry = YOUBOT_BASE) -> WheelVector:
@@ -113,13 +114,19 @@ def wheels_to_twist(wheels: WheelVector, geometry: MecanumGeometry = YOUBOT_BASE
     Raises:
         CommandError: a wheel value is NaN or infinite.
     """
-    _require_finite("wheel vector", tuple(wheels))
+    _require_finite("wheel vector", wheels)
+    return Twist2D(*_wheels_to_twist(wheels, geometry))
+
+
+def _wheels_to_twist(
+    wheels: Sequence[float], geometry: MecanumGeometry
+) -> tuple[float, float, float]:
     lf, rf, lb, rb = wheels
     q = geometry.wheel_radius / 4.0
-    return Twist2D(
-        vx=(-lf + rf - lb + rb) * q,
-        vy=(lf + rf - lb - rb) * q,
-        wz=(lf + rf + lb + rb) * q / geometry.rotation_arm,
+    return (
+        (-lf + rf - lb + rb) * q,
+        (lf + rf - lb - rb) * q,
+        (lf + rf + lb + rb) * q / geometry.rotation_arm,
     )
 
 
@@ -134,13 +141,13 @@ def integrate_pose(pose: Pose2D, delta: Twist2D) -> Pose2D:
 
     Midpoint rule: the translation is rotated by the heading halfway through the step.
     """
-    mid = pose.yaw + delta.wz / 2.0
+    return _integrate_pose(pose, delta.vx, delta.vy, delta.wz)
+
+
+def _integrate_pose(pose: Pose2D, dx: float, dy: float, dyaw: float) -> Pose2D:
+    mid = pose.yaw + dyaw / 2.0
     c, s = math.cos(mid), math.sin(mid)
-    return Pose2D(
-        x=pose.x + c * delta.vx - s * delta.vy,
-        y=pose.y + s * delta.vx + c * delta.vy,
-        yaw=wrap_angle(pose.yaw + delta.wz),
-    )
+    return Pose2D(pose.x + c * dx - s * dy, pose.y + s * dx + c * dy, wrap_angle(pose.yaw + dyaw))
 
 
 class WheelOdometry:
@@ -175,9 +182,12 @@ class WheelOdometry:
         Raises:
             CommandError: an angle is NaN or infinite (the pose is left unchanged).
         """
-        _require_finite("wheel angles", tuple(angles))
-        last, self._last = self._last, WheelVector(*angles)
-        if last is not None:
-            increments = WheelVector(*(a - b for a, b in zip(angles, last, strict=True)))
-            self._pose = integrate_pose(self._pose, wheels_to_twist(increments, self.geometry))
+        _require_finite("wheel angles", angles)
+        lf, rf, lb, rb = angles
+        last, self._last = self._last, WheelVector(lf, rf, lb, rb)
+        if last is not None:  # wheels_to_twist and integrate_pose, without the objects between
+            increments = (lf - last.lf, rf - last.rf, lb - last.lb, rb - last.rb)
+            _require_finite("wheel vector", increments)
+            twist = _wheels_to_twist(increments, self.geometry)
+            self._pose = _integrate_pose(self._pose, *twist)
         return self._pose

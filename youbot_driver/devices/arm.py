@@ -120,18 +120,18 @@ class Arm(MotorDevice):
             raise DeviceStateError(self._state_message("drive-to-stop homing", DeviceState.ENABLED))
         self.homed = False
         self._homing = DriveToStop.for_joints(self.specs, speed)
-        self._targets = [(TargetKind.VELOCITY, 0.0)] * len(self.specs)
+        self._zero_targets()
 
     def _watch_application(self) -> bool:
         return self._homing is None
 
-    def _wanted_velocities(self, brake_dt: float) -> list[float]:
+    def _wanted_velocities(self, brake_dt: float) -> Sequence[float]:
         homing = self._homing
         if homing is not None and self._state is DeviceState.ENABLED:
             return [homing.velocity(i) for i in range(len(self.specs))]
         return super()._wanted_velocities(brake_dt)
 
-    def _shape_velocities(self, wanted: list[float], dt: float, brake_dt: float) -> list[float]:
+    def _shape_velocities(self, wanted: Sequence[float], dt: float, brake_dt: float) -> list[float]:
         shaped = super()._shape_velocities(wanted, dt, brake_dt)
         homing = self._homing
         if homing is None or self._state is not DeviceState.ENABLED:

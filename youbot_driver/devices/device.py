@@ -143,7 +143,7 @@ class MotorDevice:
 
     def _reset_runtime(self) -> None:
         n = len(self.specs)
-        self._targets: list[tuple[TargetKind, float]] = [(TargetKind.VELOCITY, 0.0)] * n
+        self._zero_targets()
         self._commanded = [0.0] * n
         self._predicted = [math.nan] * n  # position estimate for the limits [rad]
         self._predicted_at = [math.nan] * n  # time of that estimate [s]
@@ -306,7 +306,7 @@ class MotorDevice:
             raise DeviceStateError(
                 f"{self.name}: no status yet from nodes {missing}; run cycle() before enable()"
             )
-        self._targets = [(TargetKind.VELOCITY, 0.0)] * len(self.specs)
+        self._zero_targets()
         self._last_command_time = None
         self._seen_serial = self._serial
         self._state = DeviceState.ENABLED
@@ -346,7 +346,7 @@ class MotorDevice:
             with contextlib.suppress(Exception):
                 self.transport.send_commands(dict.fromkeys(self.nodes, STOP_COMMAND))
         self._state = DeviceState.CONNECTED
-        self._targets = [(TargetKind.VELOCITY, 0.0)] * len(self.specs)
+        self._zero_targets()
 
     def _state_message(self, what: str, needed: DeviceState) -> str:
         msg = f"{self.name}: {what} needs {needed.value}, state is {self._state.value}"
@@ -364,8 +364,13 @@ class MotorDevice:
         except CommandError as exc:
             self._refuse(exc)
             raise
-        self._targets = [(kind, v) for v in checked]
+        self._target_kind, self._target_values = kind, checked
         self._serial += 1
+
+    def _zero_targets(self) -> None:
+        """Every axis: velocity 0 (what stop, fault and enable start from)."""
+        self._target_kind = TargetKind.VELOCITY
+        self._target_values = [0.0] * len(self.specs)
 
     def _require_enabled(self, what: str) -> None:
         if self._state is not DeviceState.ENABLED:
@@ -374,7 +379,7 @@ class MotorDevice:
     def _check_target(self, kind: TargetKind, i: int, value: float) -> float:
         if kind is TargetKind.POSITION:
             return lim.check_position(self.limits[i], value)
-        return lim.require_finite(self.limits[i].name, kind.value, value)
+        return lim.require_finite(self._names[i], kind.value, value)
 
     def _refuse(self, exc: CommandError) -> None:
         if self._state is DeviceState.ENABLED:
@@ -383,7 +388,7 @@ class MotorDevice:
     def _begin_stop(self, kind: StopKind, reason: str, node: int | None) -> None:
         self._record(kind, reason, node)
         self._state = DeviceState.STOPPING
-        self._targets = [(TargetKind.VELOCITY, 0.0)] * len(self.specs)
+        self._zero_targets()
         level = logging.INFO if kind is StopKind.USER else logging.WARNING
         log.log(level, "%s: stopping: %s", self.name, self._last_stop)
 
@@ -393,7 +398,7 @@ class MotorDevice:
             return
         self._fault = self._record(kind, reason, node)
         self._state = DeviceState.FAULT
-        self._targets = [(TargetKind.VELOCITY, 0.0)] * len(self.specs)
+        self._zero_targets()
         log.error("%s: FAULT: %s", self.name, self._fault)
 
     def _record(self, kind: StopKind, reason: str, node: int | None) -> FaultRecord:
@@ -482,59 +487,49 @@ class MotorDevice:
 
     def _shaped_commands(self, dt: float, brake_dt: float) -> dict[int, JointCommand]:
         """Per axis: velocity/position targets through the limits, currents clipped."""
+        if self._target_kind is TargetKind.CURRENT:
+            return {
+                node: self._current_command(i, current)
+                for i, (node, current) in enumerate(
+                    zip(self.nodes, self._target_values, strict=True)
+                )
+            }
         velocities = self._shape_velocities(self._wanted_velocities(brake_dt), dt, brake_dt)
+        # Per axis the rpm the official driver rounds to, or one rpm toward zero when
+        # rounding up would leave the braking envelope; _commanded: the velocity it is.
         commands: dict[int, JointCommand] = {}
-        commanded, targets = self._commanded, self._targets
-        for i, node in enumerate(self.nodes):
-            kind, value = targets[i]
-            if kind is TargetKind.CURRENT:
-                commands[node] = self._current_command(i, value)
-            else:
-                rpm, commanded[i] = self._quantize(i, velocities[i], brake_dt)
-                commands[node] = velocity_command(rpm)
+        commanded, predicted, brake = self._commanded, self._predicted, lim.brake_at_limits
+        for i, (spec, limits, v) in enumerate(
+            zip(self.specs, self._brake_limits, velocities, strict=True)
+        ):
+            rpm, vq = spec.quantize_velocity(v)
+            if rpm and brake(limits, vq, predicted[i], brake_dt) != vq:
+                rpm -= 1 if rpm > 0 else -1
+                vq = spec.rpm_to_velocity(rpm)
+            commanded[i] = vq
+            commands[spec.node] = velocity_command(rpm)
         return commands
 
-    def _quantize(self, i: int, velocity: float, brake_dt: float) -> tuple[int, float]:
-        """Motor rpm of ``velocity``, rounded as the official driver does, or one rpm
-        toward zero when rounding up would leave the braking envelope; and the velocity
-        [rad/s] that rpm is."""
-        spec = self.specs[i]
-        rpm, vq = spec.quantize_velocity(velocity)
-        if (
-            rpm
-            and lim.brake_at_limits(self._brake_limits[i], vq, self._predicted[i], brake_dt) != vq
-        ):
-            rpm -= 1 if rpm > 0 else -1
-            vq = spec.rpm_to_velocity(rpm)
-        return rpm, vq
-
-    def _wanted_velocities(self, brake_dt: float) -> list[float]:
+    def _wanted_velocities(self, brake_dt: float) -> Sequence[float]:
         """The velocity [rad/s] each axis' target asks for, before the limits: a velocity
-        target itself, a position target's approach velocity, 0 for a current target."""
-        wanted = []
-        for i, (kind, value) in enumerate(self._targets):
-            if kind is TargetKind.VELOCITY:
-                wanted.append(value)
-            elif kind is TargetKind.POSITION:
-                wanted.append(lim.approach_velocity(
-                    self._brake_limits[i], value, self._predicted[i], brake_dt,
-                    self.config.position_gain,
-                ))  # fmt: skip
-            else:
-                wanted.append(0.0)
-        return wanted
-
-    def _shape_velocities(self, wanted: list[float], dt: float, brake_dt: float) -> list[float]:
-        """Each axis on its own: velocity limit, braking before limits, acceleration."""
-        shape, brake, commanded, predicted = (
-            lim.shape_velocity,
-            self._brake_limits,
-            self._commanded,
-            self._predicted,
-        )
+        target itself, a position target's approach velocity (a current target does not
+        come here). Read only: it may be the device's own list of targets."""
+        if self._target_kind is TargetKind.VELOCITY:
+            return self._target_values
+        gain, predicted = self.config.position_gain, self._predicted
         return [
-            shape(brake[i], w, commanded[i], predicted[i], dt, brake_dt)
-            for i, w in enumerate(wanted)
+            lim.approach_velocity(limits, target, predicted[i], brake_dt, gain)
+            for i, (limits, target) in enumerate(
+                zip(self._brake_limits, self._target_values, strict=True)
+            )
+        ]
+
+    def _shape_velocities(self, wanted: Sequence[float], dt: float, brake_dt: float) -> list[float]:
+        """Each axis on its own: velocity limit, braking before limits, acceleration."""
+        shape, commanded, predicted = lim.shape_velocity, self._commanded, self._predicted
+        return [
+            shape(limits, w, commanded[i], predicted[i], dt, brake_dt)
+            for i, (limits, w) in enumerate(zip(self._brake_limits, wanted, strict=True))
         ]
 
     def _current_command(self, i: int, current: float) -> JointCommand:
@@ -579,7 +574,8 @@ class MotorDevice:
         mask = config.fault_flags
         pushing = self._pushing_axes()
         taken, times, missed, over = self._status, self._status_time, self._missed, self._over
-        rows, targets, commanded = self._rows, self._targets, self._commanded
+        rows, commanded = self._rows, self._commanded
+        in_current = self._target_kind is TargetKind.CURRENT  # no following-error check
         modes, modes_before, max_currents = self._modes, self._modes_before, self._max_currents
         node_faults: list[Violation] = []  # watchdog, flags, current: entered first
         jumps: list[Violation] = []
@@ -616,7 +612,7 @@ class MotorDevice:
                 node_faults.append((StopKind.OVER_CURRENT,
                     f"{spec.name}: current {amps:.3f} A above {max_currents[i]} A for "
                     f"{over[node]} cycles", node))  # fmt: skip
-            follow = None if push or targets[i][0] is TargetKind.CURRENT else commanded[i]
+            follow = None if push or in_current else commanded[i]
             violation = plaus.check_axis(
                 i, status, row[1], follow, (modes[i], modes_before[i]),
                 node in flags_fresh, answers.get(node, 0),

@@ -54,6 +54,9 @@ class Base(MotorDevice):
         self.geometry = geometry
         self.odometry = WheelOdometry(geometry)
         self._commanded_at_read = [0.0] * 4
+        self._node_set = frozenset(self.nodes)
+        self._max_velocities = tuple(lm.max_velocity for lm in self.limits)  # [rad/s]
+        self._max_accelerations = tuple(lm.max_acceleration for lm in self.limits)  # [rad/s^2]
 
     def set_twist(self, vx: float, vy: float, wz: float) -> None:
         """Base velocity: vx [m/s] forward, vy [m/s] left, wz [rad/s] counterclockwise.
@@ -120,14 +123,13 @@ class Base(MotorDevice):
         """Restart the odometry at ``pose`` (default: the origin)."""
         self.odometry.reset(pose)
 
-    def _shape_velocities(self, wanted: list[float], dt: float, brake_dt: float) -> list[float]:
-        for i, w in enumerate(wanted):
-            lim.require_finite(self.specs[i].name, "velocity", w)
-        capped = lim.scale_to_limits(wanted, [lm.max_velocity for lm in self.limits])
-        accels = [lm.max_acceleration for lm in self.limits]
-        return list(lim.slew_vector(capped, self._commanded, accels, dt))
+    def _shape_velocities(self, wanted: Sequence[float], dt: float, brake_dt: float) -> list[float]:
+        for name, w in zip(self._names, wanted, strict=True):
+            lim.require_finite(name, "velocity", w)
+        capped = lim.scale_to_limits(wanted, self._max_velocities)
+        return list(lim.slew_vector(capped, self._commanded, self._max_accelerations, dt))
 
     def _after_read(self, now: float, fresh: dict[int, JointStatus]) -> None:
-        self._commanded_at_read = list(self._commanded)
-        if all(n in fresh for n in self.nodes):
+        self._commanded_at_read = self._commanded.copy()
+        if self._node_set <= fresh.keys():
             self.odometry.update(WheelVector(*self.joint_state.positions))
