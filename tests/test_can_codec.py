@@ -9,7 +9,15 @@ from hypothesis import strategies as st
 
 from youbot_hil.common.errors import FrameError
 from youbot_hil.driver import can_codec as cc
-from youbot_hil.driver.can_layout import DLC, NODE_NAMES, MessageKind, budget, can_id, frame_bits
+from youbot_hil.driver.can_layout import (
+    DLC,
+    NODE_NAMES,
+    MessageKind,
+    budget,
+    can_id,
+    frame_bits,
+    split_id,
+)
 from youbot_hil.driver.dbc import dbc_path, generate_dbc
 from youbot_hil.driver.process_image import ControllerMode, JointCommand, JointStatus, StatusFlag
 from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest, clear_timeout_flag
@@ -121,3 +129,23 @@ def test_frame_bits_and_budget() -> None:
     assert DLC[MessageKind.COMMAND] == 5
     arm, base = budget(5, 250.0), budget(4, 50.0)
     assert arm.load + base.load < 0.5  # the issue's bus budget, both devices on one bus
+
+
+def test_decode_routes_every_identifier_as_split_id_does() -> None:
+    """The identifier table of the hot path is ``split_id`` (and ``DLC``) of each of the
+    2048 11-bit identifiers; ``decode_fields`` refuses and accepts what ``decode_frame``
+    does."""
+    for arbitration_id in range(0x800):
+        parsed = split_id(arbitration_id)
+        route = cc._ROUTES.get(arbitration_id)
+        assert (route is None) == (parsed is None)
+        if parsed is None:
+            with pytest.raises(FrameError, match="not in the youBot CAN mapping"):
+                cc.decode_fields(arbitration_id, b"")
+            continue
+        kind, node = parsed
+        assert route is not None and route[:3] == (kind, node, DLC[kind])
+        with pytest.raises(FrameError, match=f"needs {DLC[kind]} bytes"):
+            cc.decode_fields(arbitration_id, bytes(DLC[kind] + 1))
+    with pytest.raises(FrameError, match="unknown controller mode 5"):
+        cc.decode_fields(0x105, b"\0\0\0\0\x05")

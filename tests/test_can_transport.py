@@ -46,6 +46,13 @@ def test_status_frames_merge_and_status_closes_update(
     _send(dev, cc.encode_status(5, full))
     assert t.receive(expect=[5], timeout=1.0) == {5: full}
     assert t.receive() == {}  # consumed
+    assert t.latest(5) == full and t.latest(6) is None
+    _send(dev, cc.encode_flags(5, 0x10200))  # a FLAGS frame alone: latest() has it
+    _send(dev, cc.encode_command(5, JointCommand(ControllerMode.VELOCITY, 9)))  # no image
+    _send(dev, cc.encode_command(6, JointCommand(ControllerMode.VELOCITY, 9)))
+    assert t.receive(timeout=0.2) == {}
+    assert t.latest(5) == JointStatus(1, 2, 3, 0x10200, 4, 5, 6, 7)
+    assert t.latest(6) is None  # a COMMAND of another master is no status
 
 
 def test_bad_and_foreign_frames_are_counted_not_raised(

@@ -8,10 +8,11 @@ Pure functions, no I/O: ``encode_*`` return ``(arbitration_id, data)`` and
 from __future__ import annotations
 
 import struct
+from collections.abc import Callable
 from typing import NamedTuple
 
 from youbot_hil.common.errors import FrameError
-from youbot_hil.driver.can_layout import DLC, MessageKind, can_id, split_id
+from youbot_hil.driver.can_layout import DLC, MAX_NODE, MessageKind, can_id
 from youbot_hil.driver.process_image import JointCommand, JointStatus, _mode
 from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest
 
@@ -22,6 +23,8 @@ _PAIR = struct.Struct("<ii")
 _MBX_REQ = struct.Struct(">BBBi")
 _MBX_REPLY = struct.Struct(">BBBi")
 INT16_MIN, INT16_MAX = -(2**15), 2**15 - 1
+Fields = tuple[int, ...]
+"""The integer fields of one frame, in the layout's order (:func:`decode_fields`)."""
 
 
 class CommandFrame(NamedTuple):
@@ -126,58 +129,68 @@ def encode_mailbox_reply(node: int, reply: MailboxReply) -> tuple[int, bytes]:
     return can_id(MessageKind.MBX_REPLY, node), data
 
 
+def decode_fields(arbitration_id: int, data: bytes | bytearray) -> tuple[MessageKind, int, Fields]:
+    """``(kind, node, fields)`` of one frame: its integer fields in the layout's order
+    (COMMAND: value, mode; STATUS: position, velocity, current; FLAGS: flags; TARGETS:
+    target position, target velocity; RAMP: target current, ramp velocity; MBX_REQ:
+    command, type, motor, value; MBX_REPLY: status, command, type, value). The checks of
+    :func:`decode_frame`, without building the typed message (a transport reads several
+    frames per node and cycle).
+
+    Raises:
+        FrameError: an identifier that is not ours, a wrong DLC, or an unknown mode.
+    """
+    route = _ROUTES.get(arbitration_id)
+    if route is None:
+        raise FrameError(f"identifier 0x{arbitration_id:x} is not in the youBot CAN mapping")
+    kind, node, dlc, layout = route
+    if len(data) != dlc:
+        raise FrameError(
+            f"{kind.name} frame 0x{arbitration_id:03x} needs {dlc} bytes, got {len(data)}"
+        )
+    fields = layout.unpack(data)
+    if kind is MessageKind.COMMAND:
+        _mode(fields[1])  # FrameError on an unknown mode
+    return kind, node, fields
+
+
 def decode_frame(arbitration_id: int, data: bytes | bytearray) -> Frame:
     """Decode one frame of the youBot mapping.
 
     Raises:
         FrameError: an identifier that is not ours, a wrong DLC, or an unknown mode.
     """
-    parsed = split_id(arbitration_id)
-    if parsed is None:
-        raise FrameError(f"identifier 0x{arbitration_id:x} is not in the youBot CAN mapping")
-    kind, node = parsed
-    if len(data) != DLC[kind]:
-        raise FrameError(
-            f"{kind.name} frame 0x{arbitration_id:03x} needs {DLC[kind]} bytes, got {len(data)}"
-        )
-    return _DECODERS[kind](node, bytes(data))
+    kind, node, fields = decode_fields(arbitration_id, data)
+    return _BUILDERS[kind](node, fields)
 
 
-def _dec_command(node: int, data: bytes) -> Frame:
-    value, mode = _CMD.unpack(data)
+def _command(node: int, fields: Fields) -> Frame:
+    value, mode = fields
     return CommandFrame(node, JointCommand(_mode(mode), value))
 
 
-def _dec_status(node: int, data: bytes) -> Frame:
-    return StatusFrame(node, *_STATUS.unpack(data))
-
-
-def _dec_flags(node: int, data: bytes) -> Frame:
-    return FlagsFrame(node, _FLAGS.unpack(data)[0])
-
-
-def _dec_targets(node: int, data: bytes) -> Frame:
-    return TargetsFrame(node, *_PAIR.unpack(data))
-
-
-def _dec_ramp(node: int, data: bytes) -> Frame:
-    return RampFrame(node, *_PAIR.unpack(data))
-
-
-def _dec_mbx_req(node: int, data: bytes) -> Frame:
-    return MailboxRequestFrame(node, MailboxRequest(*_MBX_REQ.unpack(data)))
-
-
-def _dec_mbx_reply(node: int, data: bytes) -> Frame:
-    return MailboxReplyFrame(node, MailboxReply(*_MBX_REPLY.unpack(data)))
-
-
-_DECODERS = {
-    MessageKind.COMMAND: _dec_command,
-    MessageKind.STATUS: _dec_status,
-    MessageKind.FLAGS: _dec_flags,
-    MessageKind.TARGETS: _dec_targets,
-    MessageKind.RAMP: _dec_ramp,
-    MessageKind.MBX_REQ: _dec_mbx_req,
-    MessageKind.MBX_REPLY: _dec_mbx_reply,
+_BUILDERS: dict[MessageKind, Callable[[int, Fields], Frame]] = {
+    MessageKind.COMMAND: _command,
+    MessageKind.STATUS: lambda node, f: StatusFrame(node, *f),
+    MessageKind.FLAGS: lambda node, f: FlagsFrame(node, f[0]),
+    MessageKind.TARGETS: lambda node, f: TargetsFrame(node, *f),
+    MessageKind.RAMP: lambda node, f: RampFrame(node, *f),
+    MessageKind.MBX_REQ: lambda node, f: MailboxRequestFrame(node, MailboxRequest(*f)),
+    MessageKind.MBX_REPLY: lambda node, f: MailboxReplyFrame(node, MailboxReply(*f)),
+}
+_LAYOUTS = {
+    MessageKind.COMMAND: _CMD,
+    MessageKind.STATUS: _STATUS,
+    MessageKind.FLAGS: _FLAGS,
+    MessageKind.TARGETS: _PAIR,
+    MessageKind.RAMP: _PAIR,
+    MessageKind.MBX_REQ: _MBX_REQ,
+    MessageKind.MBX_REPLY: _MBX_REPLY,
+}
+#: identifier -> (kind, node, DLC, struct) for every identifier of the mapping
+#: (``can_layout.split_id`` of each, computed once).
+_ROUTES: dict[int, tuple[MessageKind, int, int, struct.Struct]] = {
+    can_id(kind, node): (kind, node, DLC[kind], _LAYOUTS[kind])
+    for kind in MessageKind
+    for node in range(1, MAX_NODE + 1)
 }

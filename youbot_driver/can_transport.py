@@ -21,28 +21,33 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Collection, Mapping
-from dataclasses import replace
 
 import can
 
 from youbot_hil.common.errors import BusError, FrameError, MailboxTimeout
-from youbot_hil.driver.can_codec import (
-    FlagsFrame,
-    MailboxReplyFrame,
-    RampFrame,
-    StatusFrame,
-    TargetsFrame,
-    decode_frame,
-    encode_command,
-    encode_mailbox_request,
-)
-from youbot_hil.driver.can_layout import frame_bits
+from youbot_hil.driver.can_codec import decode_fields, encode_command, encode_mailbox_request
+from youbot_hil.driver.can_layout import MessageKind, frame_bits
 from youbot_hil.driver.process_image import JointCommand, JointStatus
 from youbot_hil.driver.tmcl import MailboxReply, MailboxRequest
 from youbot_hil.driver.transport import ReceiveReport, Transport, check_reply
 
-_EMPTY = JointStatus(0, 0, 0, 0)
 _NODE_MASK = 0x7F
+_STATUS, _FLAGS, _TARGETS, _RAMP, _MBX_REPLY = (
+    MessageKind.STATUS, MessageKind.FLAGS, MessageKind.TARGETS, MessageKind.RAMP,
+    MessageKind.MBX_REPLY,
+)  # fmt: skip
+# Where each field of a node's image sits: the order of the JointStatus fields.
+_POSITION_AT, _CURRENT_AT, _VELOCITY_AT, _FLAGS_AT = 0, 1, 2, 3
+_TARGET_POSITION_AT, _TARGET_CURRENT_AT, _TARGET_VELOCITY_AT, _RAMP_VELOCITY_AT = 4, 5, 6, 7
+_IMAGE_FIELDS = 8
+_FRAME_BITS = tuple(frame_bits(dlc) for dlc in range(9))
+
+
+def _frame_bits(dlc: int) -> int:
+    """``can_layout.frame_bits``, looked up for a classic frame (0-8 bytes)."""
+    return _FRAME_BITS[dlc] if 0 <= dlc <= 8 else frame_bits(dlc)
+
+
 #: One receive takes at most this many times its budget of frames off the bus in all
 #: (frames of other nodes on a shared bus included); the rest stay queued.
 RX_DRAIN_FACTOR = 4
@@ -64,8 +69,10 @@ class CanTransport(Transport):
         self.bus = bus
         self._owns_bus = owns_bus
         self._send_timeout = send_timeout
-        self._latest: dict[int, JointStatus] = {}
+        self._fields: dict[int, list[int]] = {}  # node -> its last image, field by field
+        self._latest: dict[int, JointStatus | None] = {}  # ... as a JointStatus, None: stale
         self._fresh: dict[int, JointStatus] = {}
+        self._fresh_values: dict[int, tuple[int, ...]] = {}  # the fields of each fresh one
         self._replies: dict[int, MailboxReply] = {}
         self._pending = ReceiveReport()  # filled by the frames until receive() hands it over
         self._outstanding: dict[int, int] = {}  # COMMANDs per node not answered yet (capped)
@@ -82,62 +89,76 @@ class CanTransport(Transport):
             self.stats.send_errors += 1
             raise BusError(f"send 0x{arbitration_id:03x} failed: {exc}") from exc
         self.stats.frames_sent += 1
-        self.stats.bits_sent += frame_bits(len(data))
+        self.stats.bits_sent += _frame_bits(len(data))
 
     def send_commands(self, commands: Mapping[int, JointCommand]) -> None:
         """Send one COMMAND frame per node."""
+        outstanding = self._outstanding
         for node, command in commands.items():
             self._send(*encode_command(node, command))
-            self._outstanding[node] = min(self._outstanding.get(node, 0) + 1, MAX_OUTSTANDING)
+            waiting = outstanding.get(node, 0) + 1
+            outstanding[node] = waiting if waiting < MAX_OUTSTANDING else MAX_OUTSTANDING
 
     # --- input -------------------------------------------------------------------
     def _handle(self, msg: can.Message) -> None:
+        stats = self.stats
         if msg.is_error_frame:
-            self.stats.bus_errors += 1
+            stats.bus_errors += 1
             return
-        self.stats.frames_received += 1
-        self.stats.bits_received += frame_bits(msg.dlc)
+        stats.frames_received += 1
+        stats.bits_received += _frame_bits(msg.dlc)
         if msg.is_extended_id or msg.is_remote_frame:
-            self.stats.foreign_frames += 1
+            stats.foreign_frames += 1
             return
         try:
-            frame = decode_frame(msg.arbitration_id, msg.data)
+            kind, node, fields = decode_fields(msg.arbitration_id, msg.data)
         except FrameError:
-            self.stats.decode_errors += 1
+            stats.decode_errors += 1
             return
-        node = frame.node
-        last = self._latest.get(node, _EMPTY)
-        if isinstance(frame, StatusFrame):
-            status = replace(
-                last, position=frame.position, velocity=frame.velocity, current=frame.current
-            )
-            previous = self._fresh.get(node)
-            if previous != status:  # an identical repeat of the frame is no answer
-                answers = self._pending.answers
-                waiting = self._outstanding.get(node, 0)
-                if waiting > 0:  # the answer to a COMMAND of ours (maybe a late one)
-                    self._outstanding[node] = waiting - 1
-                    answers.setdefault(node, 1)
-                else:  # an answer nobody asked for: a twin controller, another master
-                    answers[node] = answers.get(node, 1) + 1
-            self._fresh[node] = status
-        elif isinstance(frame, FlagsFrame):
-            status = replace(last, flags=frame.flags)
+        if kind is _STATUS:
+            self._take_status(node, fields)
+            return
+        if kind is _MBX_REPLY:
+            self._replies[node] = MailboxReply(*fields)
+            return
+        # FLAGS, TARGETS and RAMP merge into the node's last image (STATUS completes it)
+        if kind is _FLAGS:
+            self._image(node)[_FLAGS_AT] = fields[0]
             self._pending.flags_fresh.add(node)
-        elif isinstance(frame, TargetsFrame):
-            status = replace(
-                last, target_position=frame.target_position, target_velocity=frame.target_velocity
-            )
-        elif isinstance(frame, RampFrame):
-            status = replace(
-                last, target_current=frame.target_current, ramp_velocity=frame.ramp_velocity
-            )
-        elif isinstance(frame, MailboxReplyFrame):
-            self._replies[node] = frame.reply
-            return
+        elif kind is _TARGETS:
+            image = self._image(node)
+            image[_TARGET_POSITION_AT], image[_TARGET_VELOCITY_AT] = fields
+        elif kind is _RAMP:
+            image = self._image(node)
+            image[_TARGET_CURRENT_AT], image[_RAMP_VELOCITY_AT] = fields
         else:  # commands and requests of another master on the bus
             return
-        self._latest[node] = status
+        self._latest[node] = None  # its JointStatus is built again when asked for
+
+    def _image(self, node: int) -> list[int]:
+        """The node's last input image as a mutable list of the :class:`JointStatus`
+        fields, in their order (all 0 before the node's first status frame)."""
+        image = self._fields.get(node)
+        if image is None:
+            image = self._fields[node] = [0] * _IMAGE_FIELDS
+        return image
+
+    def _take_status(self, node: int, fields: tuple[int, ...]) -> None:
+        image = self._image(node)
+        image[_POSITION_AT], image[_VELOCITY_AT], image[_CURRENT_AT] = fields
+        values = tuple(image)
+        previous = self._fresh_values.get(node)
+        if previous != values:  # an identical repeat of the frame is no answer
+            answers = self._pending.answers
+            waiting = self._outstanding.get(node, 0)
+            if waiting > 0:  # the answer to a COMMAND of ours (maybe a late one)
+                self._outstanding[node] = waiting - 1
+                answers.setdefault(node, 1)
+            else:  # an answer nobody asked for: a twin controller, another master
+                answers[node] = answers.get(node, 1) + 1
+        status = JointStatus(*values)
+        self._fresh[node] = self._latest[node] = status
+        self._fresh_values[node] = values
 
     def _recv_one(self, timeout: float) -> bool:
         try:
@@ -197,13 +218,19 @@ class CanTransport(Transport):
         if self._pending.over_budget:
             self.stats.rx_over_budget += 1
         fresh, self._fresh = self._fresh, {}
+        self._fresh_values.clear()
         self.report, self._pending = self._pending, self.report
         self._pending.clear()
         return fresh
 
     def latest(self, node: int) -> JointStatus | None:
         """The last status of ``node`` seen so far (fresh or not)."""
-        return self._latest.get(node)
+        if node not in self._latest:
+            return None
+        status = self._latest[node]
+        if status is None:  # a FLAGS, TARGETS or RAMP frame came after its last STATUS
+            status = self._latest[node] = JointStatus(*self._fields[node])
+        return status
 
     # --- mailbox -------------------------------------------------------------------
     def mailbox(self, node: int, request: MailboxRequest, timeout: float = 0.1) -> MailboxReply:

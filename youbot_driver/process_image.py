@@ -105,12 +105,15 @@ class JointCommand:
         return cls(mode=_mode(mode), value=value)
 
 
+_MODES = {int(m): m for m in ControllerMode}
+
+
 def _mode(raw: int) -> ControllerMode:
-    try:
-        return ControllerMode(raw)
-    except ValueError:
+    mode = _MODES.get(raw)  # a dict lookup: calling the enum costs several times more
+    if mode is None:
         valid = ", ".join(f"{m.value}={m.name}" for m in ControllerMode)
-        raise FrameError(f"unknown controller mode {raw} (valid: {valid})") from None
+        raise FrameError(f"unknown controller mode {raw} (valid: {valid})")
+    return mode
 
 
 STOP_COMMAND = JointCommand(ControllerMode.VELOCITY, 0)
