@@ -117,22 +117,13 @@ def brake_at_limits(limits: AxisLimits, velocity: float, position: float, dt: fl
     """``velocity`` [rad/s] reduced so the axis can stop before its position limits."""
     if limits.lower is None or limits.upper is None:
         return velocity
-    return _brake(velocity, position, limits.lower, limits.upper, limits.max_acceleration, dt)
-
-
-def _brake(velocity: float, position: float, lower: float, upper: float, a: float,
-           dt: float) -> float:  # fmt: skip
-    """:func:`brake_at_limits` of an axis with limits, :func:`braking_speed` inlined: the
-    same operations and the same results (``min``/``max`` written out as comparisons,
-    which cost a fraction of the builtins on the per-cycle path)."""
-    if velocity > 0.0:
-        distance = upper - position
-        speed = 0.0 if distance <= 0.0 else a * (math.sqrt(dt * dt + 2.0 * distance / a) - dt)
-        return speed if speed < velocity else velocity  # min(velocity, speed)
+    a = limits.max_acceleration
+    if velocity > 0.0:  # min(velocity, speed), max(velocity, -speed): comparisons, which
+        speed = braking_speed(limits.upper - position, a, dt)  # cost a fraction of the
+        return speed if speed < velocity else velocity  # builtins on the per-cycle path
     if velocity < 0.0:
-        distance = position - lower
-        speed = 0.0 if distance <= 0.0 else a * (math.sqrt(dt * dt + 2.0 * distance / a) - dt)
-        return -speed if -speed > velocity else velocity  # max(velocity, -speed)
+        speed = -braking_speed(position - limits.lower, a, dt)
+        return speed if speed > velocity else velocity
     return velocity
 
 
@@ -167,19 +158,33 @@ def shape_velocity(
     """
     bdt = dt if brake_dt is None else brake_dt
     vmax, a, lower, upper = limits.max_velocity, limits.max_acceleration, limits.lower, limits.upper
-    # clamp() and slew() written out (same operations, min/max as comparisons): per cycle
+    # clamp(), brake_at_limits(), slew(), brake_at_limits() written out: the same operations
+    # (min/max as comparisons), each braking speed computed once, on the per-cycle path
     v = require_finite(limits.name, "velocity", target)
     v = v if v < vmax else vmax
     v = v if v > -vmax else -vmax
-    if lower is not None and upper is not None:
-        v = _brake(v, position, lower, upper, a, bdt)
     step = a * dt
+    if lower is None or upper is None:  # no position limits: nothing to brake for
+        change = v - previous
+        change = change if change < step else step
+        return previous + (change if change > -step else -step)
+    up = down = math.nan  # braking speeds toward the upper / lower limit, once computed
+    if v > 0.0:
+        up = braking_speed(upper - position, a, bdt)
+        v = up if up < v else v
+    elif v < 0.0:
+        down = -braking_speed(position - lower, a, bdt)
+        v = down if down > v else v
     change = v - previous
     change = change if change < step else step
     v = previous + (change if change > -step else -step)
-    if lower is None or upper is None:
-        return v
-    return _brake(v, position, lower, upper, a, bdt)
+    if v > 0.0:
+        up = braking_speed(upper - position, a, bdt) if math.isnan(up) else up
+        return up if up < v else v
+    if v < 0.0:
+        down = -braking_speed(position - lower, a, bdt) if math.isnan(down) else down
+        return down if down > v else v
+    return v
 
 
 def approach_velocity(

@@ -96,9 +96,11 @@ class JointSpec:
         """Joint velocity [rad/s] -> (motor velocity [rpm], the joint velocity [rad/s] that
         rpm stands for): ``velocity_to_rpm`` and ``rpm_to_velocity`` of its result, bit for
         bit, in one call (a device quantizes every command of every cycle)."""
-        _finite(self.name, "velocity", omega)
-        sign, gear = self.sign, self.gear_ratio
-        rpm = sign * iround(omega / (gear * TWO_PI) * 60.0)
+        if not math.isfinite(omega):
+            _finite(self.name, "velocity", omega)  # raises
+        sign, gear = -1 if self.inverse else 1, self.gear_ratio  # self.sign, iround inlined
+        x = omega / (gear * TWO_PI) * 60.0
+        rpm = sign * (math.floor(x + 0.5) if x >= 0.0 else -math.floor(-x + 0.5))
         return rpm, sign * rpm / 60.0 * gear * TWO_PI
 
     def torque_to_milliamps(self, torque: float) -> int:
@@ -130,7 +132,7 @@ class JointSpec:
         values ``ticks_to_angle``, ``rpm_to_velocity``, ``milliamps_to_current`` and
         ``milliamps_to_torque`` give, bit for bit (the same operations in the same order),
         in one call: a device converts every status of every cycle."""
-        sign, gear = self.sign, self.gear_ratio
+        sign, gear = -1 if self.inverse else 1, self.gear_ratio  # self.sign, inlined
         amps = sign * milliamps / 1000.0
         return (
             sign * ticks / self.ticks_per_rev * gear * TWO_PI,

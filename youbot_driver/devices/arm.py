@@ -131,6 +131,9 @@ class Arm(MotorDevice):
             return [homing.velocity(i) for i in range(len(self.specs))]
         return super()._wanted_velocities(brake_dt)
 
+    def _shaping_brakes(self) -> bool:
+        return self._homing is None or self._state is not DeviceState.ENABLED
+
     def _shape_velocities(self, wanted: Sequence[float], dt: float, brake_dt: float) -> list[float]:
         shaped = super()._shape_velocities(wanted, dt, brake_dt)
         homing = self._homing

@@ -147,12 +147,14 @@ class MotorDevice:
         self._commanded = [0.0] * n
         self._predicted = [math.nan] * n  # position estimate for the limits [rad]
         self._predicted_at = [math.nan] * n  # time of that estimate [s]
-        self._status: dict[int, JointStatus] = {}
-        self._status_time: dict[int, float] = {}
+        # per axis: the last accepted status, its time [s] (NaN: none yet) and flags
+        self._status: list[JointStatus | None] = [None] * n
+        self._status_time = [math.nan] * n
+        self._flags = [0] * n
         self._rows = [_NO_ROW] * n  # SI (angle, velocity, current, torque) of each status
         self._joint_state: JointStates | None = None  # built on first use after a status
-        self._missed = dict.fromkeys(self.nodes, 0)
-        self._over = dict.fromkeys(self.nodes, 0)
+        self._missed = [0] * n  # consecutive reads without a status, per axis
+        self._over = [0] * n  # consecutive statuses over the current limit, per axis
         self._serial = self._seen_serial = 0
         self._last_command_time: float | None = None
         self._last_write: float | None = None
@@ -209,12 +211,10 @@ class MotorDevice:
 
     def _build_joint_state(self) -> JointStates:
         positions, velocities, currents, torques = zip(*self._rows, strict=True)
-        status, times = self._status, self._status_time
-        flags = tuple(status[n].flags if n in status else 0 for n in self.nodes)
-        stamps = [times.get(n, math.nan) for n in self.nodes]
         return JointStates(
-            self._names, positions, velocities, currents, torques, flags, min(stamps)
-        )
+            self._names, positions, velocities, currents, torques, tuple(self._flags),
+            min(self._status_time),
+        )  # fmt: skip
 
     def _axis_state(self, i: int) -> tuple[float, float, float, float]:
         """(angle [rad], velocity [rad/s], current [A], torque [Nm]) of axis ``i``'s last
@@ -301,7 +301,7 @@ class MotorDevice:
         """
         if self._state is not DeviceState.CONFIGURED:
             raise DeviceStateError(self._state_message("enable()", DeviceState.CONFIGURED))
-        missing = [n for n in self.nodes if n not in self._status]
+        missing = [n for n, status in zip(self.nodes, self._status, strict=True) if status is None]
         if missing:
             raise DeviceStateError(
                 f"{self.name}: no status yet from nodes {missing}; run cycle() before enable()"
@@ -497,13 +497,17 @@ class MotorDevice:
         velocities = self._shape_velocities(self._wanted_velocities(brake_dt), dt, brake_dt)
         # Per axis the rpm the official driver rounds to, or one rpm toward zero when
         # rounding up would leave the braking envelope; _commanded: the velocity it is.
+        # A braked velocity (brake_at_limits(v) == v) rounded toward zero stays inside the
+        # envelope (0 < vq <= v <= the braking speed, or the mirror): no check needed.
+        braked = self._shaping_brakes()
         commands: dict[int, JointCommand] = {}
         commanded, predicted, brake = self._commanded, self._predicted, lim.brake_at_limits
         for i, (spec, limits, v) in enumerate(
             zip(self.specs, self._brake_limits, velocities, strict=True)
         ):
             rpm, vq = spec.quantize_velocity(v)
-            if rpm and brake(limits, vq, predicted[i], brake_dt) != vq:
+            outward = not braked or abs(vq) > abs(v)  # rounded away from zero
+            if rpm and outward and brake(limits, vq, predicted[i], brake_dt) != vq:
                 rpm -= 1 if rpm > 0 else -1
                 vq = spec.rpm_to_velocity(rpm)
             commanded[i] = vq
@@ -523,6 +527,12 @@ class MotorDevice:
                 zip(self._brake_limits, self._target_values, strict=True)
             )
         ]
+
+    def _shaping_brakes(self) -> bool:
+        """True when every velocity :meth:`_shape_velocities` returns is braked at the
+        position limits (``brake_at_limits(v) == v``); False while a subclass shapes some
+        axes without the brake (drive-to-stop homing)."""
+        return True
 
     def _shape_velocities(self, wanted: Sequence[float], dt: float, brake_dt: float) -> list[float]:
         """Each axis on its own: velocity limit, braking before limits, acceleration."""
@@ -584,38 +594,37 @@ class MotorDevice:
             node = spec.node
             status = fresh.get(node)
             if status is None:
-                missed[node] += 1
-            else:
-                last = taken.get(node)
-                jump = plaus.position_jump(i, status, last, now - times.get(node, now), now)
+                missed[i] += 1
+            else:  # (no status before: no jump check, whatever dt is)
+                jump = plaus.position_jump(i, status, taken[i], now - times[i], now)
                 if jump is not None:  # not taken: nothing downstream sees it
                     jumps.append((StopKind.POSITION_JUMP, jump, node))
                     del fresh[node]
                     status = None
             if status is None:
-                if missed[node] >= n_silent:
+                if missed[i] >= n_silent:
                     node_faults.append(self._silent(i))
                 continue
-            taken[node], times[node] = status, now
+            taken[i], times[i], self._flags[i] = status, now, status.flags
             self._joint_state = None
             rows[i] = row = spec.status_to_si(status.position, status.velocity, status.current)
             self._predicted[i], self._predicted_at[i] = row[0], now
-            missed[node] = 0
+            missed[i] = 0
             push = pushing is not None and pushing[i]
             bad = status.flags & (mask & ~_OVER_CURRENT if push else mask)
             if bad:
                 reason = f"{spec.name}: error flags {describe_flags(bad)} (0x{status.flags:x})"
                 node_faults.append((StopKind.NODE_ERROR, reason, node))
             amps = abs(status.current) / 1000.0
-            over[node] = over[node] + 1 if amps > max_currents[i] else 0
-            if over[node] >= over_cycles:
+            over[i] = over[i] + 1 if amps > max_currents[i] else 0
+            if over[i] >= over_cycles:
                 node_faults.append((StopKind.OVER_CURRENT,
                     f"{spec.name}: current {amps:.3f} A above {max_currents[i]} A for "
-                    f"{over[node]} cycles", node))  # fmt: skip
+                    f"{over[i]} cycles", node))  # fmt: skip
             follow = None if push or in_current else commanded[i]
             violation = plaus.check_axis(
                 i, status, row[1], follow, (modes[i], modes_before[i]),
-                node in flags_fresh, answers.get(node, 0),
+                node in flags_fresh, answers.get(node, 0) if answers else 0,
             )  # fmt: skip
             if violation is not None:
                 implausible.append(violation)
@@ -634,11 +643,11 @@ class MotorDevice:
     def _silent(self, i: int) -> Violation:
         """The NODE_SILENT fault of axis ``i`` (its node missed too many reads)."""
         spec = self.specs[i]
-        last = self._status_time.get(spec.node)
-        since = "never" if last is None else f"last at t={last:.4f}s"
+        last = self._status_time[i]
+        since = "never" if self._status[i] is None else f"last at t={last:.4f}s"
         link = self.transport.link_problem()
         cause = f"; {link}" if link else ""
-        reason = f"{spec.name}: no status for {self._missed[spec.node]} cycles ({since}){cause}"
+        reason = f"{spec.name}: no status for {self._missed[i]} cycles ({since}){cause}"
         return (StopKind.NODE_SILENT, reason, spec.node)
 
     def _pushing_axes(self) -> Sequence[bool] | None:

@@ -47,6 +47,7 @@ _MODE_OF_BITS = {
     int(StatusFlag.TORQUE_MODE): ControllerMode.CURRENT,
 }
 _MOTION_MODES = frozenset(_MODE_OF_BITS.values())
+_BITS_OF_MODE = {mode: bits for bits, mode in _MODE_OF_BITS.items()}
 
 Violation = tuple[StopKind, str, int | None]
 """A failed check: the fault kind, its reason, the node (None: the whole device)."""
@@ -172,7 +173,7 @@ class Plausibility:
         if not fresh_flags:
             return None
         bits = status.flags & _MOTION_BITS
-        if bits == 0 or _MODE_OF_BITS.get(bits) in modes:  # the usual case, inline
+        if bits == 0 or bits == _BITS_OF_MODE.get(modes[0]):  # the usual case, inline
             self._mode[i] = 0
             return None
         return self._check_mode(i, status.flags, modes)
