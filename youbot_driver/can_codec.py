@@ -23,6 +23,7 @@ _PAIR = struct.Struct("<ii")
 _MBX_REQ = struct.Struct(">BBBi")
 _MBX_REPLY = struct.Struct(">BBBi")
 INT16_MIN, INT16_MAX = -(2**15), 2**15 - 1
+_COMMAND_BASE = int(MessageKind.COMMAND)  # can_id(COMMAND, node) = this + node
 Fields = tuple[int, ...]
 """The integer fields of one frame, in the layout's order (:func:`decode_fields`)."""
 
@@ -92,7 +93,7 @@ def _sat16(x: int) -> int:
 
 def encode_command(node: int, command: JointCommand) -> tuple[int, bytes]:
     """COMMAND frame for ``node``."""
-    return can_id(MessageKind.COMMAND, node), _CMD.pack(command.value, command.mode)
+    return _COMMAND_BASE + node, _CMD.pack(command.value, command.mode)
 
 
 def encode_status(node: int, status: JointStatus) -> tuple[int, bytes]:

@@ -168,7 +168,8 @@ def shape_velocity(
         change = v - previous
         change = change if change < step else step
         return previous + (change if change > -step else -step)
-    up = down = math.nan  # braking speeds toward the upper / lower limit, once computed
+    up: float | None = None  # braking speeds toward the upper / lower limit, once computed
+    down: float | None = None
     if v > 0.0:
         up = braking_speed(upper - position, a, bdt)
         v = up if up < v else v
@@ -179,10 +180,10 @@ def shape_velocity(
     change = change if change < step else step
     v = previous + (change if change > -step else -step)
     if v > 0.0:
-        up = braking_speed(upper - position, a, bdt) if math.isnan(up) else up
+        up = braking_speed(upper - position, a, bdt) if up is None else up
         return up if up < v else v
     if v < 0.0:
-        down = -braking_speed(position - lower, a, bdt) if math.isnan(down) else down
+        down = -braking_speed(position - lower, a, bdt) if down is None else down
         return down if down > v else v
     return v
 
@@ -220,7 +221,7 @@ def scale_to_limits(targets: Sequence[float], bounds: Sequence[float]) -> tuple[
         if size > b:
             ratio = b / size
             factor = ratio if ratio < factor else factor  # min(factor, ratio)
-    return tuple(t * factor for t in targets)
+    return tuple([t * factor for t in targets])
 
 
 def slew_vector(
@@ -234,4 +235,4 @@ def slew_vector(
         if change > a * dt:
             ratio = a * dt / change
             factor = ratio if ratio < factor else factor  # min(factor, ratio)
-    return tuple(p + factor * (t - p) for t, p in zip(targets, previous, strict=True))
+    return tuple([p + factor * (t - p) for t, p in zip(targets, previous, strict=True)])

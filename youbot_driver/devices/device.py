@@ -357,10 +357,19 @@ class MotorDevice:
     # --- commands ----------------------------------------------------------------------
     def _set_targets(self, kind: TargetKind, values: Sequence[float]) -> None:
         """Validate and store one target per axis; refusing stops the device."""
-        self._require_enabled(f"a {kind.value} command")
+        if self._state is not DeviceState.ENABLED:
+            self._require_enabled(f"a {kind.value} command")
         try:
             lim.require_length(self.name, values, len(self.specs))
-            checked = [self._check_target(kind, i, v) for i, v in enumerate(values)]
+            if kind is TargetKind.POSITION:
+                checked = [
+                    lim.check_position(lm, v) for lm, v in zip(self.limits, values, strict=True)
+                ]
+            else:
+                what, finite = kind.value, lim.require_finite
+                checked = [
+                    finite(name, what, v) for name, v in zip(self._names, values, strict=True)
+                ]
         except CommandError as exc:
             self._refuse(exc)
             raise
@@ -375,11 +384,6 @@ class MotorDevice:
     def _require_enabled(self, what: str) -> None:
         if self._state is not DeviceState.ENABLED:
             raise DeviceStateError(self._state_message(what, DeviceState.ENABLED))
-
-    def _check_target(self, kind: TargetKind, i: int, value: float) -> float:
-        if kind is TargetKind.POSITION:
-            return lim.check_position(self.limits[i], value)
-        return lim.require_finite(self._names[i], kind.value, value)
 
     def _refuse(self, exc: CommandError) -> None:
         if self._state is DeviceState.ENABLED:
@@ -476,8 +480,7 @@ class MotorDevice:
         self._modes_before, self._modes = self._modes, self._modes_before
         modes = self._modes
         for i, node in enumerate(self.nodes):
-            command = commands.get(node)
-            mode = command.mode if command is not None else _NO_MORE_ACTION
+            mode = commands[node].mode if node in commands else _NO_MORE_ACTION
             modes[i] = mode
             if mode is _SET_REFERENCE:
                 self._plaus.rebase(i, self._now)
@@ -506,7 +509,7 @@ class MotorDevice:
             zip(self.specs, self._brake_limits, velocities, strict=True)
         ):
             rpm, vq = spec.quantize_velocity(v)
-            outward = not braked or abs(vq) > abs(v)  # rounded away from zero
+            outward = not braked or (vq > v if v > 0.0 else vq < v)  # |vq| > |v|
             if rpm and outward and brake(limits, vq, predicted[i], brake_dt) != vq:
                 rpm -= 1 if rpm > 0 else -1
                 vq = spec.rpm_to_velocity(rpm)
