@@ -161,6 +161,7 @@ class MotorDevice:
         self._last_commands: dict[int, JointCommand] = {}
         self._overrides: dict[int, JointCommand] = {}
         self._plaus = Plausibility(self.specs, self.config)
+        self._velocity_modes = [ControllerMode.VELOCITY] * n
         self._modes = [ControllerMode.VELOCITY] * n  # mode sent this cycle, per axis
         self._modes_before = [ControllerMode.VELOCITY] * n  # ... and the cycle before
 
@@ -468,17 +469,22 @@ class MotorDevice:
             if self._state is DeviceState.STOPPING and self._all_stopped():
                 self._state = DeviceState.CONFIGURED
                 log.info("%s: stopped", self.name)
-        if self._overrides:
+        overridden = bool(self._overrides)
+        if overridden:
             commands.update(self._overrides)
             self._overrides = {}
-        self._note_modes(commands)
+        self._note_modes(commands, not overridden and self._target_kind is not TargetKind.CURRENT)
         return commands
 
-    def _note_modes(self, commands: dict[int, JointCommand]) -> None:
+    def _note_modes(self, commands: dict[int, JointCommand], all_velocity: bool) -> None:
         """Remember the modes sent (for the mode check) and rebase the jump check of an
-        axis sent SET_POSITION_TO_REFERENCE (its encoder is set anew)."""
+        axis sent SET_POSITION_TO_REFERENCE (its encoder is set anew). ``all_velocity``:
+        the commands are velocity commands, one per axis (no loop needed)."""
         self._modes_before, self._modes = self._modes, self._modes_before
         modes = self._modes
+        if all_velocity:
+            modes[:] = self._velocity_modes
+            return
         for i, node in enumerate(self.nodes):
             mode = commands[node].mode if node in commands else _NO_MORE_ACTION
             modes[i] = mode
@@ -510,7 +516,8 @@ class MotorDevice:
         ):
             rpm, vq = spec.quantize_velocity(v)
             outward = not braked or (vq > v if v > 0.0 else vq < v)  # |vq| > |v|
-            if rpm and outward and brake(limits, vq, predicted[i], brake_dt) != vq:
+            limited = limits.lower is not None  # (a wheel: brake_at_limits(v) is v)
+            if rpm and outward and limited and brake(limits, vq, predicted[i], brake_dt) != vq:
                 rpm -= 1 if rpm > 0 else -1
                 vq = spec.rpm_to_velocity(rpm)
             commanded[i] = vq
@@ -587,7 +594,8 @@ class MotorDevice:
         mask = config.fault_flags
         pushing = self._pushing_axes()
         taken, times, missed, over = self._status, self._status_time, self._missed, self._over
-        rows, commanded = self._rows, self._commanded
+        rows, flags_of, commanded = self._rows, self._flags, self._commanded
+        predicted, predicted_at = self._predicted, self._predicted_at
         in_current = self._target_kind is TargetKind.CURRENT  # no following-error check
         modes, modes_before, max_currents = self._modes, self._modes_before, self._max_currents
         node_faults: list[Violation] = []  # watchdog, flags, current: entered first
@@ -608,17 +616,18 @@ class MotorDevice:
                 if missed[i] >= n_silent:
                     node_faults.append(self._silent(i))
                 continue
-            taken[i], times[i], self._flags[i] = status, now, status.flags
+            flags, current = status.flags, status.current
+            taken[i], times[i], flags_of[i] = status, now, flags
             self._joint_state = None
-            rows[i] = row = spec.status_to_si(status.position, status.velocity, status.current)
-            self._predicted[i], self._predicted_at[i] = row[0], now
+            rows[i] = row = spec.status_to_si(status.position, status.velocity, current)
+            predicted[i], predicted_at[i] = row[0], now
             missed[i] = 0
             push = pushing is not None and pushing[i]
-            bad = status.flags & (mask & ~_OVER_CURRENT if push else mask)
+            bad = flags & (mask & ~_OVER_CURRENT if push else mask)
             if bad:
-                reason = f"{spec.name}: error flags {describe_flags(bad)} (0x{status.flags:x})"
+                reason = f"{spec.name}: error flags {describe_flags(bad)} (0x{flags:x})"
                 node_faults.append((StopKind.NODE_ERROR, reason, node))
-            amps = abs(status.current) / 1000.0
+            amps = abs(current) / 1000.0
             over[i] = over[i] + 1 if amps > max_currents[i] else 0
             if over[i] >= over_cycles:
                 node_faults.append((StopKind.OVER_CURRENT,

@@ -124,8 +124,9 @@ class Base(MotorDevice):
         self.odometry.reset(pose)
 
     def _shape_velocities(self, wanted: Sequence[float], dt: float, brake_dt: float) -> list[float]:
-        for name, w in zip(self._names, wanted, strict=True):
-            lim.require_finite(name, "velocity", w)
+        if not all(map(math.isfinite, wanted)):  # the message names the first bad wheel
+            for name, w in zip(self._names, wanted, strict=True):
+                lim.require_finite(name, "velocity", w)
         capped = lim.scale_to_limits(wanted, self._max_velocities)
         return list(lim.slew_vector(capped, self._commanded, self._max_accelerations, dt))
 
