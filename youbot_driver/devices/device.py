@@ -81,7 +81,6 @@ BRAKE_MARGIN_TICKS = 4
 
 #: The SI row of an axis without a status yet.
 _NO_ROW = (math.nan, math.nan, math.nan, math.nan)
-_VELOCITY = ControllerMode.VELOCITY
 _NO_MORE_ACTION = ControllerMode.NO_MORE_ACTION
 _SET_REFERENCE = ControllerMode.SET_POSITION_TO_REFERENCE
 _OVER_CURRENT = int(StatusFlag.OVER_CURRENT)
