@@ -43,6 +43,7 @@ class Arm(MotorDevice):
         self.homed = False
         self._homing: DriveToStop | None = None
         self._stall_until = [-math.inf] * len(self.specs)
+        self._stall_last = -math.inf  # the latest of _stall_until [s]
         self._gripper = (
             Gripper(transport, gripper, self.config.mailbox_timeout) if gripper else None
         )
@@ -159,6 +160,7 @@ class Arm(MotorDevice):
             self._commanded[i] = 0.0  # stalled in its stop: zero at once
             self._overrides[self.specs[i].node] = SET_REFERENCE
             self._stall_until[i] = now + STALL_GRACE
+            self._stall_last = max(self._stall_until)
         if homing.finished:
             self._homing, self.homed = None, True
             self._last_command_time = None
@@ -174,7 +176,7 @@ class Arm(MotorDevice):
         following error is not checked (the commanded velocity is meant not to be
         reached)."""
         homing, now = self._homing, self._now
-        if homing is None and now >= max(self._stall_until):
+        if homing is None and now >= self._stall_last:
             return None
         return [
             (homing is not None and not homing.done[i]) or now < self._stall_until[i]
