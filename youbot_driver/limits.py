@@ -118,10 +118,12 @@ def brake_at_limits(limits: AxisLimits, velocity: float, position: float, dt: fl
     if limits.lower is None or limits.upper is None:
         return velocity
     a = limits.max_acceleration
-    if velocity > 0.0:
-        return min(velocity, braking_speed(limits.upper - position, a, dt))
+    if velocity > 0.0:  # min(velocity, speed), max(velocity, -speed): comparisons, which
+        speed = braking_speed(limits.upper - position, a, dt)  # cost a fraction of the
+        return speed if speed < velocity else velocity  # builtins on the per-cycle path
     if velocity < 0.0:
-        return max(velocity, -braking_speed(position - limits.lower, a, dt))
+        speed = -braking_speed(position - limits.lower, a, dt)
+        return speed if speed > velocity else velocity
     return velocity
 
 
@@ -155,10 +157,35 @@ def shape_velocity(
     faster than the envelope allows, the position limit wins over the deceleration.
     """
     bdt = dt if brake_dt is None else brake_dt
-    v = clamp(require_finite(limits.name, "velocity", target), limits.max_velocity)
-    v = brake_at_limits(limits, v, position, bdt)
-    v = slew(v, previous, limits.max_acceleration, dt)
-    return brake_at_limits(limits, v, position, bdt)
+    vmax, a, lower, upper = limits.max_velocity, limits.max_acceleration, limits.lower, limits.upper
+    # clamp(), brake_at_limits(), slew(), brake_at_limits() written out: the same operations
+    # (min/max as comparisons), each braking speed computed once, on the per-cycle path
+    v = require_finite(limits.name, "velocity", target)
+    v = v if v < vmax else vmax
+    v = v if v > -vmax else -vmax
+    step = a * dt
+    if lower is None or upper is None:  # no position limits: nothing to brake for
+        change = v - previous
+        change = change if change < step else step
+        return previous + (change if change > -step else -step)
+    up: float | None = None  # braking speeds toward the upper / lower limit, once computed
+    down: float | None = None
+    if v > 0.0:
+        up = braking_speed(upper - position, a, bdt)
+        v = up if up < v else v
+    elif v < 0.0:
+        down = -braking_speed(position - lower, a, bdt)
+        v = down if down > v else v
+    change = v - previous
+    change = change if change < step else step
+    v = previous + (change if change > -step else -step)
+    if v > 0.0:
+        up = braking_speed(upper - position, a, bdt) if up is None else up
+        return up if up < v else v
+    if v < 0.0:
+        down = -braking_speed(position - lower, a, bdt) if down is None else down
+        return down if down > v else v
+    return v
 
 
 def approach_velocity(
@@ -190,9 +217,11 @@ def scale_to_limits(targets: Sequence[float], bounds: Sequence[float]) -> tuple[
     """
     factor = 1.0
     for t, b in zip(targets, bounds, strict=True):
-        if abs(t) > b:
-            factor = min(factor, b / abs(t))
-    return tuple(t * factor for t in targets)
+        size = abs(t)
+        if size > b:
+            ratio = b / size
+            factor = ratio if ratio < factor else factor  # min(factor, ratio)
+    return tuple([t * factor for t in targets])
 
 
 def slew_vector(
@@ -204,5 +233,6 @@ def slew_vector(
     for t, p, a in zip(targets, previous, accelerations, strict=True):
         change = abs(t - p)
         if change > a * dt:
-            factor = min(factor, a * dt / change)
-    return tuple(p + factor * (t - p) for t, p in zip(targets, previous, strict=True))
+            ratio = a * dt / change
+            factor = ratio if ratio < factor else factor  # min(factor, ratio)
+    return tuple([p + factor * (t - p) for t, p in zip(targets, previous, strict=True)])

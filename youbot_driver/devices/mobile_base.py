@@ -61,6 +61,9 @@ class Base(MotorDevice):
         self._written_at: float | None = None
         self._ramp_from = [0.0] * 4
         self._offset = [0.0] * 4
+        self._node_set = frozenset(self.nodes)
+        self._max_velocities = tuple(lm.max_velocity for lm in self.limits)  # [rad/s]
+        self._max_accelerations = tuple(lm.max_acceleration for lm in self.limits)  # [rad/s^2]
 
     def set_twist(self, vx: float, vy: float, wz: float) -> None:
         """Base velocity: vx [m/s] forward, vy [m/s] left, wz [rad/s] counterclockwise.
@@ -128,11 +131,12 @@ class Base(MotorDevice):
             return self.twist
         since = max(0.0, now - self._written_at)
         wheels = [
-            o + lim.slew(c, b, lm.max_acceleration, since)
-            for o, c, b, lm in zip(
-                self._offset, self._cmd_last, self._ramp_from, self.limits, strict=True
+            o + lim.slew(c, b, acc, since)
+            for o, c, b, acc in zip(
+                self._offset, self._cmd_last, self._ramp_from, self._max_accelerations,
+                strict=True,
             )
-        ]
+        ]  # fmt: skip
         return wheels_to_twist(WheelVector(*wheels), self.geometry)
 
     def write(self, now: float) -> None:
@@ -140,10 +144,8 @@ class Base(MotorDevice):
         to this write's commands."""
         if self._written_at is not None:
             since = max(0.0, now - self._written_at)
-            for i, lm in enumerate(self.limits):
-                self._ramp_from[i] = lim.slew(
-                    self._cmd_last[i], self._ramp_from[i], lm.max_acceleration, since
-                )
+            for i, acc in enumerate(self._max_accelerations):
+                self._ramp_from[i] = lim.slew(self._cmd_last[i], self._ramp_from[i], acc, since)
         super().write(now)
         self._cmd_before, self._cmd_last = self._cmd_last, list(self._commanded)
         self._written_at = now
@@ -152,19 +154,21 @@ class Base(MotorDevice):
         """Restart the odometry at ``pose`` (default: the origin)."""
         self.odometry.reset(pose)
 
-    def _shape_velocities(self, wanted: list[float], dt: float, brake_dt: float) -> list[float]:
-        for i, w in enumerate(wanted):
-            lim.require_finite(self.specs[i].name, "velocity", w)
-        capped = lim.scale_to_limits(wanted, [lm.max_velocity for lm in self.limits])
-        accels = [lm.max_acceleration for lm in self.limits]
-        return list(lim.slew_vector(capped, self._commanded, accels, dt))
+    def _shape_velocities(self, wanted: Sequence[float], dt: float, brake_dt: float) -> list[float]:
+        if not all(map(math.isfinite, wanted)):  # the message names the first bad wheel
+            for name, w in zip(self._names, wanted, strict=True):
+                lim.require_finite(name, "velocity", w)
+        capped = lim.scale_to_limits(wanted, self._max_velocities)
+        return list(lim.slew_vector(capped, self._commanded, self._max_accelerations, dt))
 
     def _after_read(self, now: float, fresh: dict[int, JointStatus]) -> None:
         velocities = self.joint_state.velocities
         for i, node in enumerate(self.nodes):
-            if node in fresh and not math.isnan(velocities[i]):
-                lo, hi = sorted((self._cmd_before[i], self._cmd_last[i]))
-                ramp = min(max(velocities[i], lo), hi)  # the ramp in progress at the sample
-                self._ramp_from[i], self._offset[i] = ramp, velocities[i] - ramp
-        if all(n in fresh for n in self.nodes):
+            v = velocities[i]
+            if node in fresh and not math.isnan(v):
+                a, b = self._cmd_before[i], self._cmd_last[i]
+                lo, hi = (a, b) if a <= b else (b, a)
+                ramp = lo if v < lo else hi if v > hi else v  # the ramp in progress
+                self._ramp_from[i], self._offset[i] = ramp, v - ramp
+        if self._node_set <= fresh.keys():
             self.odometry.update(WheelVector(*self.joint_state.positions))
