@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from youbot_hil.common.errors import ConfigError
+from youbot_hil.control.agent.runtime import AgentState
 from youbot_hil.tools.cli.main import main
 from youbot_hil.tools.demo.lockstep import LockstepDemo, lockstep_results
 from youbot_hil.tools.demo.scenario import load_scenario, parse_scenario, with_agents
@@ -88,6 +89,20 @@ def test_deterministic_for_a_seed() -> None:
 
 
 @pytest.mark.slow
+def test_a_lockstep_demo_runs_once() -> None:
+    """Its ticks start at t = 0: a second run would replay those times on devices already
+    past them (both arms faulted on a following error when it was allowed)."""
+    demo = LockstepDemo(load_scenario(), seed=0)
+    try:
+        demo.start()
+        demo.run(0.1)
+        with pytest.raises(ConfigError, match="runs once"):
+            demo.run(0.2)
+        assert all(m.agent.state is not AgentState.FAULT for m in demo.members)
+    finally:
+        demo.close()
+
+
 def test_three_agents() -> None:
     res = run_demo(agents=3, duration=30.0)
     assert res["run"]["agents"] == 3

@@ -26,6 +26,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from youbot_hil.common.clock import Clock, VirtualClock
+from youbot_hil.common.errors import ConfigError
 from youbot_hil.control import jit
 from youbot_hil.control.agent.runtime import Agent, AgentState
 from youbot_hil.control.cooperation.coordinator import Coordinator
@@ -132,6 +133,7 @@ class LockstepDemo:
         self.tel: TelemetrySink = telemetry if telemetry is not None else NullTelemetry()
         self.progress = Progress(progress)
         self.clock = VirtualClock(0.0)
+        self._ran = False
         self.layout = world.layout(scenario)
         self.network = LoopbackNetwork()
         self.keys = generate_group([(r.name, r.agent_id) for r in scenario.robots])
@@ -235,9 +237,16 @@ class LockstepDemo:
     def run(self, duration_s: float | None = None) -> RunLog:
         """Run until the group has stopped (goal or fault) and settled, or ``duration_s``
         (default: the scenario's) of simulated time has passed, or Ctrl-C (``end_reason``
-        "interrupted"; the log and the metrics hold the ticks run so far)."""
+        "interrupted"; the log and the metrics hold the ticks run so far).
+
+        A demo runs once: its ticks start at t = 0 (a second call would replay the times of
+        the first on devices already past them). Raises ConfigError on a second call."""
         import time
 
+        if self._ran:
+            raise ConfigError("LockstepDemo.run: a lockstep demo runs once (its ticks start "
+                              "at t = 0); build a new LockstepDemo to run again")  # fmt: skip
+        self._ran = True
         # Compile (first use) or load the control kernels before the first tick, as the
         # onboard agent does before it enables the motors: no tick pays for it.
         jit.warmup()
