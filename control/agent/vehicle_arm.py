@@ -76,7 +76,9 @@ in the squared units of X^T A X (damping below sigma = 0.1). With three or four 
 end robots reach the object frame's roll only through the lever arm (sigma 0.063 at 1.35 m):
 damped here, and H (eqs. 10-11) counts it as the fraction the solve delivers. With 1e-3 here
 too the group asks that roll of them: gripper displacement seed 6.1 mm, three robots 10.4 mm,
-four 18.8 mm, against 2.7, 4.7 and 5.4 mm (docs/object-avoidance.md, "One tuning")."""
+four 18.8 mm, against 2.7, 4.7 and 5.4 mm with this pair (measured before the base's
+wheel-ramp prediction, which brought them to 1.2, 2.3 and 2.1 mm; docs/object-avoidance.md,
+"One tuning" and item 9)."""
 
 YOUBOT_ICAT_ARM = IcatConfig(s_th=1e-3, lambda_=1e-4)
 """iCAT parameters of TPIK2 on the youBot (the 5 arm columns, the base measured): damping

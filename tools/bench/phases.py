@@ -49,17 +49,15 @@ class Phases:
         return wrapper
 
     def tick(self, fn: Callable[..., Any], keep: Callable[[], bool]) -> Callable[..., Any]:
-        """``fn`` as one tick: its phases reset before, recorded after while ``keep()``."""
+        """``fn`` as one tick: its phases reset before, recorded after while ``keep()`` (a
+        :meth:`split_tick` whose second half is empty)."""
+        begin, finish = self.split_tick(fn, _nothing, keep)
 
         def wrapper(*a: Any, **k: Any) -> Any:
-            for n in self.names:
-                self.current[n] = 0.0
-            t0 = time.perf_counter()
             try:
-                return fn(*a, **k)
+                return begin(*a, **k)
             finally:
-                if keep():
-                    self._record(time.perf_counter() - t0)
+                finish()
 
         return wrapper
 
@@ -106,6 +104,10 @@ class Phases:
                 s = summarize([v * 1e6 for v in values])
                 out[name] = {f"{k}_us": v for k, v in s.items()} | {"n": len(values)}
         return out
+
+
+def _nothing() -> None:
+    return None
 
 
 def instrument(agent: Any, keep: Callable[[], bool]) -> tuple[Phases, Phases]:

@@ -53,12 +53,11 @@ class Base(MotorDevice):
         super().__init__(transport, specs, config if config is not None else BASE_CONFIG, name)
         self.geometry = geometry
         self.odometry = WheelOdometry(geometry)
-        # the wheel ramp model behind predicted_twist_at (per wheel, [rad/s]): the command
-        # before the last write, the last write's command and time, the modelled velocity
-        # at that write, and the tracking offset the statuses show against the model
+        # the wheel ramp model behind predicted_twist_at (per wheel, [rad/s]); the last
+        # write's command and time are the device's own (_commanded, _last_write): the
+        # command before the last write, the modelled velocity at that write, and the
+        # tracking offset the statuses show against the model
         self._cmd_before = [0.0] * 4
-        self._cmd_last = [0.0] * 4
-        self._written_at: float | None = None
         self._ramp_from = [0.0] * 4
         self._offset = [0.0] * 4
         self._node_set = frozenset(self.nodes)
@@ -127,28 +126,27 @@ class Base(MotorDevice):
         """
         if any(math.isnan(v) for v in self.joint_state.velocities):
             return Twist2D()
-        if self._written_at is None:
+        if self._last_write is None:
             return self.twist
-        since = max(0.0, now - self._written_at)
-        wheels = [
-            o + lim.slew(c, b, acc, since)
-            for o, c, b, acc in zip(
-                self._offset, self._cmd_last, self._ramp_from, self._max_accelerations,
-                strict=True,
-            )
-        ]  # fmt: skip
+        wheels = [o + r for o, r in zip(self._offset, self._ramp(now), strict=True)]
         return wheels_to_twist(WheelVector(*wheels), self.geometry)
 
     def write(self, now: float) -> None:
         """:meth:`MotorDevice.write`, and the ramp model of :meth:`predicted_twist_at` moved
         to this write's commands."""
-        if self._written_at is not None:
-            since = max(0.0, now - self._written_at)
-            for i, acc in enumerate(self._max_accelerations):
-                self._ramp_from[i] = lim.slew(self._cmd_last[i], self._ramp_from[i], acc, since)
+        self._ramp_from = list(self._commanded) if self._last_write is None else self._ramp(now)
+        self._cmd_before = list(self._commanded)
         super().write(now)
-        self._cmd_before, self._cmd_last = self._cmd_last, list(self._commanded)
-        self._written_at = now
+
+    def _ramp(self, now: float) -> list[float]:
+        """Each wheel's modelled velocity [rad/s] at ``now`` [s]: from where it was at the
+        last write toward that write's command, at the acceleration limit."""
+        since = max(0.0, now - self._last_write) if self._last_write is not None else 0.0
+        return [
+            lim.slew(c, b, acc, since)
+            for c, b, acc in zip(self._commanded, self._ramp_from, self._max_accelerations,
+                                 strict=True)
+        ]  # fmt: skip
 
     def reset_odometry(self, pose: Pose2D | None = None) -> None:
         """Restart the odometry at ``pose`` (default: the origin)."""
@@ -166,7 +164,7 @@ class Base(MotorDevice):
         for i, node in enumerate(self.nodes):
             v = velocities[i]
             if node in fresh and not math.isnan(v):
-                a, b = self._cmd_before[i], self._cmd_last[i]
+                a, b = self._cmd_before[i], self._commanded[i]
                 lo, hi = (a, b) if a <= b else (b, a)
                 ramp = lo if v < lo else hi if v > hi else v  # the ramp in progress
                 self._ramp_from[i], self._offset[i] = ramp, v - ramp
