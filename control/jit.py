@@ -55,8 +55,10 @@ def cache_description() -> str:
     return f"compiled kernel cache {state}: {where} ({source})"
 
 
-def warmup(announce: TextIO | None = sys.stderr) -> dict[str, float]:
-    """Compile (or load from the disk cache) every kernel signature the controller uses.
+def warmup(announce: TextIO | None = sys.stderr, complete: bool = False) -> dict[str, float]:
+    """Compile (or load from the disk cache) every kernel signature the controller uses;
+    ``complete``: also those only the solvers' other entry points use (``IcatSolver.solve``
+    on a list of levels, strided arrays): install time, ``youbot-hil warmup``.
 
     When the cache is cold (or there is no writable cache) the compile is announced first,
     one line on ``announce`` (stderr by default; None: silent) with the expected time, so no
@@ -77,7 +79,7 @@ def warmup(announce: TextIO | None = sys.stderr) -> dict[str, float]:
             flush=True,
         )
     t0 = time.perf_counter()
-    kernels.warm_icat()
+    kernels.warm_icat(complete)
     t1 = time.perf_counter()
     _warm_tasks()
     times["icat"] = t1 - t0

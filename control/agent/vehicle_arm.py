@@ -236,6 +236,9 @@ class VehicleArmController:
         st = self._stack
         self._j_base = st.J[:, BASE_SLICE]
         self._j_arm = st.J[:, ARM_SLICE]
+        # the reduced solve's columns, copied C-contiguous: the compiled solve then runs on
+        # the one array layout TPIK1 uses too (jit.warmup compiles one signature, not two)
+        self._j_arm_c = np.zeros((st.J.shape[0], ARM_DOF))
         self._xred = np.zeros_like(st.xdot)
         self._reduced = [
             _view(lv.name, st.J[sl, ARM_SLICE], self._xred[sl], st.A[sl])
@@ -268,9 +271,9 @@ class VehicleArmController:
         self._last_idx: list[int] = []  # the levels of the last solve (stack indices)
         self.reach_limited = 0
         """TPIK2 solves in which a joint was held at its reachable velocity (see tpik2)."""
-        # the arm columns' own layout: the re-solves pass the compiled solve the array types
+        # C-contiguous, as _j_arm_c: the re-solves pass the compiled solve the array types
         # jit.warmup compiled for (tests: no compile inside a tick)
-        self._j_held = np.zeros_like(st.J)[:, ARM_SLICE]
+        self._j_held = np.zeros_like(self._j_arm_c)
         self._x_held = np.zeros_like(st.xdot)
         self._held_box = np.zeros((2, ARM_DOF))
         self._held_bounds = VelocityBounds.__new__(VelocityBounds)
@@ -457,6 +460,9 @@ class VehicleArmController:
                 self._upper[ARM_SLICE] -= prior
             bounds, views = self._arm_bounds, self._reduced
             J, xdot = self._j_arm, self._xred
+            if type(solver) is IcatSolver:
+                np.copyto(self._j_arm_c, J)
+                J = self._j_arm_c
         else:
             bounds, views = self._bounds(v), st.task_levels
             J, xdot = st.J, st.xdot
@@ -498,7 +504,7 @@ class VehicleArmController:
         st = self._stack
         starts, ends = st.row_ranges(self._last_idx)
         held_j, held_x = self._j_held, self._x_held
-        np.copyto(held_j, self._j_arm)
+        np.copyto(held_j, self._j_arm_c)
         np.copyto(held_x, self._xred)
         np.copyto(self._held_box, self._box_arm)  # this solve's bounds (shifted by prior)
         base = prior if prior is not None else np.zeros(ARM_DOF)

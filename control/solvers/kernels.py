@@ -451,24 +451,28 @@ def icat_params(
     return p
 
 
-def warm_icat() -> None:
-    """Compile (or load from the cache) every iCAT kernel signature the solvers use."""
+def warm_icat(complete: bool = False) -> None:
+    """Compile (or load from the cache) the iCAT kernel signatures a control tick uses: the
+    whole-hierarchy solve on C-contiguous stacks (TPIK1's 8 columns and TPIK2's 5 share
+    it). ``complete``: also the per-level kernel of ``IcatSolver.solve`` and the strided
+    layouts a caller of the solver's API may pass (install time: ``youbot-hil warmup``)."""
     p = icat_params(1e-4, 1e-3, 1.0, 1e-9, 1e-12)
+    xd, act = np.ones(3), np.ones(3)
+    rows = np.array([0, 1], dtype=np.int64), np.array([1, 3], dtype=np.int64)
     for n in (8, 5):
-        stack = np.eye(8)[:, :n].copy() if n == 5 else np.eye(8)
+        stack = np.eye(8)[:3, :n].copy()
         full = np.zeros((3, 8))
-        full[:, :n] = stack[:3]
-        views = (stack[:3], full[:, :n])  # C-contiguous and strided (reduced TPIK2) rows
+        full[:, :n] = stack
+        views = (stack, full[:, :n]) if complete else (stack,)  # C-contiguous, strided
         for J in views:
             Q = np.eye(n)
             Qk = np.empty((n, n))
             rho = np.zeros(n)
             lo, hi = -np.ones(n), np.ones(n)
-            xd, act = np.ones(3), np.ones(3)
-            for eye in (True, False):
-                for box in (True, False):
-                    icat_level_c(J, xd, act, Q, eye, rho, Qk, lo, hi, box, p)
-            rows = np.array([0, 1], dtype=np.int64), np.array([1, 3], dtype=np.int64)
+            if complete:
+                for eye in (True, False):
+                    for box in (True, False):
+                        icat_level_c(J, xd, act, Q, eye, rho, Qk, lo, hi, box, p)
             Qs = np.empty((2, n, n))
             for box in (True, False):
                 icat_solve_rows_c(J, xd, act, *rows, Q, Qs, rho, lo, hi, box, p)

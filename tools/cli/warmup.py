@@ -28,6 +28,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"warmup: compiling or loading the control kernels ({jit.EXPECTED_COMPILE} when "
           "the cache is cold, about 0.5 s when warm)", flush=True)  # fmt: skip
     t0 = time.perf_counter()
-    jit.warmup(announce=None)
+    jit.warmup(announce=None, complete=True)
     print(f"warmup: done in {time.perf_counter() - t0:.1f} s; {jit.cache_description()}")
     return status.OK
