@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from youbot_hil.common.errors import ConfigError
 from youbot_hil.control.agent.config import load_agent_config
-from youbot_hil.control.agent.realtime import RealtimeSettings, apply_realtime
+from youbot_hil.control.agent.realtime import RealtimeError, RealtimeSettings, apply_realtime
 from youbot_hil.control.agent.runtime import AgentParams, sharpen_admissible
 from youbot_hil.control.agent.timing import LoopTimer
 
@@ -153,3 +153,59 @@ def test_anything_else_is_not_a_status_datagram(junk: bytes) -> None:
 
     with pytest.raises(ValueError):
         decode_status(junk)
+
+
+def _locked_kib() -> int:
+    with open("/proc/self/status", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("VmLck:"):
+                return int(line.split()[1])
+    return -1
+
+
+def test_locked_memory_is_applied_and_undone_or_refused_with_the_fix() -> None:
+    """``lock_memory``: mlockall where the memlock limit or the capability allows it (the
+    process's pages then count as locked until restore), else refused with the setting
+    that would allow it; never half applied."""
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("VmLck of /proc/self/status is Linux's")
+    assert RealtimeSettings().lock_memory is False
+    report, gc_control = apply_realtime(RealtimeSettings(lock_memory=True, gc="default"))
+    try:
+        if report.refused:
+            (why,) = report.refused
+            assert why.startswith("locked memory:") and ("memlock" in why or "mlockall" in why)
+            assert not gc_control.locked and _locked_kib() == 0
+        else:
+            assert report.applied == ["locked memory (mlockall current and future pages)"]
+            assert gc_control.locked and _locked_kib() > 10_000  # the interpreter, numpy, ...
+    finally:
+        gc_control.restore()
+    assert _locked_kib() == 0 and not gc_control.locked
+    with pytest.raises(ConfigError, match="lock_memory"):
+        RealtimeSettings(lock_memory="yes")  # type: ignore[arg-type]
+
+
+def test_locked_memory_is_refused_under_a_finite_memlock_limit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Without CAP_IPC_LOCK a finite limit would make later allocations fail once the heap
+    grows past it: refused up front, with the unit setting that allows it."""
+    import os
+    import resource
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("mlockall and VmLck are Linux's")
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    monkeypatch.setattr(resource, "getrlimit", lambda _which: (65536, 65536))
+    report, gc_control = apply_realtime(RealtimeSettings(lock_memory=True, gc="default"))
+    gc_control.restore()
+    assert report.applied == []
+    (why,) = report.refused
+    assert "memlock limit is 64 KiB" in why and "LimitMEMLOCK=infinity" in why
+    assert _locked_kib() == 0
+    with pytest.raises(RealtimeError, match="memlock"):
+        apply_realtime(RealtimeSettings(lock_memory=True, gc="default", strict=True))

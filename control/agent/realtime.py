@@ -7,6 +7,11 @@ setting, why, and how to allow it) instead of failing the run, unless ``strict``
   CAP_SYS_NICE or an ``rtprio`` limit (``ulimit -r``, /etc/security/limits.conf, or
   ``LimitRTPRIO=`` in the systemd unit).
 * ``cpus``: ``sched_setaffinity`` to these CPUs (e.g. the core isolated with ``isolcpus``).
+* ``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)``, so that no page of the loop is
+  ever paged out (a major fault holds a tick for milliseconds on the Atom's disk). Needs
+  CAP_IPC_LOCK or an unlimited ``memlock`` limit (``LimitMEMLOCK=infinity`` in the systemd
+  unit, ``ulimit -l unlimited``): with a finite limit and no capability, a locked process
+  whose heap later grows past it fails to allocate, so it is refused up front.
 * ``gc``: ``"freeze"`` (the default) moves everything allocated at start-up to the
   permanent generation (``gc.freeze``) so collections stay short: without it a full
   collection walks the ~130 000 objects of the model, the solvers and the libraries and
@@ -18,9 +23,12 @@ setting, why, and how to allow it) instead of failing the run, unless ``strict``
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import gc
 import logging
 import os
+import resource
 from dataclasses import dataclass, field
 
 from youbot_hil.common.errors import ConfigError, ControlError
@@ -39,6 +47,8 @@ SECTION = Section(
             doc="SCHED_FIFO priority of the agent's loop (0: normal; 99 is the kernel's)"),
         Key("cpus", "ints", [], "", 0, MAX_CPU, max_length=64,
             doc="CPU affinity (e.g. the core isolated with isolcpus); [] leaves it"),
+        Key("lock_memory", "bool", False,
+            doc="mlockall the agent's memory (needs CAP_IPC_LOCK or memlock unlimited)"),
         Key("gc", "choice", "freeze", choices=GC_MODES, doc="garbage collector during the loop"),
         Key("strict", "bool", False, doc="refuse to start when a setting is not permitted"),
     ),
@@ -60,6 +70,7 @@ class RealtimeSettings:
     cpus: tuple[int, ...] = ()
     gc: str = "freeze"
     strict: bool = False
+    lock_memory: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.priority, bool) or not 0 <= self.priority <= 98:
@@ -69,6 +80,8 @@ class RealtimeSettings:
             raise ConfigError(f"realtime cpus {self.cpus!r}: CPU numbers 0..{MAX_CPU}")
         if self.gc not in GC_MODES:
             raise ConfigError(f"realtime gc {self.gc!r}: one of {GC_MODES}")
+        if not isinstance(self.lock_memory, bool):
+            raise ConfigError(f"realtime lock_memory {self.lock_memory!r}: true or false")
 
     @classmethod
     def checked(cls, table: object, problems: Problems) -> RealtimeSettings | None:
@@ -85,7 +98,7 @@ class RealtimeSettings:
     @property
     def requested(self) -> bool:
         """True when anything beyond the defaults is asked for."""
-        return self.priority > 0 or bool(self.cpus) or self.gc != "default"
+        return self.priority > 0 or bool(self.cpus) or self.lock_memory or self.gc != "default"
 
 
 @dataclass
@@ -136,6 +149,56 @@ def _affinity(settings: RealtimeSettings, report: RealtimeReport) -> None:
         report.applied.append(f"CPU affinity {list(settings.cpus)}")
 
 
+_MCL_CURRENT, _MCL_FUTURE = 1, 2  # <sys/mman.h> on Linux
+
+
+def _libc() -> ctypes.CDLL | None:
+    name = ctypes.util.find_library("c")
+    try:
+        return ctypes.CDLL(name, use_errno=True) if name else None
+    except OSError:  # pragma: no cover - every Linux has a libc
+        return None
+
+
+def _memlock_limit_problem() -> str | None:
+    """Why locking everything would be unsafe here, or None: a finite ``memlock`` limit
+    binds a process without CAP_IPC_LOCK (root is taken to have it)."""
+    soft, _hard = resource.getrlimit(resource.RLIMIT_MEMLOCK)
+    if soft == resource.RLIM_INFINITY or os.geteuid() == 0:
+        return None
+    return (
+        f"the memlock limit is {soft // 1024} KiB: a locked process whose heap grows past "
+        "it fails to allocate (LimitMEMLOCK=infinity in the systemd unit, `ulimit -l "
+        "unlimited`, or CAP_IPC_LOCK)"
+    )
+
+
+def _lock_memory(settings: RealtimeSettings, report: RealtimeReport) -> bool:
+    """mlockall(MCL_CURRENT | MCL_FUTURE); True when applied."""
+    if not settings.lock_memory:
+        return False
+    libc = _libc() if hasattr(resource, "RLIMIT_MEMLOCK") else None
+    if libc is None or not hasattr(libc, "mlockall"):
+        report.refused.append("locked memory: mlockall is not available on this platform")
+        return False
+    problem = _memlock_limit_problem()
+    if problem is not None:
+        report.refused.append(f"locked memory: {problem}")
+        return False
+    if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
+        err = ctypes.get_errno()
+        report.refused.append(f"locked memory: mlockall failed: {os.strerror(err)}")
+        return False
+    report.applied.append("locked memory (mlockall current and future pages)")
+    return True
+
+
+def _unlock_memory() -> None:
+    libc = _libc()
+    if libc is not None and hasattr(libc, "munlockall"):
+        libc.munlockall()
+
+
 class GcControl:
     """The garbage-collector part of the settings, undone by :meth:`restore`."""
 
@@ -160,8 +223,15 @@ class GcControl:
         if self.mode == "off":
             gc.collect(0)
 
+    locked: bool = False
+    """The process's memory was locked by :func:`apply_realtime` (undone by restore)."""
+
     def restore(self) -> None:
-        """Undo: re-enable automatic collection if it was on, unfreeze."""
+        """Undo: unlock the memory locked at the start, re-enable automatic collection if
+        it was on, unfreeze."""
+        if self.locked:
+            _unlock_memory()
+            self.locked = False
         if self.mode == "default":
             return
         gc.unfreeze()
@@ -180,6 +250,7 @@ def apply_realtime(settings: RealtimeSettings) -> tuple[RealtimeReport, GcContro
     _affinity(settings, report)
     gc_control = GcControl(settings.gc)
     gc_control.start(report)
+    gc_control.locked = _lock_memory(settings, report)  # after the freeze: start-up is done
     for line in report.lines():
         (log.warning if "NOT" in line else log.info)(line)
     if settings.strict and report.refused:
