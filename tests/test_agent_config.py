@@ -179,7 +179,7 @@ def test_locked_memory_is_applied_and_undone_or_refused_with_the_fix() -> None:
             assert why.startswith("locked memory:") and ("memlock" in why or "mlockall" in why)
             assert not gc_control.locked and _locked_kib() == 0
         else:
-            assert report.applied == ["locked memory (mlockall current and future pages)"]
+            assert len(report.applied) == 1 and report.applied[0].startswith("locked memory")
             assert gc_control.locked and _locked_kib() > 10_000  # the interpreter, numpy, ...
     finally:
         gc_control.restore()
@@ -209,3 +209,25 @@ def test_locked_memory_is_refused_under_a_finite_memlock_limit(
     assert _locked_kib() == 0
     with pytest.raises(RealtimeError, match="memlock"):
         apply_realtime(RealtimeSettings(lock_memory=True, gc="default", strict=True))
+
+
+def test_memory_locked_early_is_reported_and_undone_by_the_loops_settings() -> None:
+    """The agent locks before its transports start (``lock_memory``) and hands the result
+    to ``apply_realtime``: reported once, not locked twice, undone by restore."""
+    import sys
+
+    from youbot_hil.control.agent.realtime import lock_memory
+
+    if not sys.platform.startswith("linux"):
+        pytest.skip("VmLck of /proc/self/status is Linux's")
+    settings = RealtimeSettings(lock_memory=True, gc="default")
+    early = lock_memory(settings)
+    report, gc_control = apply_realtime(settings, early)
+    try:
+        assert report.applied == early.applied and report.refused == early.refused
+        assert len(early.applied) + len(early.refused) == 1
+        assert gc_control.locked == bool(early.applied) == (_locked_kib() > 0)
+    finally:
+        gc_control.restore()
+    assert _locked_kib() == 0
+    assert lock_memory(RealtimeSettings()).lines() == []  # off: nothing tried

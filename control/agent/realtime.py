@@ -7,11 +7,15 @@ setting, why, and how to allow it) instead of failing the run, unless ``strict``
   CAP_SYS_NICE or an ``rtprio`` limit (``ulimit -r``, /etc/security/limits.conf, or
   ``LimitRTPRIO=`` in the systemd unit).
 * ``cpus``: ``sched_setaffinity`` to these CPUs (e.g. the core isolated with ``isolcpus``).
-* ``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE)``, so that no page of the loop is
-  ever paged out (a major fault holds a tick for milliseconds on the Atom's disk). Needs
-  CAP_IPC_LOCK or an unlimited ``memlock`` limit (``LimitMEMLOCK=infinity`` in the systemd
-  unit, ``ulimit -l unlimited``): with a finite limit and no capability, a locked process
-  whose heap later grows past it fails to allocate, so it is refused up front.
+* ``lock_memory``: ``mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT)``, so that no page
+  the loop has touched is ever paged out (a major fault holds a tick for milliseconds on the
+  Atom's disk). ``MCL_ONFAULT`` locks pages as they are used instead of faulting in every
+  mapped page of the libraries at once (here: 13 ms and the resident 230 MB, against 160 ms
+  and 600 MB without it; kernels before 4.4 lack it and get the latter). Needs CAP_IPC_LOCK
+  or an unlimited ``memlock`` limit (``LimitMEMLOCK=infinity`` in the systemd unit, ``ulimit
+  -l unlimited``): with a finite limit and no capability, a locked process whose heap later
+  grows past it fails to allocate, so it is refused up front. Lock before any bus or thread
+  runs (:func:`lock_memory`): the call holds the whole process meanwhile.
 * ``gc``: ``"freeze"`` (the default) moves everything allocated at start-up to the
   permanent generation (``gc.freeze``) so collections stay short: without it a full
   collection walks the ~130 000 objects of the model, the solvers and the libraries and
@@ -25,6 +29,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import errno
 import gc
 import logging
 import os
@@ -149,7 +154,7 @@ def _affinity(settings: RealtimeSettings, report: RealtimeReport) -> None:
         report.applied.append(f"CPU affinity {list(settings.cpus)}")
 
 
-_MCL_CURRENT, _MCL_FUTURE = 1, 2  # <sys/mman.h> on Linux
+_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4  # <sys/mman.h> on Linux
 
 
 def _libc() -> ctypes.CDLL | None:
@@ -173,8 +178,21 @@ def _memlock_limit_problem() -> str | None:
     )
 
 
+def lock_memory(settings: RealtimeSettings) -> RealtimeReport:
+    """The ``lock_memory`` step alone, for a caller to take before its transports and
+    threads start (a device watchdog must not see the process held); pass the result to
+    :func:`apply_realtime` as ``early``. Nothing is done when the setting is off."""
+    report = RealtimeReport()
+    _lock_memory(settings, report)
+    return report
+
+
+_LOCKED = "locked memory (mlockall of current and future pages, as they are used)"
+_LOCKED_ALL = "locked memory (mlockall of current and future pages; every mapped page)"
+
+
 def _lock_memory(settings: RealtimeSettings, report: RealtimeReport) -> bool:
-    """mlockall(MCL_CURRENT | MCL_FUTURE); True when applied."""
+    """mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT); True when applied."""
     if not settings.lock_memory:
         return False
     libc = _libc() if hasattr(resource, "RLIMIT_MEMLOCK") else None
@@ -185,12 +203,16 @@ def _lock_memory(settings: RealtimeSettings, report: RealtimeReport) -> bool:
     if problem is not None:
         report.refused.append(f"locked memory: {problem}")
         return False
-    if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
-        err = ctypes.get_errno()
-        report.refused.append(f"locked memory: mlockall failed: {os.strerror(err)}")
-        return False
-    report.applied.append("locked memory (mlockall current and future pages)")
-    return True
+    if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0:
+        report.applied.append(_LOCKED)
+        return True
+    err = ctypes.get_errno()
+    if err == errno.EINVAL and libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:  # < 4.4
+        report.applied.append(_LOCKED_ALL)
+        return True
+    err = ctypes.get_errno() if err == errno.EINVAL else err
+    report.refused.append(f"locked memory: mlockall failed: {os.strerror(err)}")
+    return False
 
 
 def _unlock_memory() -> None:
@@ -239,8 +261,13 @@ class GcControl:
             gc.enable()
 
 
-def apply_realtime(settings: RealtimeSettings) -> tuple[RealtimeReport, GcControl]:
+def apply_realtime(
+    settings: RealtimeSettings, early: RealtimeReport | None = None
+) -> tuple[RealtimeReport, GcControl]:
     """Apply the settings to this process; returns the report and the GC control.
+
+    ``early``: the report of :func:`lock_memory`, taken before the transports started
+    (the memory is then not locked again); None: the memory is locked here.
 
     Raises:
         RealtimeError: something was refused and ``settings.strict`` is set.
@@ -250,7 +277,12 @@ def apply_realtime(settings: RealtimeSettings) -> tuple[RealtimeReport, GcContro
     _affinity(settings, report)
     gc_control = GcControl(settings.gc)
     gc_control.start(report)
-    gc_control.locked = _lock_memory(settings, report)  # after the freeze: start-up is done
+    if early is None:
+        gc_control.locked = _lock_memory(settings, report)
+    else:
+        report.applied += early.applied
+        report.refused += early.refused
+        gc_control.locked = _LOCKED in early.applied or _LOCKED_ALL in early.applied
     for line in report.lines():
         (log.warning if "NOT" in line else log.info)(line)
     if settings.strict and report.refused:

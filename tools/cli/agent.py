@@ -29,7 +29,7 @@ from youbot_hil.common.clock import Clock, WallClock
 from youbot_hil.common.errors import ConfigError
 from youbot_hil.control import jit
 from youbot_hil.control.agent.config import AgentConfig, load_agent_config
-from youbot_hil.control.agent.realtime import apply_realtime
+from youbot_hil.control.agent.realtime import apply_realtime, lock_memory
 from youbot_hil.control.agent.runtime import Agent, AgentState
 from youbot_hil.control.link.agent_link import CoordinatorLink
 from youbot_hil.control.link.keys import NodeKeys, Role, load_node_keys
@@ -246,12 +246,13 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_agent_config(args.config)
     warm_s = warm_up()
     print(f"control kernels ready in {warm_s:.2f} s", flush=True)
+    early = lock_memory(cfg.realtime)  # before the bus and its threads run
     clock = WallClock()
     parts = compose(cfg, clock)
     agent = parts.agent
     stop: list[int] = []
     previous = signal.signal(signal.SIGTERM, lambda signum, _f: stop.append(signum))
-    report, gc_control = apply_realtime(cfg.realtime)
+    report, gc_control = apply_realtime(cfg.realtime, early)
     for line in report.lines():
         print(line, flush=True)
     monitor = RunMonitor(agent, args.status_to)

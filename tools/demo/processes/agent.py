@@ -43,6 +43,7 @@ import pinocchio as pin
 
 from youbot_hil.common.clock import WallClock
 from youbot_hil.control.agent.config import load_agent_config
+from youbot_hil.control.agent.realtime import apply_realtime, lock_memory
 from youbot_hil.control.agent.runtime import Agent, AgentFault, AgentParams, AgentState
 from youbot_hil.control.model.youbot import YoubotModel
 from youbot_hil.driver.bus import open_bus
@@ -303,6 +304,7 @@ def run(config: Path, spec: dict[str, Any]) -> int:
     """Compose, warm up, run; write the summary. Exit 1 when the agent faulted."""
     cfg = load_agent_config(config)
     warm_s = warm_up()
+    early = lock_memory(cfg.realtime)  # before the simulator's clock and the buses run
     tel = _telemetry(spec, cfg.params)
     clock = WallClock()
     sim = _sim(cfg.driver.bus, spec, clock.now())
@@ -318,6 +320,11 @@ def run(config: Path, spec: dict[str, Any]) -> int:
     host = SimHost(sim, agent, spec, tel)
     stop: list[int] = []
     signal.signal(signal.SIGTERM, lambda signum, _f: stop.append(signum))
+    # the robot config's [realtime] table, as `youbot-hil agent` applies it (the start-up
+    # objects frozen, memory locked where permitted); SCHED_FIFO comes from the parent
+    report, gc_control = apply_realtime(cfg.realtime, early)
+    for line in report.lines():
+        print(f"agent {cfg.params.name}: {line}", flush=True)
     t_prepare = time.perf_counter()
     try:
         sim.start(clock, frozen=True)
@@ -329,12 +336,14 @@ def run(config: Path, spec: dict[str, Any]) -> int:
         agent.run(
             should_stop=lambda: bool(stop),
             linger_s=float(spec.get("linger_s", 0.5)),
+            gc_control=gc_control,
             before_tick=host.before_tick,
         )
     except KeyboardInterrupt:
         agent.stop("interrupted")
         prepare_s = time.perf_counter() - t_prepare
     finally:
+        gc_control.restore()
         parts.close()
         sim.close()
         host.close()
@@ -344,6 +353,7 @@ def run(config: Path, spec: dict[str, Any]) -> int:
         "prepare_s": prepare_s,
         "first_tick_s": host.monitor.first_tick_s,
         "active_since_s": host.monitor.active_since_s,
+        "realtime": {"applied": report.applied, "refused": report.refused},
     }
     return _finish(agent, spec, summary, warm_s)
 

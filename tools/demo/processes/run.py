@@ -297,6 +297,8 @@ class ProcessDemo:
             f"command_port = {mocap_port}",
             f'bodies = [{{ robot = "{p.name}", id = {p.agent_id} }}]',
             "", "[mocap.transform]", f'up = "{world.MOCAP_UP}"',
+            # as deploy/robot_*.toml: memory locked where permitted (SCHED_FIFO: the parent)
+            "", "[realtime]", "lock_memory = true",
         ]  # fmt: skip
         path = self.dir / f"robot-{p.name}.toml"
         path.write_text("\n".join(lines) + "\n", encoding="utf-8")
@@ -739,6 +741,7 @@ class ProcessDemo:
                 "end": w.end,
                 "coordinator_action": coord["action"] if coord else None,
                 "warmup_s": {n: summaries[n].get("warmup_s") for n in names},
+                "agent_realtime": {n: summaries[n].get("realtime") for n in names},
                 "process_failures": [f["source"] for f in faults],
                 "exit_codes": {n: c.proc.returncode for n, c in self.children.items()},
             },
