@@ -115,3 +115,40 @@ def test_the_wall_clock_loop_splits_the_base_tick_around_the_next_fast_tick() ->
         assert agent.slow_timer.stats().ticks == len(bases)
     finally:
         demo.close()
+
+
+def test_the_wall_clock_loop_asks_other_threads_for_the_lock_promptly() -> None:
+    """Agent.run lowers the interpreter's switch interval while it runs (a telemetry
+    consumer inside one long call would otherwise hold the loop up to 5 ms) and restores
+    the caller's afterwards, also when the loop raises."""
+    import sys
+
+    from youbot_hil.common.threads import RT_SWITCH_INTERVAL_S
+
+    demo = LockstepDemo(load_scenario(), seed=0)
+    before = sys.getswitchinterval()
+    seen: list[float] = []
+    try:
+        demo.start()
+        member = demo.members[0]
+        agent = member.agent
+
+        def world(now: float, _slow: bool) -> None:
+            seen.append(sys.getswitchinterval())
+            member.rig.sim.step(now)
+            for data in demo.mocap.step(now):
+                agent.take_mocap(data, now)
+
+        agent.run(duration_s=0.02, before_tick=world)
+        assert seen and seen == pytest.approx([RT_SWITCH_INTERVAL_S] * len(seen))  # us-rounded
+        assert before > 2 * RT_SWITCH_INTERVAL_S
+        assert sys.getswitchinterval() == before
+
+        def failing(now: float, slow: bool) -> None:
+            raise RuntimeError("host failed")
+
+        with pytest.raises(RuntimeError, match="host failed"):
+            agent.run(duration_s=0.02, before_tick=failing)
+        assert sys.getswitchinterval() == before
+    finally:
+        demo.close()

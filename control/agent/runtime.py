@@ -47,6 +47,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -61,6 +62,7 @@ from youbot_hil.common.errors import (
     MocapTimeout,
     YoubotHilError,
 )
+from youbot_hil.common.threads import prompt_lock_handoff
 from youbot_hil.control.agent.realtime import GcControl
 from youbot_hil.control.agent.timing import LoopTimer
 from youbot_hil.control.agent.vehicle_arm import (
@@ -819,7 +821,28 @@ class Agent:
         the next fast tick, TPIK1 with the coordinator's velocity and the base command, at
         that tick's configuration (one arm period, 4 ms, later). Its timer counts both
         halves (not the fast tick between). Lockstep (:meth:`slow_tick`) runs it whole.
+
+        While it runs, the interpreter's switch interval is
+        ``youbot_hil.common.threads.RT_SWITCH_INTERVAL_S`` (0.2 ms): another Python thread
+        of the process (the telemetry consumer, a transport's) that is inside one long
+        call hands the lock to the loop within that, not after CPython's default 5 ms,
+        more than one arm period's slack.
         """
+        interval = sys.getswitchinterval()
+        prompt_lock_handoff()
+        try:
+            self._run(duration_s, should_stop, linger_s, gc_control, before_tick)
+        finally:
+            sys.setswitchinterval(interval)
+
+    def _run(
+        self,
+        duration_s: float | None,
+        should_stop: Callable[[], bool] | None,
+        linger_s: float,
+        gc_control: GcControl | None,
+        before_tick: Callable[[float, bool], None] | None,
+    ) -> None:
         period = 1.0 / self.params.arm_rate_hz
         ratio = self.params.ratio
         split = ratio > 1  # the base tick in two halves around the next fast tick
