@@ -212,6 +212,9 @@ class MotorController:
         self._sent_flags: int | None = None
         self.stuck_encoder = False
         self._stuck_at = 0
+        self.cruise = True
+        """Integrate a joint cruising at its velocity target without the substep calls
+        (bit-identical, :meth:`_cruise`); False: every substep (the reference)."""
 
     @staticmethod
     def _stops(spec: JointSpec, margin: float) -> tuple[float, float]:
@@ -295,8 +298,34 @@ class MotorController:
             return
         n = min(max(1, math.ceil(dt / self.config.max_substep - 1e-9)), 2000)
         h = dt / n
+        if self.cruise and self._cruise(n, h):
+            return
         for _ in range(n):
             self._substep(h)
+
+    def _cruise(self, n: int, h: float) -> bool:
+        """``n`` substeps of ``h`` [s] at a velocity already at its VELOCITY target (the
+        common case: a joint between two commands), done with the very additions the
+        substeps would do, in the same order (bit-identical), without their calls. False,
+        with nothing changed, when a substep could do more than add: not cruising, or the
+        position would reach a limit."""
+        if self._motion != ControllerMode.VELOCITY or self._stall != 0.0 or self._blocked():
+            return False
+        v = self._vel
+        if v != _clamp(self._target_vel, -self._vmax, self._vmax):
+            return False
+        inc = 0.5 * (v + v) * h * self._tps_per_rpm
+        pos = self._pos
+        for _ in range(n):
+            pos = pos + inc
+        if not self._lo < pos < self._hi:  # monotonic: inside at the end, inside throughout
+            return False
+        self._pos = pos
+        imax = self.max_current / 1000.0
+        estimate = self._ka * 0.0 + self._kv * v + self._coulomb * _sgn(v)  # acc = 0
+        self._current = _clamp(estimate, -imax, imax)
+        self._over_current = False
+        return True
 
     def _idle(self) -> bool:
         if self._vel != 0.0 or self._stall != 0.0:

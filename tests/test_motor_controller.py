@@ -412,3 +412,38 @@ def test_status_image_is_the_packed_status(
     ctrl.advance(duration + 0.2)  # past the 100 ms timeout too: the latched flag
     assert ctrl.status_image() == ctrl.status().pack()
     assert len(ctrl.status_image()) == 32
+
+
+def _controller_state(c: MotorController) -> tuple[object, ...]:
+    return (c._pos, c._vel, c._current, c._stall, c._over_current, c._t, c.status())
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    joint=st.sampled_from([J1, J3, WHEEL]),
+    angle=st.floats(-2.0, 2.0),
+    rpms=st.lists(st.integers(-9000, 9000), min_size=1, max_size=4),
+    gaps=st.lists(st.floats(1e-4, 0.05), min_size=4, max_size=12),
+    stop_at=st.integers(0, 12),
+)
+def test_cruising_is_the_substeps_bit_for_bit(
+    joint: object, angle: float, rpms: list[int], gaps: list[float], stop_at: int
+) -> None:
+    """The cruise fast path (a joint at its velocity target between commands) gives exactly
+    the state every substep gives: position, velocity, current, flags; into a limit too."""
+    from youbot_hil.driver.specs import JointSpec
+
+    assert isinstance(joint, JointSpec)
+    fast = MotorController(joint, angle=angle * 0.5, config=QUIET)
+    slow = MotorController(joint, angle=angle * 0.5, config=QUIET)
+    slow.cruise = False
+    t = 0.0
+    for i, gap in enumerate(gaps):
+        if i < len(rpms):
+            command = vel(rpms[i]) if i != stop_at else JointCommand(ControllerMode.MOTOR_STOP, 0)
+            fast.take(command, t)
+            slow.take(command, t)
+        t += gap
+        fast.advance(t)
+        slow.advance(t)
+        assert _controller_state(fast) == _controller_state(slow)
