@@ -13,6 +13,7 @@ Positions are as Motive streams them (metres in the MoCap frame); quaternions ar
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
@@ -23,8 +24,10 @@ from youbot_hil.mocap.natnet.wire import Quat, Reader, Vec3, Writer
 T = TypeVar("T")
 
 RIGID_BODY_SIZE = 4 + 12 + 16 + 4 + 2
+_RIGID_BODY = struct.Struct("<i3f4ffH")  # id, position, orientation, mean error, params
 LABELED_MARKER_SIZE = 4 + 12 + 4 + 2 + 4
 ASSET_RIGID_BODY_SIZE = 4 + 12 + 16 + 4 + 2
+_RIGID_BODY = struct.Struct("<i3f4ffH")  # id, position, orientation, mean error, params
 ASSET_MARKER_SIZE = 4 + 12 + 4 + 2 + 4
 END_OF_DATA = 0
 
@@ -189,6 +192,8 @@ def _section(
         return tuple(item(r) for _ in range(count))
     count = r.count(f"{name} count", 0)
     size = r.i32(f"{name} byte count")
+    if count == 0 and size == 0:  # most sections of a frame: nothing to read or check
+        return ()
     if size < 0 or count * min_size > size:
         raise r.fail(f"{name}: byte count {size} cannot hold {count} items")
     body = r.sub(size, f"{name} section of {size} bytes")
@@ -204,7 +209,12 @@ def _read_marker_set(r: Reader) -> MarkerSet:
 
 
 def _read_rigid_body(r: Reader) -> RigidBody:
-    body_id = r.i32("rigid body id")
+    if r.remaining >= RIGID_BODY_SIZE:  # the whole body in one unpack (the same fields)
+        body_id, x, y, z, qx, qy, qz, qw, error, params = r.unpack(_RIGID_BODY, "rigid body")
+        return RigidBody(
+            body_id, (x, y, z), (qx, qy, qz, qw), error, bool(params & 1), params & 0xFFFE
+        )
+    body_id = r.i32("rigid body id")  # truncated: the field-by-field reads name what is short
     position = r.vec3("rigid body position")
     orientation = r.quat("rigid body orientation")
     error = r.f32("rigid body mean error")

@@ -74,9 +74,11 @@ class Reader:
 
     def unpack(self, fmt: struct.Struct, field: str) -> tuple[Any, ...]:
         """Read one struct."""
-        self.need(fmt.size, field)
+        end = self.pos + fmt.size
+        if end > len(self._data):  # need(), inlined: every field of every frame comes here
+            self.need(fmt.size, field)
         values = fmt.unpack_from(self._data, self.pos)
-        self.pos += fmt.size
+        self.pos = end
         return values
 
     def i32(self, field: str) -> int:
