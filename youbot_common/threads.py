@@ -56,3 +56,26 @@ def set_thread_fifo(priority: int, who: str) -> bool:
                     "(docs/onboard-install.md)", who, priority, exc)  # fmt: skip
         return False
     return True
+
+
+def follow_fifo(native_id: int | None, who: str) -> int | None:
+    """When the calling thread runs SCHED_FIFO at priority p, give the thread ``native_id``
+    (``threading.Thread.native_id``) SCHED_FIFO max(1, p - 1); returns that priority, or
+    None (the caller is not FIFO, or it was refused: logged naming ``who``).
+
+    For a helper thread whose interpreter lock a real-time loop of the same process waits
+    for (a telemetry consumer): at normal priority it can be preempted by any busy process
+    while it holds the lock, and the loop then waits as long as it is off its CPU. One
+    below the loop: it never takes the CPU from a loop at the loop's own priority.
+    """
+    if native_id is None or not hasattr(os, "sched_getscheduler"):
+        return None
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_FIFO:
+            return None
+        priority = max(1, os.sched_getparam(0).sched_priority - 1)
+        os.sched_setscheduler(native_id, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        log.warning("%s: SCHED_FIFO for thread %d refused (%s)", who, native_id, exc)
+        return None
+    return priority

@@ -121,6 +121,12 @@ class Telemetry(_Api):
         )
         self._thread.start()
 
+    @property
+    def consumer_thread_id(self) -> int | None:
+        """The consumer thread's OS id (``threading.Thread.native_id``), e.g. to give it a
+        real-time priority (``youbot_hil.common.threads.follow_fifo``)."""
+        return self._thread.native_id
+
     # --- producer side -------------------------------------------------------------------
     def _put(self, item: Record) -> bool:
         with self._lock:

@@ -42,6 +42,7 @@ import numpy as np
 import pinocchio as pin
 
 from youbot_hil.common.clock import WallClock
+from youbot_hil.common.threads import follow_fifo
 from youbot_hil.control.agent.config import load_agent_config
 from youbot_hil.control.agent.realtime import apply_realtime, lock_memory
 from youbot_hil.control.agent.runtime import Agent, AgentFault, AgentParams, AgentState
@@ -257,6 +258,9 @@ class SimHost:
         self.monitor = RunMonitor(agent, None)
         self.nan_at: float | None = spec.get("nan_report_at_s")
         self.truth = GroundTruth(sim, spec, agent.params.name, agent.params.agent_id)
+        self.realtime: list[str] = []
+        """What the host applied itself (the telemetry consumer's priority)."""
+        self._follow = telemetry is not None
 
     def before_tick(self, now: float, slow: bool) -> None:
         """Step the robot to ``now`` [s], let the cameras see it, record."""
@@ -270,6 +274,20 @@ class SimHost:
         self.truth.tick(now, slow, a.state.value, a.sample.avoidance_activation, len(a.records))
         if slow and self.tel is not None:
             self.tel.base_tick(now)
+            if self._follow:
+                self._follow_loop_priority()
+
+    def _follow_loop_priority(self) -> None:
+        """Once the parent made this loop SCHED_FIFO: the telemetry consumer one below it
+        (its lock must not be held by a thread any busy process can preempt)."""
+        tel = self.tel
+        if tel is None:
+            return
+        tid = tel.part.tel.consumer_thread_id
+        priority = follow_fifo(tid, f"agent {self.agent.params.name} telemetry")
+        if priority is not None:
+            self.realtime.append(f"telemetry consumer SCHED_FIFO priority {priority}")
+            self._follow = False
 
     def close(self) -> None:
         """Flush and close (never raises)."""
@@ -353,7 +371,7 @@ def run(config: Path, spec: dict[str, Any]) -> int:
         "prepare_s": prepare_s,
         "first_tick_s": host.monitor.first_tick_s,
         "active_since_s": host.monitor.active_since_s,
-        "realtime": {"applied": report.applied, "refused": report.refused},
+        "realtime": {"applied": report.applied + host.realtime, "refused": report.refused},
     }
     return _finish(agent, spec, summary, warm_s)
 
