@@ -108,7 +108,7 @@ def test_a_short_soak_runs_and_prints_its_figures(tmp_path: Path) -> None:
     out = tmp_path / "soak.json"
     proc = subprocess.run(
         [sys.executable, "-m", "youbot_hil.tools.cli.main", "soak", "--minutes", "0.25",
-         "--quiet", "--json", str(out)],
+         "--quiet", "--json", str(out), "--max-misses", "12"],  # the cores are pytest's too
         check=False, capture_output=True, text=True, timeout=240,
     )  # fmt: skip
     assert proc.returncode == status.GOAL_NOT_REACHED, proc.stdout + proc.stderr

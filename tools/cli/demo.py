@@ -56,6 +56,11 @@ def configure(p: argparse.ArgumentParser) -> None:
         "--processes", action="store_true", help="coordinator, agents, MoCap as processes (UDP)"
     )
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument(
+        "--max-misses", type=cli_args.integer(1, 10_000), default=None, metavar="N",
+        help="--processes: each agent's deadline budget, arm ticks late in a row (default 3, "
+             "the agent's; raise it on a loaded machine)",
+    )  # fmt: skip
     p.add_argument("--backend", choices=BACKENDS, default="auto",
                    help="lockstep: how the drivers reach the simulated firmware: direct (the "
                         "process image, no bus), can-virtual (CAN frames on a python-can "

@@ -57,12 +57,20 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=cli_args.SEED, default=0, help="seed of noise and faults")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+    p.add_argument(
+        "--max-misses", type=cli_args.integer(1, 10_000), default=None, metavar="N",
+        help="each agent's deadline budget, arm ticks late in a row (default 3, the agent's)",
+    )  # fmt: skip
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the soak, print its figures; the exit code says whether its goals were met."""
-    from youbot_hil.tools.demo.processes.run import ProcessDemo, run_to_results
+    from youbot_hil.tools.demo.processes.run import (
+        MAX_CONSECUTIVE_MISSES,
+        ProcessDemo,
+        run_to_results,
+    )
 
     seconds = 60.0 * float(args.minutes)
     scenario = load_scenario(args.scenario if args.scenario is not None else soak_scenario_path())
@@ -70,7 +78,9 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"soak: {args.minutes:g} min of {scenario.name} in processes; figures at the end "
               "(Ctrl-C stops early and prints them)", file=sys.stderr)  # fmt: skip
-    demo = ProcessDemo(scenario, seed=args.seed, progress=None if args.quiet else sys.stderr)
+    budget = args.max_misses or MAX_CONSECUTIVE_MISSES
+    progress = None if args.quiet else sys.stderr
+    demo = ProcessDemo(scenario, seed=args.seed, progress=progress, max_consecutive_misses=budget)
     results = run_to_results(demo, seconds, "soak")
     figures = soak_figures(results)
     print_soak(figures, sys.stdout)

@@ -81,7 +81,13 @@ EXIT_TIMEOUT_S = 10.0  # after the end: children exit within this, else they are
 COORDINATOR_TIMEOUT_S = 0.2  # agents: no command for this long -> LOST_COORDINATOR [s]
 MOCAP_TIMEOUT_S = 0.25  # agents: no MoCap pose for this long -> LOST_MOCAP [s]
 REPORT_TIMEOUT_TICKS = 10.0  # coordinator: lost after this many silent base ticks
-MAX_CONSECUTIVE_MISSES = 12  # agents: 48 ms of late arm ticks (processes share the CPUs)
+MAX_CONSECUTIVE_MISSES = 3
+"""Each agent's deadline budget, arm ticks late in a row: the agent's own default. It was
+12 while the process agents ran without their real-time settings (no frozen heap) and a
+telemetry consumer could hold the interpreter lock for a whole 5 ms switch interval; since,
+on this 2-core VM: 10 of 10 demos at most 1 late tick in a row, 5 of 5 with a busy process
+on one core at most 2, a 30-minute soak 3 (docs/scenarios.md). ``--max-misses`` raises
+it (a loaded machine; the tests, which share the cores with pytest)."""
 TAIL_CHARS = 1500
 RESTART_DELAY_S = 0.5  # restart_agent: the new process is spawned this long after the kill [s]
 REPLAY_AFTER_S = 0.5  # restart_agent: replay the old datagram this long after the new
@@ -835,6 +841,7 @@ def run_processes(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any
     demo = ProcessDemo(
         scenario, seed=args.seed, progress=None if args.quiet else sys.stderr,
         workdir=getattr(args, "workdir", None), telemetry=outputs,
+        max_consecutive_misses=getattr(args, "max_misses", None) or MAX_CONSECUTIVE_MISSES,
     )  # fmt: skip
     results = run_to_results(demo, args.duration, "process demo")
     _print_telemetry(results["telemetry"])
