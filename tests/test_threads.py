@@ -26,6 +26,7 @@ SCRIPT = textwrap.dedent(
         after = follow_fifo(tid, "test")
         print("after", after, os.sched_getscheduler(tid) == os.SCHED_FIFO,
               os.sched_getparam(tid).sched_priority)
+        print("gone", follow_fifo(2**22 + 12345, "test"))  # no such thread: refused
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     print("none", follow_fifo(None, "test"))
     stop.set()
@@ -44,6 +45,8 @@ def test_a_helper_thread_runs_one_below_its_fifo_loop() -> None:
     ).stdout.split("\n")
     assert out[0] == "before None True"
     if out[1] == "refused":
+        assert out[2] == "none None"
         pytest.skip("SCHED_FIFO is not permitted here (needs CAP_SYS_NICE or an rtprio limit)")
     assert out[1] == "after 6 True 6"
-    assert out[2] == "none None"
+    assert out[2] == "gone 0"
+    assert out[3] == "none None"

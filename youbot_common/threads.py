@@ -60,8 +60,8 @@ def set_thread_fifo(priority: int, who: str) -> bool:
 
 def follow_fifo(native_id: int | None, who: str) -> int | None:
     """When the calling thread runs SCHED_FIFO at priority p, give the thread ``native_id``
-    (``threading.Thread.native_id``) SCHED_FIFO max(1, p - 1); returns that priority, or
-    None (the caller is not FIFO, or it was refused: logged naming ``who``).
+    (``threading.Thread.native_id``) SCHED_FIFO max(1, p - 1); returns that priority, 0
+    when it was refused (logged naming ``who``), None when the caller is not FIFO.
 
     For a helper thread whose interpreter lock a real-time loop of the same process waits
     for (a telemetry consumer): at normal priority it can be preempted by any busy process
@@ -77,5 +77,5 @@ def follow_fifo(native_id: int | None, who: str) -> int | None:
         os.sched_setscheduler(native_id, os.SCHED_FIFO, os.sched_param(priority))
     except OSError as exc:
         log.warning("%s: SCHED_FIFO for thread %d refused (%s)", who, native_id, exc)
-        return None
+        return 0
     return priority

@@ -229,6 +229,9 @@ class GcControl:
             raise ConfigError(f"realtime gc {mode!r}: one of {GC_MODES}")
         self.mode = mode
         self._was_enabled = gc.isenabled()
+        self.locked = False
+        """The process's memory was locked at the start (:func:`apply_realtime`); restore
+        unlocks it."""
 
     def start(self, report: RealtimeReport) -> None:
         """Apply the mode at the start of the loop."""
@@ -244,9 +247,6 @@ class GcControl:
         """Collect generation 0 when automatic collection is off (call it in slack)."""
         if self.mode == "off":
             gc.collect(0)
-
-    locked: bool = False
-    """The process's memory was locked by :func:`apply_realtime` (undone by restore)."""
 
     def restore(self) -> None:
         """Undo: unlock the memory locked at the start, re-enable automatic collection if

@@ -285,9 +285,11 @@ class SimHost:
             return
         tid = tel.part.tel.consumer_thread_id
         priority = follow_fifo(tid, f"agent {self.agent.params.name} telemetry")
-        if priority is not None:
+        if priority is None:  # not FIFO (yet): asked again at the next base tick
+            return
+        self._follow = False  # applied or refused: once
+        if priority > 0:
             self.realtime.append(f"telemetry consumer SCHED_FIFO priority {priority}")
-            self._follow = False
 
     def close(self) -> None:
         """Flush and close (never raises)."""
