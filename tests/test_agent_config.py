@@ -172,18 +172,19 @@ def test_locked_memory_is_applied_and_undone_or_refused_with_the_fix() -> None:
     if not sys.platform.startswith("linux"):
         pytest.skip("VmLck of /proc/self/status is Linux's")
     assert RealtimeSettings().lock_memory is False
+    before = _locked_kib()  # a library may hold a few locked pages of its own
     report, gc_control = apply_realtime(RealtimeSettings(lock_memory=True, gc="default"))
     try:
         if report.refused:
             (why,) = report.refused
             assert why.startswith("locked memory:") and ("memlock" in why or "mlockall" in why)
-            assert not gc_control.locked and _locked_kib() == 0
+            assert not gc_control.locked and _locked_kib() == before
         else:
             assert len(report.applied) == 1 and report.applied[0].startswith("locked memory")
-            assert gc_control.locked and _locked_kib() > 10_000  # the interpreter, numpy, ...
+            assert gc_control.locked and _locked_kib() > before + 10_000  # interpreter, numpy
     finally:
         gc_control.restore()
-    assert _locked_kib() == 0 and not gc_control.locked
+    assert not gc_control.locked and _locked_kib() == (before if report.refused else 0)
     with pytest.raises(ConfigError, match="lock_memory"):
         RealtimeSettings(lock_memory="yes")  # type: ignore[arg-type]
 
@@ -201,12 +202,13 @@ def test_locked_memory_is_refused_under_a_finite_memlock_limit(
         pytest.skip("mlockall and VmLck are Linux's")
     monkeypatch.setattr(os, "geteuid", lambda: 1000)
     monkeypatch.setattr(resource, "getrlimit", lambda _which: (65536, 65536))
+    before = _locked_kib()
     report, gc_control = apply_realtime(RealtimeSettings(lock_memory=True, gc="default"))
     gc_control.restore()
     assert report.applied == []
     (why,) = report.refused
     assert "memlock limit is 64 KiB" in why and "LimitMEMLOCK=infinity" in why
-    assert _locked_kib() == 0
+    assert _locked_kib() == before
     with pytest.raises(RealtimeError, match="memlock"):
         apply_realtime(RealtimeSettings(lock_memory=True, gc="default", strict=True))
 
@@ -221,13 +223,14 @@ def test_memory_locked_early_is_reported_and_undone_by_the_loops_settings() -> N
     if not sys.platform.startswith("linux"):
         pytest.skip("VmLck of /proc/self/status is Linux's")
     settings = RealtimeSettings(lock_memory=True, gc="default")
+    before = _locked_kib()
     early = lock_memory(settings)
     report, gc_control = apply_realtime(settings, early)
     try:
         assert report.applied == early.applied and report.refused == early.refused
         assert len(early.applied) + len(early.refused) == 1
-        assert gc_control.locked == bool(early.applied) == (_locked_kib() > 0)
+        assert gc_control.locked == bool(early.applied) == (_locked_kib() > before)
     finally:
         gc_control.restore()
-    assert _locked_kib() == 0
+    assert _locked_kib() == (0 if early.applied else before)
     assert lock_memory(RealtimeSettings()).lines() == []  # off: nothing tried
