@@ -27,7 +27,6 @@ RIGID_BODY_SIZE = 4 + 12 + 16 + 4 + 2
 _RIGID_BODY = struct.Struct("<i3f4ffH")  # id, position, orientation, mean error, params
 LABELED_MARKER_SIZE = 4 + 12 + 4 + 2 + 4
 ASSET_RIGID_BODY_SIZE = 4 + 12 + 16 + 4 + 2
-_RIGID_BODY = struct.Struct("<i3f4ffH")  # id, position, orientation, mean error, params
 ASSET_MARKER_SIZE = 4 + 12 + 4 + 2 + 4
 END_OF_DATA = 0
 
