@@ -86,7 +86,7 @@ MAX_CONSECUTIVE_MISSES = 3
 12 while the process agents ran without their real-time settings (no frozen heap) and a
 telemetry consumer could hold the interpreter lock for a whole 5 ms switch interval; since,
 on this 2-core VM: 10 of 10 demos at most 1 late tick in a row, 5 of 5 with a busy process
-on one core at most 2, a 30-minute soak 3 (docs/scenarios.md). ``--max-misses`` raises
+on one core at most 3, a 30-minute soak 3 (docs/scenarios.md). ``--max-misses`` raises
 it (a loaded machine; the tests, which share the cores with pytest)."""
 TAIL_CHARS = 1500
 RESTART_DELAY_S = 0.5  # restart_agent: the new process is spawned this long after the kill [s]
