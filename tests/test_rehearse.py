@@ -404,7 +404,8 @@ def test_a_stop_passes_as_the_machines_only_with_measured_lateness() -> None:
     assert assert_ran_clean_or_stopped_for_a_stall(run("duration", [], 3, "active"))
     stalled = run("stopped", [grasp], MAX_CONSECUTIVE_MISSES + 1, "stopped")
     assert not assert_ran_clean_or_stopped_for_a_stall(stalled)
-    behind = run("stopped", [grasp], 9, "stopped", ratio=BEHIND_RATIO + 0.01)
+    within = MAX_CONSECUTIVE_MISSES  # late ticks in a row that the budget allows
+    behind = run("stopped", [grasp], within, "stopped", ratio=BEHIND_RATIO + 0.01)
     assert not assert_ran_clean_or_stopped_for_a_stall(behind)
     starved = {"source": "a", "code": "LOST_COORDINATOR", "reason": "no command for 203 ms"}
     relayed = {"source": "coordinator", "code": "AGENT_FAULT", "agent": "a",
@@ -417,7 +418,7 @@ def test_a_stop_passes_as_the_machines_only_with_measured_lateness() -> None:
     )
     for bad in (
         run("stopped", [grasp], MAX_CONSECUTIVE_MISSES, "stopped"),  # loops on time
-        run("stopped", [grasp], 9, "stopped", ratio=BEHIND_RATIO),  # not behind either
+        run("stopped", [grasp], within, "stopped", ratio=BEHIND_RATIO),  # not behind either
         run("stopped", [driver], 40, "fault"),  # a stall does not explain a driver fault
         run("stopped", [driver, relayed_driver], 40, "fault", ratio=late),  # nor its relay
         run("stopped", [grasp], 40, "active"),  # a robot still moving

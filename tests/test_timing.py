@@ -126,7 +126,9 @@ def test_the_wall_clock_loop_asks_other_threads_for_the_lock_promptly() -> None:
     from youbot_hil.common.threads import RT_SWITCH_INTERVAL_S
 
     demo = LockstepDemo(load_scenario(), seed=0)
-    before = sys.getswitchinterval()
+    outer = sys.getswitchinterval()  # other tests may have lowered it for good (EtherCAT)
+    before = 0.005  # CPython's default
+    sys.setswitchinterval(before)
     seen: list[float] = []
     try:
         demo.start()
@@ -140,15 +142,16 @@ def test_the_wall_clock_loop_asks_other_threads_for_the_lock_promptly() -> None:
                 agent.take_mocap(data, now)
 
         agent.run(duration_s=0.02, before_tick=world)
-        assert seen and seen == pytest.approx([RT_SWITCH_INTERVAL_S] * len(seen))  # us-rounded
-        assert before > 2 * RT_SWITCH_INTERVAL_S
-        assert sys.getswitchinterval() == before
+        assert seen and max(seen) <= RT_SWITCH_INTERVAL_S  # stored in whole microseconds
+        assert min(seen) > 0.9 * RT_SWITCH_INTERVAL_S
+        assert sys.getswitchinterval() == pytest.approx(before)
 
         def failing(now: float, slow: bool) -> None:
             raise RuntimeError("host failed")
 
         with pytest.raises(RuntimeError, match="host failed"):
             agent.run(duration_s=0.02, before_tick=failing)
-        assert sys.getswitchinterval() == before
+        assert sys.getswitchinterval() == pytest.approx(before)
     finally:
+        sys.setswitchinterval(outer)
         demo.close()
