@@ -83,3 +83,25 @@ def _check(res: dict[str, Any], backend: str) -> None:
         assert parts == pytest.approx(figures["tick"]["mean_us"], rel=1e-6)
     assert res["arm_tick"]["tick"]["n"] > 4 * res["base_tick"]["tick"]["n"]  # 250 Hz vs 50 Hz
     assert res["backend"] == backend
+
+
+def test_a_phase_called_between_the_halves_of_a_split_tick_is_not_that_ticks() -> None:
+    """On the wall clock the base tick runs in two halves around the next arm tick, and the
+    arm tick also asks the estimator: that call is the arm tick's. The phases of a tick
+    then always add up to it (no clamped negative rest)."""
+    import time
+
+    base = Phases(BASE_PHASES)
+    estimate = base.timed("estimator", lambda: time.sleep(0.002))
+    begin, finish = base.split_tick(estimate, estimate, lambda: True)
+    for _ in range(3):
+        begin()
+        estimate()  # the arm tick between the halves
+        estimate()
+        finish()
+    tick, est = base.samples["tick"], base.samples["estimator"]
+    assert len(tick) == len(est) == 3
+    for t, e, r in zip(tick, est, base.samples["rest"], strict=True):
+        assert e <= t and r == pytest.approx(t - e, abs=1e-12)  # two sleeps, not four
+    estimate()  # outside any tick: nothing is recorded either
+    assert base.current["estimator"] == est[-1]

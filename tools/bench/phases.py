@@ -34,12 +34,17 @@ class Phases:
         self.names = names
         self.current = dict.fromkeys(names, 0.0)
         self.samples: dict[str, list[float]] = {n: [] for n in (*names, "rest", "tick")}
+        self._inside = [False]  # a half of this tick is running
 
     def timed(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
-        """``fn`` with its wall time added to phase ``name`` of the current tick."""
-        current = self.current
+        """``fn`` with its wall time added to phase ``name`` of the current tick, when it
+        runs inside that tick: a call from the other loop's tick (the arm tick's estimator
+        query between the base tick's halves) is that tick's, not this one's."""
+        current, inside = self.current, self._inside
 
         def wrapper(*a: Any, **k: Any) -> Any:
+            if not inside[0]:
+                return fn(*a, **k)
             t0 = time.perf_counter()
             try:
                 return fn(*a, **k)
@@ -68,21 +73,26 @@ class Phases:
         report, then after the next arm tick TPIK1 and the command): its phases reset
         before ``begin``, recorded after ``finish``; the tick is the two halves' sum."""
         first = [0.0]
+        inside = self._inside
 
         def begin_wrapper(*a: Any, **k: Any) -> Any:
             for n in self.names:
                 self.current[n] = 0.0
+            inside[0] = True
             t0 = time.perf_counter()
             try:
                 return begin(*a, **k)
             finally:
                 first[0] = time.perf_counter() - t0
+                inside[0] = False
 
         def finish_wrapper(*a: Any, **k: Any) -> Any:
+            inside[0] = True
             t0 = time.perf_counter()
             try:
                 return finish(*a, **k)
             finally:
+                inside[0] = False
                 if keep():
                     self._record(first[0] + time.perf_counter() - t0)
 
