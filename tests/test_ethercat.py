@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 
 import pytest
 from ethercat_standin import StandinMaster, StandinSlave, foreign_chain, youbot_chain
@@ -370,6 +371,10 @@ def test_exchange_thread_and_close() -> None:
     assert set(statuses) == set(ALL_NODES)
     t.send_commands({5: JointCommand(ControllerMode.VELOCITY, 600)})
     assert t.mailbox(5, get_param(TmclParam.MAX_CURRENT), timeout=1.0).value == 2000
+    # a period needs two cycles: on a loaded machine the above may all fit in the first
+    until = time.monotonic() + 5.0  # the receive timeout above: it held under any load
+    while t.cycle_stats.cycles < 2 and time.monotonic() < until:
+        time.sleep(0.001)
     t.close()
     assert not t.running and master.closed and t.link is LinkState.CLOSED
     assert all(s.output == STOP_COMMAND.pack() for s in master.chain)
