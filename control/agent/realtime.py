@@ -30,6 +30,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import errno
+import functools
 import gc
 import logging
 import os
@@ -157,7 +158,9 @@ def _affinity(settings: RealtimeSettings, report: RealtimeReport) -> None:
 _MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4  # <sys/mman.h> on Linux
 
 
+@functools.cache
 def _libc() -> ctypes.CDLL | None:
+    """libc, looked up once (find_library runs ``ldconfig -p``: tens of ms)."""
     name = ctypes.util.find_library("c")
     try:
         return ctypes.CDLL(name, use_errno=True) if name else None
