@@ -92,6 +92,14 @@ TAIL_CHARS = 1500
 RESTART_DELAY_S = 0.5  # restart_agent: the new process is spawned this long after the kill [s]
 REPLAY_AFTER_S = 0.5  # restart_agent: replay the old datagram this long after the new
 # process's first status datagram (its link runs by then; the handshake takes 2 ticks) [s]
+REPLAY_SETTLE_S = 2 * COORDINATOR_TIMEOUT_S
+"""restart_agent: the run's end waits this long after the replay. A coordinator that ran
+that long without an agent losing it has sent commands, so it has read its socket, the
+replayed datagram in it, before it is told to stop (a loaded machine can spawn the new
+process so late that the replay would otherwise fall at the end) [s]."""
+REPLAY_WAIT_MAX_S = EXIT_TIMEOUT_S / 2
+"""restart_agent: the end waits for a replay at most this long past the duration (a new
+process that never reports status is not waited for beyond it) [s]."""
 
 
 class ProcessDemoError(YoubotHilError):
@@ -477,7 +485,7 @@ class ProcessDemo:
             while faults and faults[0].at_s <= t:
                 self._inject(faults.pop(0), t)
             self._restarts(now, t)
-            if t >= limit and not w.ended_by_parent:
+            if t >= limit and not w.ended_by_parent and not self._replay_pending(t, limit):
                 w.end, w.ended_by_parent = "duration", True
                 self._signal("coordinator", signal.SIGTERM)
             exited = [self.children[n].proc.poll() is not None for n in [*agents, "coordinator"]]
@@ -524,6 +532,21 @@ class ProcessDemo:
             if "first_status_s" in rec and t - rec["first_status_s"] >= REPLAY_AFTER_S:
                 rec["replay_s"] = t
                 rec["replay"] = self._relay_call(name, "replay")
+
+    def _replay_pending(self, t: float, limit: float) -> bool:
+        """Whether the end of the run waits for a restarted agent's replay: not yet sent,
+        or sent less than REPLAY_SETTLE_S ago; never past ``limit + REPLAY_WAIT_MAX_S``, nor
+        for an agent whose new process has exited. ``t``, ``limit``: from t0 [s]."""
+        if t >= limit + REPLAY_WAIT_MAX_S:
+            return False
+        for name, rec in self.watch.restarts.items():
+            if "restart_s" not in rec or name not in self._relays:
+                continue
+            if self.children[name].proc.poll() is not None:
+                continue
+            if "replay_s" not in rec or t - rec["replay_s"] < REPLAY_SETTLE_S:
+                return True
+        return False
 
     def _respawn(self, name: str) -> None:
         """Start agent ``name`` again: the same robot TOML, its own samples file, no
