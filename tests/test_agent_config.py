@@ -112,6 +112,21 @@ def test_sharpened_admissible_is_exact_at_the_ends() -> None:
         AgentParams(agent_id=1, name="a", admissible_band=(0.9, 0.1))
 
 
+def test_sharpening_from_a_known_spectrum_is_sharpening_h() -> None:
+    """H's eigendecomposition handed in (TPIK1's report forms H from it) gives the same
+    sharpened H as decomposing H again, inside the band and above it."""
+    import numpy as np
+
+    rng = np.random.default_rng(3)
+    u, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    for g in ([0.0001, 0.2, 0.5, 0.9, 0.97, 0.999], [0.96, 0.97, 0.98, 0.99, 0.99, 1.0]):
+        w = np.array(g)
+        h = (u * w) @ u.T
+        np.testing.assert_allclose(sharpen_admissible(h, spectrum=(w, u)), sharpen_admissible(h),
+                                   atol=1e-12)  # fmt: skip
+    assert np.array_equal(sharpen_admissible(h, spectrum=(w, u)), np.eye(6))
+
+
 def test_the_collector_is_frozen_by_default() -> None:
     """Without a [realtime] table the loop starts with the start-up objects frozen: a full
     collection over them holds every thread for 85-100 ms (realtime.py)."""

@@ -174,6 +174,31 @@ def test_tool_offset_moves_the_tool_frame() -> None:
     np.testing.assert_allclose(m2.tool_placement().translation, after.translation)
 
 
+@settings(max_examples=20, deadline=None)
+@given(configurations(), configurations())
+def test_an_update_at_the_same_configuration_is_the_same_state(
+    q: np.ndarray, other: np.ndarray
+) -> None:
+    """update(q) twice leaves what one update leaves (it is skipped); any other q, even one
+    bit of it, is run; the same bytes in another shape are still refused."""
+    m, ref = YoubotModel(), YoubotModel()
+    ref.update(q)
+    m.update(other)
+    m.update(q)
+    m.update(q.copy())
+    np.testing.assert_array_equal(m.tool_jacobian(), ref.tool_jacobian())
+    np.testing.assert_array_equal(m.chain_points(), ref.chain_points())
+    np.testing.assert_array_equal(m.tool_placement().homogeneous, ref.tool_placement().homogeneous)
+    nudged = q.copy()
+    nudged[7] = np.nextafter(nudged[7], np.inf)
+    m.update(nudged)
+    ref.update(nudged)
+    np.testing.assert_array_equal(m.tool_jacobian(), ref.tool_jacobian())
+    assert m.q_view[7] == nudged[7]
+    with pytest.raises(ModelError):
+        m.update(nudged.reshape(2, 4))
+
+
 def test_bad_input_is_refused() -> None:
     m = YoubotModel()
     q = m.neutral()

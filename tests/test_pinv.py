@@ -18,6 +18,7 @@ from youbot_hil.control.solvers.pinv import (
     regularized_pinv,
     sv_damping,
     sym_regularized_inverse,
+    unprojected_admissible_spectrum,
 )
 
 LAM, STH = 1e-4, 0.01
@@ -113,6 +114,34 @@ def test_achieved_range_projector_is_what_the_damped_solve_delivers(
         np.testing.assert_allclose(h @ u[:, k], u[:, k], atol=1e-9)
     root = achieved_range_projector(x, LAM, STH, power=0.5)  # its symmetric square root
     np.testing.assert_allclose(root @ root, h, atol=1e-9)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seeds,
+    st.integers(0, 6),
+    st.sampled_from([1e-3, 0.1, 0.3, 1.0]),
+    st.sampled_from([0.01, 0.05, 0.2]),
+    st.booleans(),
+)
+def test_unprojected_admissible_spectrum_is_the_composed_projectors(
+    seed: int, rank: int, scale: float, damping: float, achieved: bool
+) -> None:
+    """The one-eigendecomposition form of K H K (Q = I) equals composing the damped range
+    projector with the achieved one's square root (or H alone), for X (6, 8) of any rank
+    and scale; its eigenvalues ascend, lie in [0, 1], and reject a damping <= 0."""
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(6, rank)) @ rng.normal(size=(rank, 8)) * scale
+    g, u = unprojected_admissible_spectrum(x, damping, LAM, STH, achieved=achieved)
+    h = damped_range_projector(x, damping)
+    if achieved:
+        k = achieved_range_projector(x, LAM, STH, power=0.5)
+        h = k @ h @ k
+    np.testing.assert_allclose((u * g) @ u.T, h, atol=1e-12)
+    np.testing.assert_allclose(u.T @ u, np.eye(6), atol=1e-12)
+    assert np.all(np.diff(g) >= -1e-15) and g.min() >= 0.0 and g.max() < 1.0
+    with pytest.raises(SolverError, match="damping"):
+        unprojected_admissible_spectrum(x, 0.0)
 
 
 def test_achieved_range_projector_fades_a_direction_continuously() -> None:

@@ -256,11 +256,20 @@ class AgentSample:
     base_command: FloatArray = field(default_factory=lambda: np.zeros(3))
 
 
-def sharpen_admissible(h: FloatArray, lo: float = 0.05, hi: float = 0.95) -> FloatArray:
-    """H with each eigenvalue g mapped to increasing(g; lo, hi) (see the module docstring)."""
-    sym = 0.5 * (h + h.T)
-    w, u = np.linalg.eigh(sym)  # ascending
-    if w[0] >= hi:  # every direction fully admissible (the common case): exactly I
+def sharpen_admissible(
+    h: FloatArray,
+    lo: float = 0.05,
+    hi: float = 0.95,
+    spectrum: tuple[FloatArray, FloatArray] | None = None,
+) -> FloatArray:
+    """H with each eigenvalue g mapped to increasing(g; lo, hi) (see the module docstring).
+    ``spectrum``: H's eigenvalues and eigenvectors (columns) where they are known already
+    (``Tpik1Result.admissible_spectrum``); else they are computed from H."""
+    if spectrum is None:
+        w, u = np.linalg.eigh(0.5 * (h + h.T))  # ascending
+    else:
+        w, u = spectrum
+    if float(w.min()) >= hi:  # every direction fully admissible (the common case): exactly I
         return np.eye(len(w))
     g = increasing(w, lo, hi)  # all six eigenvalues in one call
     out: FloatArray = (u * g) @ u.T
@@ -723,7 +732,7 @@ class Agent:
         if r.tool_velocity is None or r.admissible is None:
             raise MocapTimeout("no cooperation report")  # pragma: no cover - report=True
         lo, hi = self.params.admissible_band
-        h = sharpen_admissible(r.admissible, lo, hi)
+        h = sharpen_admissible(r.admissible, lo, hi, r.admissible_spectrum)
         s = self.sample
         s.time_s, s.q = now, q.copy()
         s.tool_velocity, s.desired = r.tool_velocity.copy(), self._desired.copy()

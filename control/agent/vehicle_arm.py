@@ -65,7 +65,11 @@ from youbot_hil.control.model.levels import (
 from youbot_hil.control.model.youbot import YoubotModel
 from youbot_hil.control.solvers import kernels
 from youbot_hil.control.solvers.icat import IcatConfig, IcatSolver
-from youbot_hil.control.solvers.pinv import achieved_range_projector, damped_range_projector
+from youbot_hil.control.solvers.pinv import (
+    achieved_range_projector,
+    damped_range_projector,
+    unprojected_admissible_spectrum,
+)
 from youbot_hil.control.tasks import BaseVelocityLimitTask, CooperativeVelocityTask, Task
 from youbot_hil.control.tasks.actions import ActionManager, Level, LevelStack
 from youbot_hil.control.tasks.velocity import DampingTask, VehicleVelocityTask
@@ -156,6 +160,9 @@ class Tpik1Result:
         ydot: the full solution y_dot (8,) (its arm part is not to be actuated).
         tool_velocity: x_dot_t = J_t y_dot [m/s (3); rad/s (3)], world axes (report only).
         admissible: H = (J_t Q)(J_t Q)^# (6, 6) (report only).
+        admissible_spectrum: where no level above the tool's was solved (Q = I), the
+            eigenvalues (6,) ascending and eigenvectors (6, 6, columns) of ``admissible``,
+            from which it was formed (report only; else None).
         levels: names of the levels solved, in priority order.
     """
 
@@ -163,6 +170,7 @@ class Tpik1Result:
     ydot: FloatArray
     tool_velocity: FloatArray | None = None
     admissible: FloatArray | None = None
+    admissible_spectrum: tuple[FloatArray, FloatArray] | None = None
     levels: list[str] = field(default_factory=list)
 
 
@@ -341,7 +349,7 @@ class VehicleArmController:
         if report:
             j_t = self.model.tool_jacobian()
             out.tool_velocity = j_t @ ydot
-            out.admissible = self._admissible(result, j_t, levels)
+            out.admissible, out.admissible_spectrum = self._admissible(result, j_t, levels)
         return out
 
     def tpik2(
@@ -531,23 +539,30 @@ class VehicleArmController:
     # --- cooperation -----------------------------------------------------------------------
     def _admissible(
         self, result: SolveResult, j_t: FloatArray, levels: Sequence[TaskLevel]
-    ) -> FloatArray:
+    ) -> tuple[FloatArray, tuple[FloatArray, FloatArray] | None]:
         """H = K^1/2 (J_t Q)(J_t Q)^# K^1/2 with Q the projector after the levels above the
         tool level and K what an iCAT solver's damping delivers along J_t (module
-        docstring); K = I with another solver."""
+        docstring); K = I with another solver. Returns H and, where Q = I (no level above
+        the tool's was solved: the common case), its eigendecomposition, from which H is
+        then formed (one eigendecomposition of J_t J_t^T gives both factors)."""
         tool_at = self._tool_index + 2  # stack index: vehicle, cooperative, hierarchy...
         solved_above = sum(1 for lv in levels if self._level_index[lv.name] < tool_at)
+        icat = isinstance(self.solver, IcatSolver)
+        cfg = self.solver.config if isinstance(self.solver, IcatSolver) else IcatConfig()
         if solved_above == 0 or not result.projectors:
-            proj = np.eye(N_DOF)
-        else:
-            proj = result.projectors[min(solved_above, len(result.projectors)) - 1]
+            g, u = unprojected_admissible_spectrum(
+                j_t, self.h_damping, cfg.lambda_, cfg.s_th, achieved=icat
+            )
+            h: FloatArray = (u * g) @ u.T
+            return h, (g, u)
+        proj = result.projectors[min(solved_above, len(result.projectors)) - 1]
         h = damped_range_projector(j_t @ proj, self.h_damping)
-        if not isinstance(self.solver, IcatSolver):
-            return h
-        cfg = self.solver.config  # what the damped solve delivers along J_t (module docstring)
+        if not icat:
+            return h, None
+        # what the damped solve delivers along J_t (module docstring)
         k = achieved_range_projector(j_t, cfg.lambda_, cfg.s_th, power=0.5)
         out: FloatArray = k @ h @ k
-        return out
+        return out, None
 
 
 _FREE = 1e9

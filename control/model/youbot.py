@@ -128,6 +128,7 @@ class YoubotModel:
         self._joint_pos_valid = False
         self._tool_valid = False
         self._tool_jac = np.zeros((6, N_DOF))
+        self._q_key = b""  # the bytes of the last updated q
         self.update(self.neutral())
 
     def _support_columns(self, jid: int) -> int:
@@ -197,13 +198,21 @@ class YoubotModel:
         return out
 
     def update(self, q: FloatArray) -> None:
-        """Run the kinematics at configuration ``q`` (shape (8,)); all queries then read it."""
+        """Run the kinematics at configuration ``q`` (shape (8,)); all queries then read it.
+
+        A ``q`` bit-identical to the last one's changes nothing and costs no kinematics
+        (a base tick asks for the same configuration up to three times: the cooperation
+        report, its TPIK1 and the cooperative TPIK1)."""
         q = np.asarray(q, dtype=float)
+        key = q.tobytes()
+        if key == self._q_key and q.shape == (N_DOF,):  # (the last q was validated)
+            return
         # one dot product tests finiteness (an overflow to inf falls back to the exact test)
         if q.shape != (N_DOF,) or (
             not math.isfinite(float(q.dot(q))) and not np.all(np.isfinite(q))
         ):
             raise ModelError(f"configuration must be 8 finite values [arm 5; x, y, yaw]: {q}")
+        self._q_key = b""  # set again once the kinematics below are done
         self._q[:] = q
         np.take(q, _PIN_FROM_OURS, out=self._q_pin)
         yaw = float(q[7])
@@ -214,6 +223,7 @@ class YoubotModel:
         self._base_map[1, 1] = c
         pin.computeJointJacobians(self.model, self.data, self._q_pin)
         pin.updateFramePlacements(self.model, self.data)
+        self._q_key = key
         self._joint_pos_valid = False
         self._body_valid = False
         self._tool_valid = False

@@ -151,3 +151,31 @@ def achieved_range_projector(
         f = np.power(f, power)
     out: FloatArray = (u * f) @ u.T
     return out
+
+
+def unprojected_admissible_spectrum(
+    x: FloatArray,
+    damping: float,
+    lambda_: float = DEFAULT_LAMBDA,
+    s_th: float = DEFAULT_S_TH,
+    achieved: bool = True,
+) -> tuple[FloatArray, FloatArray]:
+    """Eigenvalues (ascending) and eigenvectors of ``K H K`` for ``H`` =
+    :func:`damped_range_projector` of ``x`` (m, n) and ``K`` =
+    :func:`achieved_range_projector` of ``x`` at ``power`` 0.5 (``achieved`` False: K = I),
+    from one (m, m) eigendecomposition instead of a solve and two.
+
+    Both are functions of the one matrix ``M = x x^T = U diag(w) U^T``: ``H = U diag(w /
+    (w + damping^2)) U^T`` and ``K^2 = U diag(w g(w)) U^T``, so ``K H K = U diag(w g(w) w /
+    (w + damping^2)) U^T`` (both factors increase with ``w``: ascending as ``w``). Raises
+    SolverError on a damping <= 0 or a LAPACK failure."""
+    if not damping > 0.0:
+        raise SolverError(f"damping must be > 0, got {damping}")
+    w, u, info = lapack.dsyevd(x @ x.T, compute_v=1, lower=0)
+    if info != 0:
+        raise SolverError(f"symmetric eigendecomposition failed (LAPACK dsyevd info={info})")
+    w = np.maximum(w, 0.0)  # x x^T is PSD; round-off may leave -1e-17
+    g = w / (w + damping * damping)
+    if achieved:
+        g *= w * damped_gain(w, lambda_, s_th)
+    return g, u
