@@ -37,7 +37,6 @@ row-major; quaternions are ``(x, y, z, w)`` (Pinocchio's XYZQUAT order), world f
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import hashlib
 import hmac
@@ -525,13 +524,13 @@ def unseal(data: bytes, keys: KeyLookup) -> Packet:
     PacketError when anything is wrong. No session state: youbot_hil.control.link.session adds the
     receiver, permission, freshness and replay checks.
     """
-    header = _open_header(data, keys)
+    fields = _open_header(data, keys)
     payload = data[HEADER_SIZE : len(data) - TAG_SIZE]
     try:
         msg_type = MsgType(data[3])
     except ValueError as exc:
-        raise _drop(DropReason.BAD_TYPE, f"type {data[3]}", header.sender_id) from exc
-    header = dataclasses.replace(header, msg_type=msg_type)
+        raise _drop(DropReason.BAD_TYPE, f"type {data[3]}", fields[1]) from exc
+    header = Header(msg_type, *fields)
     try:
         message = decode_payload(msg_type, payload)
     except PacketError as exc:
@@ -539,8 +538,9 @@ def unseal(data: bytes, keys: KeyLookup) -> Packet:
     return Packet(header, message)
 
 
-def _open_header(data: bytes, keys: KeyLookup) -> Header:
-    """Validate framing and tag; the header with msg_type not yet checked."""
+def _open_header(data: bytes, keys: KeyLookup) -> tuple[int, int, int, int, int, int, int]:
+    """Validate framing and tag; the header's fields after its type (not yet checked):
+    key id, sender, receiver, session, counter, echo session, echo counter."""
     if len(data) > MAX_PACKET:
         raise _drop(DropReason.OVERSIZED, f"{len(data)} bytes > {MAX_PACKET}")
     if len(data) < HEADER_SIZE + TAG_SIZE:
@@ -563,9 +563,7 @@ def _open_header(data: bytes, keys: KeyLookup) -> Header:
         raise _drop(DropReason.UNKNOWN_KEY, f"sender {sender}: no key id {key_id}")
     if not hmac.compare_digest(_tag(key.secret, data[:-TAG_SIZE]), data[-TAG_SIZE:]):
         raise _drop(DropReason.BAD_TAG, f"tag mismatch from sender {sender}, key {key_id}")
-    return Header(
-        MsgType.HEARTBEAT, key_id, sender, receiver, session, counter, echo_session, echo_counter
-    )
+    return key_id, sender, receiver, session, counter, echo_session, echo_counter
 
 
 @dataclass
