@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from tpik_problems import N, random_level, stacked_levels
 
@@ -45,6 +45,7 @@ def test_agree_where_no_bound_is_active_and_well_conditioned(
 
 @settings(max_examples=40, deadline=None)
 @given(seeds, st.integers(1, 4))
+@example(1531, 1)  # PIQP's default infeasibility test refused this feasible level
 def test_qp_respects_bounds_that_icat_only_approaches(seed: int, m1: int) -> None:
     rng = np.random.default_rng(seed)
     levels = [

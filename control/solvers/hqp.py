@@ -45,6 +45,12 @@ from youbot_hil.control.model.levels import (
     VelocityBounds,
 )
 
+PRIMAL_INFEASIBILITY_EPS = 1e-14
+"""PIQP's primal infeasibility test (its default 1e-8). Every level's QP is feasible by
+construction (z = 0 keeps y_dot inside the box, to the slack), yet on an ill-conditioned
+level (cond H ~ 2e9) with y_dot on a face PIQP's default declared it infeasible, twice;
+tightened, it converges there (a random case of tests/test_solvers_agree.py: seed 1531)."""
+
 
 @dataclass(frozen=True)
 class HqpConfig:
@@ -179,8 +185,9 @@ class HqpSolver:
             self.qp_calls += 1
             try:
                 z = qpsolvers.solve_qp(
-                    H, g, G, h + slack, solver="piqp", eps_abs=eps, eps_rel=0.0, max_iter=iters
-                )
+                    H, g, G, h + slack, solver="piqp", eps_abs=eps, eps_rel=0.0, max_iter=iters,
+                    eps_primal_inf=PRIMAL_INFEASIBILITY_EPS,
+                )  # fmt: skip
             except (QPError, ValueError) as exc:
                 raise SolverError(f"HQP level {name!r}: PIQP raised {exc}") from exc
             if z is not None and np.all(np.isfinite(z)):
