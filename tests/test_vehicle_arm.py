@@ -368,3 +368,66 @@ def test_tpik2_correction_keeps_only_the_safety_levels() -> None:
     np.testing.assert_allclose(again, first, atol=1e-12)
     ctrl.use_prior = False  # the full re-solve still carries them
     assert not np.allclose(ctrl.tpik2(q, measured, 5.0, x_tilde), first, atol=1e-6)
+
+
+def _fused_pair() -> tuple[VehicleArmController, VehicleArmController]:
+    """Two TPIK2 controllers that differ only in the compiled reduced solve (an obstacle
+    near the arm, the driver's arm ramp known)."""
+    out = []
+    for fused in (True, False):
+        m = YoubotModel()
+        obstacle = Hemisphere((0.45, 0.1, 0.0), 0.12)
+        st_ = default_stack(m, m.tool_placement(), (obstacle,))
+        limits = ControllerLimits(arm_acceleration=ACC)
+        ctrl = VehicleArmController(m, st_.manager, st_.tool, *youbot_solvers(), limits=limits)
+        ctrl.fused = fused
+        out.append(ctrl)
+    return out[0], out[1]
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    st.lists(st.floats(0.05, 0.95), min_size=5, max_size=5),
+    st.lists(st.floats(-0.15, 0.15), min_size=6, max_size=6),
+    st.lists(st.floats(-0.6, 0.6), min_size=5, max_size=5),
+    st.sampled_from([0.0, 0.004, 0.012]),
+    st.booleans(),
+)
+def test_the_compiled_tpik2_is_the_numpy_path(
+    frac: list[float], xt: list[float], arm_now: list[float], dt: float, cooperative: bool
+) -> None:
+    """kernels.tpik2_reduced gives the numpy path's arm velocities bit for bit, with and
+    without TPIK1's prior and the reachable velocities (joints held or not), and the same
+    count of held solves; the residual (a diagnostic, a BLAS dot there) to round-off."""
+    from youbot_hil.control.solvers import kernels
+
+    if not kernels.JIT_ENABLED:
+        pytest.skip("the compiled kernels are disabled here")
+    fused, numpy_path = _fused_pair()
+    lo, hi = fused.model.arm_lower, fused.model.arm_upper
+    q = np.concatenate([lo + np.array(frac) * (hi - lo), [0.1, -0.05, 0.3]])
+    x_tilde = np.array(xt) if cooperative else None
+    twist = np.array([0.05, -0.02, 0.1])
+    for ctrl in (fused, numpy_path):
+        if x_tilde is not None:  # the cooperative TPIK1 sets the prior
+            ctrl.tpik1(q, 1.0, x_tilde=x_tilde)
+    outs = [c.tpik2(q, twist, 1.0, x_tilde, np.array(arm_now), dt) for c in (fused, numpy_path)]
+    np.testing.assert_array_equal(outs[0], outs[1])
+    assert fused.reach_limited == numpy_path.reach_limited
+    assert fused.last_residual == pytest.approx(numpy_path.last_residual, rel=1e-12, abs=1e-15)
+
+
+def test_the_compiled_tpik2_refuses_a_non_finite_solution() -> None:
+    """A NaN in the stack (a task gone wrong past its own checks) is a SolverError from the
+    compiled path too, never a NaN command."""
+    from youbot_hil.common.errors import SolverError
+    from youbot_hil.control.solvers import kernels
+
+    if not kernels.JIT_ENABLED:
+        pytest.skip("the compiled kernels are disabled here")
+    fused, _ = _fused_pair()
+    q = fused.model.neutral()
+    fused.arm_prior[:] = np.nan  # a corrupted prior reaches the references unchecked
+    fused._prior_valid = True
+    with pytest.raises(SolverError, match="TPIK2"):
+        fused.tpik2(q, np.zeros(3), 1.0, np.zeros(6), np.zeros(5), 0.004)

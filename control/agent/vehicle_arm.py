@@ -287,6 +287,12 @@ class VehicleArmController:
         self._held_bounds = VelocityBounds.__new__(VelocityBounds)
         self._held_bounds.lower, self._held_bounds.upper = self._held_box[0], self._held_box[1]
         self._keep_f = self._keep_rows.astype(np.float64)
+        self._box5 = np.zeros((2, ARM_DOF))  # the compiled TPIK2's arm bounds (lower, upper)
+        self._zero_arm = np.zeros(ARM_DOF)
+        self._qdot = np.zeros(ARM_DOF)
+        self.fused = kernels.JIT_ENABLED
+        """TPIK2's reduced solve in one compiled call (``kernels.tpik2_reduced``) with an
+        iCAT arm solver; False: the numpy path it reproduces."""
 
     # --- bounds --------------------------------------------------------------------------
     def _bounds(self, base_extra: FloatArray | None) -> VelocityBounds:
@@ -417,6 +423,8 @@ class VehicleArmController:
         )
         if prior is not None:
             self._ap2[self._optional] = 0.0  # the correction keeps only the safety levels
+        if self.fused and type(self.arm_solver) is IcatSolver and self.arm_solver.jit:
+            return self._tpik2_compiled(self.arm_solver, v, prior, reach, x_tilde is not None)
         result, _ = self._solve(self.arm_solver, self._ap2, v, True, prior, reach)
         qdot = _checked(result.ydot, ARM_DOF, "TPIK2").copy()
         if prior is not None:
@@ -430,6 +438,46 @@ class VehicleArmController:
             err -= self.cooperative.xdot
             self.last_residual = math.sqrt(float(err.dot(err)))
         return qdot
+
+    def _tpik2_compiled(
+        self,
+        solver: IcatSolver,
+        v: FloatArray,
+        prior: FloatArray | None,
+        reach: tuple[FloatArray, FloatArray] | None,
+        cooperative: bool,
+    ) -> FloatArray:
+        """The reduced TPIK2 solve of :meth:`tpik2` after the task updates in one compiled
+        call (``kernels.tpik2_reduced``: the numpy path's operations in its order)."""
+        st = self._stack
+        idx = st.fill_indices(self.model, self._ap2)
+        self._last_idx = idx
+        starts, ends = st.row_ranges(idx)
+        buffers = solver.kernel_buffers(len(idx))
+        if buffers is None:  # pragma: no cover - the caller checked solver.jit
+            raise SolverError("TPIK2: the arm solver runs no compiled kernel")
+        eye, qs, rho, params, use_box = buffers
+        now, step = reach if reach is not None else (self._zero_arm, self._zero_arm)
+        lim, out = self.limits, self._qdot
+        coop = st.slices[1] if cooperative else slice(0, 0)
+        try:
+            status, residual = kernels.tpik2_reduced_c(
+                st.J, st.xdot, st.A, starts, ends, self._keep_rows, self._keep_f, v,
+                self.arm_prior if prior is None else prior, prior is not None,
+                self.model.q_view, self._arm_limits, float(lim.brake_gain), float(lim.arm_velocity),
+                now, step, reach is not None, use_box, eye, qs, rho, params,
+                self._j_arm_c, self._xred, self._box5, self._reach, self._j_held,
+                self._x_held, self._held_box, coop.start, coop.stop, self._y2, out,
+            )  # fmt: skip
+        except (ValueError, np.linalg.LinAlgError) as exc:  # non-finite input to eigh
+            raise SolverError(f"TPIK2: iCAT: {exc}") from exc
+        if status < 0:
+            raise SolverError(f"TPIK2: solver returned a non-finite y_dot {rho}")
+        if status == 1:
+            self.reach_limited += 1
+        if cooperative:
+            self.last_residual = residual
+        return out.copy()
 
     def _solve(
         self,

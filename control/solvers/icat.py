@@ -194,6 +194,19 @@ class IcatSolver:
             return SolveResult(rho.copy(), [Qs[k].copy() for k in range(count)])
         return SolveResult(rho, [Qs[k] for k in range(count)])
 
+    def kernel_buffers(
+        self, count: int
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, bool] | None:
+        """For a caller that runs the compiled whole-hierarchy solve inside its own kernel
+        (``kernels.tpik2_reduced``): this solver's identity, projector stack (room for
+        ``count`` levels), y_dot buffer, kernel parameters, and whether the bounds apply
+        (saturation "scale"); None when this solver runs its numpy reference."""
+        if not self.jit:
+            return None
+        if self._q_stack.shape[0] < count:
+            self._q_stack = np.empty((count, self.n, self.n))
+        return self._eye, self._q_stack, self._rho, self._params, self.config.saturation == "scale"
+
     def _box(self, bounds: VelocityBounds | None) -> tuple[FloatArray, FloatArray] | None:
         if bounds is None:
             return None

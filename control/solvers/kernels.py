@@ -476,6 +476,31 @@ def warm_icat(complete: bool = False) -> None:
             Qs = np.empty((2, n, n))
             for box in (True, False):
                 icat_solve_rows_c(J, xd, act, *rows, Q, Qs, rho, lo, hi, box, p)
+    _warm_tpik2(p)
+
+
+def _warm_tpik2(p: FloatArray) -> None:
+    """:func:`tpik2_reduced` on the array types ``VehicleArmController`` passes (the model's
+    configuration is a read-only view)."""
+    rows, na = 4, 5
+    J = np.zeros((rows, 8))
+    J[:, :na] = np.eye(rows, na)
+    xd, act = np.ones(rows), np.ones(rows)
+    starts, ends = np.array([0, 2], dtype=np.int64), np.array([2, 4], dtype=np.int64)
+    keep = np.ones(rows, dtype=np.int64)
+    q_store = np.zeros(8)
+    q = q_store.view()
+    q.flags.writeable = False
+    limits = np.stack([-np.ones(na), np.ones(na)])
+    v, prior, now = np.zeros(3), np.zeros(na), np.full(na, 0.5)
+    for use_prior in (True, False):
+        tpik2_reduced_c(
+            J, xd, act, starts, ends, keep, keep.astype(np.float64), v, prior, use_prior,
+            q, limits, 10.0, 1.5, now, np.full(na, 0.01), True, True, np.eye(na),
+            np.empty((2, na, na)), np.zeros(na), p, np.zeros((rows, na)), np.zeros(rows),
+            np.zeros((2, na)), np.zeros((2, na)), np.zeros((rows, na)), np.zeros(rows),
+            np.zeros((2, na)), 0, 2, np.zeros(8), np.zeros(na),
+        )  # fmt: skip
 
 
 def obstacle_rows(
@@ -888,3 +913,200 @@ def tool_rates(
 
 
 tool_rates_c = _compile(tool_rates)
+
+
+def _np_max(a: float, b: float) -> float:
+    """``np.maximum`` of two floats (NaN wins, either side; a tie returns ``a``)."""
+    return a if (a >= b or math.isnan(a)) else b
+
+
+def _np_min(a: float, b: float) -> float:
+    """``np.minimum`` of two floats (NaN wins, either side; a tie returns ``a``)."""
+    return a if (a <= b or math.isnan(a)) else b
+
+
+_np_max_c = _compile(_np_max)
+_np_min_c = _compile(_np_min)
+
+HELD_FREE = 1e9
+"""TPIK2's re-solve: the bound [rad/s] of a held joint's column (zero there)."""
+
+REACH_TOL = 1e-9
+"""TPIK2: a joint this far [rad/s] outside its reachable velocities counts as inside."""
+
+
+def tpik2_reduced(
+    J: FloatArray,
+    xdot: FloatArray,
+    A: FloatArray,
+    starts: NDArray[np.int64],
+    ends: NDArray[np.int64],
+    keep: NDArray[np.int64],
+    keep_f: FloatArray,
+    v: FloatArray,
+    prior: FloatArray,
+    use_prior: bool,
+    q: FloatArray,
+    arm_limits: FloatArray,
+    brake: float,
+    vmax: float,
+    now: FloatArray,
+    step: FloatArray,
+    use_reach: bool,
+    use_box: bool,
+    eye: FloatArray,
+    Qs: FloatArray,
+    rho: FloatArray,
+    p: FloatArray,
+    j_arm: FloatArray,
+    xred: FloatArray,
+    box: FloatArray,
+    reach: FloatArray,
+    j_held: FloatArray,
+    x_held: FloatArray,
+    held_box: FloatArray,
+    coop_start: int,
+    coop_end: int,
+    y2: FloatArray,
+    qdot: FloatArray,
+) -> tuple[int, float]:
+    """TPIK2's reduced solve after the task updates, in one call: the same operations in
+    the same order as ``VehicleArmController``'s numpy path (``_solve`` with ``reduced``,
+    ``_reachable``, the prior's shift, the iCAT solve of the arm columns, and
+    ``_hold_reachable``), so the same result.
+
+    ``J`` (rows, 8), ``xdot``, ``A``: the stack; levels ``starts``/``ends``; ``keep``,
+    ``keep_f``: 0 on the damping rows; ``v`` the measured base twist; ``prior`` TPIK1's
+    arm velocities (``use_prior``); ``q``, ``arm_limits``, ``brake``, ``vmax``: the
+    velocity bounds; ``now`` +- ``step``: the reachable velocities (``use_reach``);
+    ``use_box``, ``eye``, ``Qs``, ``rho``, ``p``: the iCAT solver's; then scratch
+    (``j_arm`` (rows, 5), ``xred``, ``box``/``reach``/``held_box`` (2, 5), ``j_held``,
+    ``x_held``, ``y2`` (8,)); the result into ``qdot`` (5,) [rad/s]. With ``coop_start`` <
+    ``coop_end`` (the cooperative rows) the residual ||xdot - J [qdot; v]|| is returned.
+
+    Returns (status, residual): status 0 solved, 1 solved with a joint held at its
+    reachable velocity, -1 a non-finite solution (nothing usable in ``qdot``).
+    """
+    na = j_arm.shape[1]
+    reduced_rates_c(J, xdot, v, prior, use_prior, keep, xred)
+    arm_bounds_c(q, arm_limits, brake, vmax, box)
+    if use_reach:
+        for r in range(2):
+            for j in range(na):
+                x = now[j] - step[j] if r == 0 else now[j] + step[j]
+                reach[r, j] = _np_min_c(_np_max_c(x, box[0, j]), box[1, j])
+    if use_prior:
+        for j in range(na):
+            box[0, j] -= prior[j]
+            box[1, j] -= prior[j]
+    for i in range(J.shape[0]):
+        for j in range(na):
+            j_arm[i, j] = J[i, j]
+    icat_solve_rows_c(j_arm, xred, A, starts, ends, eye, Qs, rho, box[0], box[1], use_box, p)
+    s = 0.0
+    for j in range(na):
+        s += rho[j] * rho[j]
+    if not math.isfinite(s):
+        return -1, 0.0
+    for j in range(na):
+        qdot[j] = rho[j] + prior[j] if use_prior else rho[j]
+    status = 0
+    if use_reach:
+        inside = True
+        for j in range(na):
+            if not (reach[0, j] - REACH_TOL <= qdot[j] <= reach[1, j] + REACH_TOL):
+                inside = False
+        if not inside:
+            status = _hold_reachable_c(
+                j_arm, xred, A, starts, ends, keep_f, prior, use_prior, use_box, eye, Qs, rho,
+                p, box, reach, j_held, x_held, held_box, qdot,
+            )  # fmt: skip
+            if status < 0:
+                return -1, 0.0
+    res = 0.0
+    if coop_start < coop_end:
+        for j in range(na):
+            y2[j] = qdot[j]
+        for j in range(v.shape[0]):
+            y2[na + j] = v[j]
+        for i in range(coop_start, coop_end):
+            e = 0.0
+            for j in range(y2.shape[0]):
+                e += J[i, j] * y2[j]
+            e -= xdot[i]
+            res += e * e
+        res = math.sqrt(res)
+    return status, res
+
+
+def _hold_reachable(
+    j_arm: FloatArray,
+    xred: FloatArray,
+    A: FloatArray,
+    starts: NDArray[np.int64],
+    ends: NDArray[np.int64],
+    keep_f: FloatArray,
+    prior: FloatArray,
+    use_prior: bool,
+    use_box: bool,
+    eye: FloatArray,
+    Qs: FloatArray,
+    rho: FloatArray,
+    p: FloatArray,
+    box: FloatArray,
+    reach: FloatArray,
+    j_held: FloatArray,
+    x_held: FloatArray,
+    held_box: FloatArray,
+    qdot: FloatArray,
+) -> int:
+    """:func:`tpik2_reduced`'s saturation in the null space: the joint furthest outside its
+    reachable velocities is held there and the hierarchy solved again over the others,
+    until none is outside; then ``qdot`` is clipped to them. 1, or -1 on a non-finite
+    re-solve."""
+    na = qdot.shape[0]
+    for i in range(j_arm.shape[0]):
+        x_held[i] = xred[i]
+        for j in range(na):
+            j_held[i, j] = j_arm[i, j]
+    for r in range(2):
+        for j in range(na):
+            held_box[r, j] = box[r, j]
+    held = np.zeros(na, dtype=np.bool_)
+    values = np.zeros(na)
+    for _ in range(na):
+        best_j, best = -1, -math.inf
+        for j in range(na):
+            e = -math.inf if held[j] else _np_max_c(qdot[j] - reach[1, j], reach[0, j] - qdot[j])
+            if math.isnan(e):  # np.argmax: the first NaN
+                best_j, best = j, e
+                break
+            if best_j < 0 or e > best:
+                best_j, best = j, e
+        j = best_j
+        if best <= REACH_TOL:
+            break
+        values[j] = reach[1, j] if qdot[j] > reach[1, j] else reach[0, j]
+        held[j] = True
+        shift = values[j] - (prior[j] if use_prior else 0.0)
+        for i in range(j_held.shape[0]):
+            x_held[i] -= keep_f[i] * (j_held[i, j] * shift)
+            j_held[i, j] = 0.0
+        held_box[0, j], held_box[1, j] = -HELD_FREE, HELD_FREE
+        icat_solve_rows_c(
+            j_held, x_held, A, starts, ends, eye, Qs, rho, held_box[0], held_box[1], use_box, p
+        )
+        s = 0.0
+        for k in range(na):
+            s += rho[k] * rho[k]
+        if not math.isfinite(s):
+            return -1
+        for k in range(na):
+            qdot[k] = values[k] if held[k] else rho[k] + (prior[k] if use_prior else 0.0)
+    for j in range(na):
+        qdot[j] = _np_min_c(_np_max_c(qdot[j], reach[0, j]), reach[1, j])
+    return 1
+
+
+_hold_reachable_c = _compile(_hold_reachable)
+tpik2_reduced_c = _compile(tpik2_reduced)
