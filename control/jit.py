@@ -2,7 +2,7 @@
 (:mod:`youbot_hil.control.solvers.kernels`).
 
 Call :func:`warmup` once at start-up, before enabling motors: the first use of each compiled
-kernel otherwise compiles it (about 15 s on a desktop core, several times that on the Atom) or
+kernel otherwise compiles it (about 25 s on a desktop core, several times that on the Atom) or
 loads it from numba's disk cache (about 0.5 s) inside a control tick. With numba missing or
 ``YOUBOT_HIL_NO_JIT=1`` in the environment the controller runs its pure-numpy reference code
 (same results, about 3x slower) and :func:`warmup` returns at once.
@@ -31,7 +31,7 @@ from youbot_hil.control.tasks.velocity import BaseVelocityLimitTask
 
 __all__ = ["cache_description", "enabled", "warmup"]
 
-EXPECTED_COMPILE = "about 20 s on a desktop core, 1 to 2 min on the youBot's Atom D510"
+EXPECTED_COMPILE = "about 25 s on a desktop core, 1 to 2 min on the youBot's Atom D510"
 """What a cold start costs (docs/onboard-install.md); a warm cache loads in about 0.5 s."""
 
 

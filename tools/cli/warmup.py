@@ -1,6 +1,6 @@
 """``youbot-hil warmup``: build the compiled-kernel cache once, at install time.
 
-The TPIK solvers run numba kernels; the first use compiles them (about 20 s on a desktop
+The TPIK solvers run numba kernels; the first use compiles them (about 25 s on a desktop
 core, 1 to 2 minutes on the Atom D510) and numba caches the result in ``NUMBA_CACHE_DIR``
 (the service's ``/var/cache/youbot-hil/numba``, deploy/youbot-hil-agent.service) or next
 to the installed package. Run it as the service user with the service's environment
