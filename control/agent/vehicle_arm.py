@@ -548,7 +548,7 @@ class VehicleArmController:
         furthest outside is held at its reachable bound and the hierarchy solved again over
         the others, until none is outside (see :meth:`tpik2`)."""
         lo, hi = self._reach
-        tol = 1e-9
+        tol = kernels.REACH_TOL
         # plain floats: on 5 elements numpy's comparisons cost ten times more (this runs
         # every arm tick)
         if all(
@@ -577,7 +577,7 @@ class VehicleArmController:
             # the held joint's motion is known: move it to the references, drop its column
             held_x -= self._keep_f * (held_j[:, j] * (values[j] - base[j]))
             held_j[:, j] = 0.0
-            self._held_box[0, j], self._held_box[1, j] = -_FREE, _FREE
+            self._held_box[0, j], self._held_box[1, j] = -kernels.HELD_FREE, kernels.HELD_FREE
             result = solver.solve_rows(held_j, held_x, st.A, starts, ends, self._held_bounds)
             qdot = _checked(result.ydot, ARM_DOF, "TPIK2") + base
             qdot[held] = values[held]
@@ -611,10 +611,6 @@ class VehicleArmController:
         k = achieved_range_projector(j_t, cfg.lambda_, cfg.s_th, power=0.5)
         out: FloatArray = k @ h @ k
         return out, None
-
-
-_FREE = 1e9
-"""The bound [rad/s] of a held joint's column in the re-solve (its column is zero there)."""
 
 
 def _checked(ydot: FloatArray, n: int, what: str) -> FloatArray:
