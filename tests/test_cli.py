@@ -107,6 +107,21 @@ def test_jog_says_when_the_driver_saturates(capsys: pytest.CaptureFixture[str]) 
     assert "needs wheel speeds above their limit" in out and "scales the twist" in out
 
 
+def test_jog_drives_the_wheels_on_their_own_bus(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A config with ``base_bus``: ``jog base`` drives the wheels there (the simulated
+    youBot serves the arm and the wheels on their two buses)."""
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text('[driver]\ntransport = "can"\nbus = "virtual:cli-jog-arm"\n'
+                   'base_bus = "virtual:cli-jog-base"\n')  # fmt: skip
+    code = main(["jog", "--config", str(cfg), "--with-sim", "base", "0.1", "0", "0",
+                 "--duration", "0.3"])  # fmt: skip
+    out = capsys.readouterr().out
+    assert code == status.OK, out
+    assert "virtual:cli-jog-arm (base on virtual:cli-jog-base)" in out
+
+
 @pytest.mark.parametrize(
     ("name", "content", "where"),
     [

@@ -7,11 +7,12 @@ from pathlib import Path
 import pytest
 from ethercat_standin import StandinMaster, foreign_chain, youbot_chain
 
-from youbot_hil.common.errors import ConfigError, EtherCATError
+from youbot_hil.common.errors import ConfigError, EtherCATError, MailboxTimeout
 from youbot_hil.driver.can_transport import CanTransport
 from youbot_hil.driver.config import DriverConfig, load_driver_config, open_transport
 from youbot_hil.driver.devices import Base, DeviceState
 from youbot_hil.driver.ethercat import EthercatTransport
+from youbot_hil.driver.tmcl import TmclParam, get_param
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy"
 
@@ -88,6 +89,33 @@ def test_open_can_transport() -> None:
     t = open_transport(DriverConfig(transport="can", bus="virtual:cfg_test"))
     assert isinstance(t, CanTransport)
     t.close()
+
+
+def test_base_bus_puts_the_wheels_on_their_own_can_bus() -> None:
+    """``base_bus``: the base's transport opens that bus, the arm's ``bus``; without it both
+    open ``bus``. Frames a transport sends reach only its own bus."""
+    import can
+
+    cfg = DriverConfig(transport="can", bus="virtual:cfg-arm", base_bus="virtual:cfg-base")
+    assert cfg.bus_of("arm") == "virtual:cfg-arm" and cfg.bus_of("base") == "virtual:cfg-base"
+    assert DriverConfig(bus="virtual:one").bus_of("base") == "virtual:one"
+    with pytest.raises(ConfigError, match="device 'gripper'"):
+        cfg.bus_of("gripper")
+    arm_end = can.Bus(interface="virtual", channel="cfg-arm")
+    base_end = can.Bus(interface="virtual", channel="cfg-base")
+    arm, base = open_transport(cfg), open_transport(cfg, device="base")
+    try:
+        request = get_param(TmclParam.MOTOR_CONTROLLER_TIMEOUT)
+        with pytest.raises(MailboxTimeout):
+            base.mailbox(1, request, 0.01)  # no controller answers: only the frame matters
+        sent = base_end.recv(timeout=1.0)
+        assert sent is not None and sent.arbitration_id & 0x7F == 1
+        assert arm_end.recv(timeout=0.05) is None  # not on the arm's bus
+    finally:
+        arm.close()
+        base.close()
+        arm_end.shutdown()
+        base_end.shutdown()
 
 
 def test_open_ethercat_transport_and_refusal() -> None:

@@ -7,6 +7,7 @@ errors (a typo must not silently fall back to a default). Format, with the defau
     transport = "ethercat"        # "can" | "ethercat"
     interface = "eth1"            # EtherCAT: the network interface the robot hangs on
     bus = "socketcan:can0"        # CAN: a python-can bus URL (youbot_hil.driver.bus)
+    base_bus = ""                 # CAN: the wheels' own bus, e.g. "socketcan:can1" ("": `bus`)
     arm = true                    # the 5 arm joint controllers are present
     base = true                   # the 4 wheel controllers are present (first on the chain)
     arm_nodes = [5, 6, 7, 8, 9]   # node numbers of the joints, chain order
@@ -46,6 +47,8 @@ SECTION = Section(
     (
         Key("transport", "choice", "can", choices=TRANSPORTS, doc="which bus the robot is on"),
         Key("bus", "str", "virtual:youbot", doc="CAN: python-can bus INTERFACE:CHANNEL"),
+        Key("base_bus", "str", "",
+            doc='CAN: the wheels\' own bus when they are not on `bus` ("": on `bus`)'),
         Key("interface", "str", doc="EtherCAT: the NIC the robot's chain hangs on (eth1)"),
         Key("arm", "bool", True, doc="the 5 arm joint controllers are present"),
         Key("base", "bool", True, doc="the 4 wheel controllers are present (first on chain)"),
@@ -79,6 +82,7 @@ class DriverConfig:
 
     transport: str = "can"
     bus: str = "virtual:youbot"
+    base_bus: str = ""
     interface: str = ""
     arm: bool = True
     base: bool = True
@@ -138,6 +142,13 @@ class DriverConfig:
             problems.add(f"{where} {exc}".replace("[driver] ", ""))
             return None
 
+    def bus_of(self, device: str) -> str:
+        """CAN: the bus URL of ``device`` ("arm" or "base"): ``base_bus`` for the base when
+        it is set, else ``bus``."""
+        if device not in ("arm", "base"):
+            raise ConfigError(f"device {device!r}: expected 'arm' or 'base'")
+        return self.base_bus if device == "base" and self.base_bus else self.bus
+
     def layout(self) -> ChainLayout:
         """The chain the EtherCAT transport must find."""
         return ChainLayout(self.base, self.arm, tuple(self.base_nodes), tuple(self.arm_nodes))
@@ -184,12 +195,18 @@ def load_driver_config(path: str | Path, robot: str | None = None) -> DriverConf
 
 
 def open_transport(
-    cfg: DriverConfig, *, master: MasterLike | None = None, start: bool = True
+    cfg: DriverConfig,
+    *,
+    device: str = "arm",
+    master: MasterLike | None = None,
+    start: bool = True,
 ) -> Transport:
     """Open the transport ``cfg`` names; Arm and Base then work the same over either.
 
     Args:
         cfg: the driver config.
+        device: CAN only: whose bus to open, "arm" (``bus``) or "base" (``base_bus`` when
+            set, else ``bus``); on EtherCAT one chain carries both.
         master: EtherCAT only: a pysoem-like master object (tests); None opens pysoem.
         start: EtherCAT only: start the exchange thread (False: the caller runs cycles).
 
@@ -202,7 +219,7 @@ def open_transport(
         from youbot_hil.driver.bus import open_bus
         from youbot_hil.driver.can_transport import CanTransport
 
-        return CanTransport(open_bus(cfg.bus))
+        return CanTransport(open_bus(cfg.bus_of(device)))
     from youbot_hil.driver.ethercat import EthercatTransport
 
     return EthercatTransport(

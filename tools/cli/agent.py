@@ -1,6 +1,7 @@
 """``youbot-hil agent --config robot.toml``: the onboard agent on the wall clock.
 
-Opens the driver (CAN: one bus object per device; EtherCAT: one shared transport), the
+Opens the driver (CAN: one bus object per device, the base on ``base_bus`` when set;
+EtherCAT: one shared transport), the
 NatNet client (connects to Motive), the signed UDP link to the coordinator; loads the
 compiled control kernels (before any motor is enabled); configures the devices, applies
 the optional real-time settings (a clear message when refused), then runs the dual-rate loop
@@ -190,7 +191,9 @@ def compose(
     else:
         arm_transport = open_transport(cfg.driver)
         base_transport = (
-            open_transport(cfg.driver) if cfg.driver.transport == "can" else arm_transport
+            open_transport(cfg.driver, device="base")
+            if cfg.driver.transport == "can"
+            else arm_transport
         )
     opened = [arm_transport] if base_transport is arm_transport else [arm_transport, base_transport]
     arm = Arm(arm_transport, config=cfg.driver.device_config(), specs=cfg.driver.arm_specs())

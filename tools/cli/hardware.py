@@ -18,7 +18,6 @@ from typing import Any
 from youbot_hil.common.errors import ConfigError
 from youbot_hil.common.optional import require
 from youbot_hil.driver.bus import open_bus
-from youbot_hil.driver.can_transport import CanTransport
 from youbot_hil.driver.config import DriverConfig, load_driver_config, open_transport
 from youbot_hil.driver.devices import DeviceConfig
 from youbot_hil.driver.transport import Transport
@@ -42,12 +41,21 @@ def add_hardware_arguments(p: Any) -> None:
 
 @dataclass
 class Hardware:
-    """An open transport, and the in-process simulated youBot when one was asked for."""
+    """An open transport, and the in-process simulated youBot when one was asked for.
+
+    ``base_transport`` is the base's: ``transport`` itself, except on CAN with a
+    ``base_bus`` (the wheels on their own bus)."""
 
     transport: Transport
     sim: SimulatedYoubot | None
     description: str
     config: DriverConfig
+    base_transport: Transport | None = None
+
+    @property
+    def base(self) -> Transport:
+        """The transport the base's wheels are on."""
+        return self.transport if self.base_transport is None else self.base_transport
 
     def device_config(self, base: DeviceConfig | None = None) -> DeviceConfig:
         """The devices' settings from the driver config. With the simulated youBot in this
@@ -99,22 +107,32 @@ def open_hardware(args: argparse.Namespace) -> Iterator[Hardware]:
         check_ethercat_interface(cfg.interface)
     if args.with_sim and cfg.transport != "can":
         raise ConfigError("--with-sim needs a CAN bus (the simulated youBot speaks CAN)")
-    sim = SimulatedYoubot(open_bus(cfg.bus), owns_bus=True) if args.with_sim else None
+    split = cfg.transport == "can" and bool(cfg.base_bus) and cfg.base_bus != cfg.bus
+    sim = None
+    if args.with_sim:
+        sim = SimulatedYoubot(open_bus(cfg.bus), owns_bus=True,
+                              base_bus=open_bus(cfg.base_bus) if split else None)  # fmt: skip
+    opened: list[Transport] = []
     try:
-        transport = (
-            CanTransport(open_bus(cfg.bus)) if cfg.transport == "can" else open_transport(cfg)
-        )
+        opened.append(open_transport(cfg))
+        if split:
+            opened.append(open_transport(cfg, device="base"))
     except BaseException:
+        for t in opened:
+            t.close()
         if sim is not None:
             sim.close()
         raise
     where = cfg.bus if cfg.transport == "can" else f"ethercat:{cfg.interface}"
+    if split:
+        where += f" (base on {cfg.base_bus})"
     try:
         if sim is not None:
             sim.start()
         label = where + (" (simulated youBot in-process)" if sim else "")
-        yield Hardware(transport, sim, label, cfg)
+        yield Hardware(opened[0], sim, label, cfg, opened[1] if split else None)
     finally:
-        transport.close()
+        for t in opened:
+            t.close()
         if sim is not None:
             sim.close()

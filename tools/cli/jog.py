@@ -102,7 +102,7 @@ def jog(hw: Hardware, args: argparse.Namespace) -> MotorDevice:
     clock = WallClock()
     device_config = hw.device_config(BASE_CONFIG if args.target == "base" else None)
     dev: MotorDevice = (
-        Base(hw.transport, hw.config.base_specs(), device_config)
+        Base(hw.base, hw.config.base_specs(), device_config)
         if args.target == "base"
         else Arm(hw.transport, hw.config.arm_specs(), device_config)
     )
