@@ -11,7 +11,7 @@ import pytest
 
 from youbot_hil.common.errors import BusError
 from youbot_hil.tools.bench import agent as agent_bench
-from youbot_hil.tools.bench.agent import LOCKSTEP_BACKENDS, run_ethercat
+from youbot_hil.tools.bench.agent import LOCKSTEP_BACKENDS, REHEARSED_BACKENDS, run_rehearsed
 from youbot_hil.tools.bench.phases import ARM_PHASES, BASE_PHASES, Phases, summaries
 from youbot_hil.tools.cli.main import main
 
@@ -27,12 +27,14 @@ def test_bench_agent_writes_every_phase(tmp_path: Path, backend: str) -> None:
     assert runs[backend]["simulator_step"]["n"] >= runs[backend]["arm_tick"]["tick"]["n"]
 
 
-def test_bench_agent_over_ethercat_reports_the_rehearsed_robots_phases(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+@pytest.mark.parametrize("backend", sorted(REHEARSED_BACKENDS))
+def test_bench_agent_rehearsed_reports_the_robots_phases(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str], backend: str
 ) -> None:
-    """The ethercat backend reads robot a's phases and real-time settings out of a
-    rehearsal's results (the rehearsal itself, with --profile-phases on real pysoem, is
-    test_rehearse's); here a rehearsal's results are built from timed calls."""
+    """The rehearsed backends (CAN over udp_multicast, EtherCAT) read robot a's phases and
+    real-time settings out of a rehearsal's results with that robot bus (the rehearsal
+    itself, with --profile-phases, is test_rehearse's); here a rehearsal's results are built
+    from timed calls."""
     import youbot_hil.tools.rehearse.run as rehearse_run
 
     monkeypatch.setitem(__import__("sys").modules, "pysoem", object())  # require() passes
@@ -51,22 +53,26 @@ def test_bench_agent_over_ethercat_reports_the_rehearsed_robots_phases(
                 "realtime": {"a": {"applied": ["SCHED_FIFO 80"], "refused": []}}}  # fmt: skip
 
     monkeypatch.setattr(rehearse_run, "run_rehearsal", rehearsal)
-    res = run_ethercat(3.0)
-    assert seen["profile_phases"] is True and seen["robot_bus"] == "ethercat"
+    res = run_rehearsed(3.0, backend)
+    bus = {"can-udp": "can", "ethercat": "ethercat"}[backend]
+    assert seen["profile_phases"] is True and seen["robot_bus"] == bus
     assert seen["duration"] == 3.0
-    assert res["backend"] == "ethercat" and res["arm_tick"]["tick"]["n"] == 10
-    _check(res, "ethercat")
+    assert res["backend"] == backend and res["arm_tick"]["tick"]["n"] == 10
+    _check(res, backend)
     agent_bench._print(res)
-    assert "real-time settings: wall clock (rehearsal, robot host a): SCHED_FIFO 80" in (
-        capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert (
+        f"real-time settings: wall clock (rehearsal, robot host a, robot bus {bus}): "
+        "SCHED_FIFO 80" in out
     )
+    assert "3 s wall clock (ACTIVE ticks only)" in out
 
     def no_tick(scenario: Any, args: Any) -> dict[str, Any]:
         return {"phases": {"a": None}}
 
     monkeypatch.setattr(rehearse_run, "run_rehearsal", no_tick)
     with pytest.raises(BusError, match="never became ACTIVE"):
-        run_ethercat(3.0)
+        run_rehearsed(3.0, backend)
 
 
 def _check(res: dict[str, Any], backend: str) -> None:

@@ -28,6 +28,8 @@ from youbot_hil.tools.demo.results import print_table
 from youbot_hil.tools.demo.scenario import load_scenario
 from youbot_hil.tools.rehearse import netns
 from youbot_hil.tools.rehearse.plan import (
+    BASE_CAN_URL,
+    CAN_URL,
     EMULATOR_IF,
     MASTER_IF,
     MIN_HOST_CLOCK_S,
@@ -144,7 +146,7 @@ def test_without_namespaces_it_says_so_and_exits_2(
 
 
 def _rehearse(
-    tmp_path_factory: pytest.TempPathFactory, folder_name: str, ethercat: bool
+    tmp_path_factory: pytest.TempPathFactory, folder_name: str, robot_bus: str
 ) -> tuple[dict[str, Any], Path, str]:
     """6 s of the seed scenario rehearsed; (results, deployment folder, namespace prefix).
     Skips where namespaces are not permitted. The processes share two cores with pytest:
@@ -159,7 +161,8 @@ def _rehearse(
         lan.open()
         demo = Rehearsal(dataclasses.replace(load_scenario(), duration_s=6.0), lan,
                          skew_s=SKEW_S, seed=1, workdir=folder, max_consecutive_misses=100,
-                         ethercat=ethercat, profile_phases=ethercat)  # fmt: skip
+                         robot_bus=robot_bus,
+                         profile_phases=robot_bus != "in-process")  # fmt: skip
         demo.start()
         demo.run()
         results = demo.results()
@@ -173,7 +176,7 @@ def _rehearse(
 @pytest.fixture(scope="module")
 def rehearsal(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path, str]:
     """``rehearse --robot-bus in-process``."""
-    return _rehearse(tmp_path_factory, "deployment", ethercat=False)
+    return _rehearse(tmp_path_factory, "deployment", robot_bus="in-process")
 
 
 def test_rehearsal_runs_the_deployment_without_faults(
@@ -228,7 +231,7 @@ def test_everything_made_is_removed(rehearsal: tuple[dict[str, Any], Path, str])
 
 
 def test_plan_with_ethercat_starts_each_robot_body_first() -> None:
-    hosts = deployment(load_scenario(), SKEW_S, ethercat=True)
+    hosts = deployment(load_scenario(), SKEW_S, "ethercat")
     robot = hosts[2]
     assert [s.child for s in robot.steps] == ["body-a", "calibrate-a", "a"]
     body = robot.steps[0]
@@ -238,6 +241,22 @@ def test_plan_with_ethercat_starts_each_robot_body_first() -> None:
     agent = robot.steps[2].argv
     assert agent[:3] == ("-m", "youbot_hil.tools", "agent") and "--spec" not in agent
     assert [s.child for s in deployment(load_scenario(), SKEW_S)[2].steps] == ["calibrate-a", "a"]
+
+
+def test_plan_with_can_serves_each_robots_buses_from_its_body() -> None:
+    """``--robot-bus can``: the body answers on the host's two CAN buses (arm, wheels),
+    the robot's own agent command drives them; an unknown bus is refused."""
+    hosts = deployment(load_scenario(), SKEW_S, "can")
+    for robot in hosts[2:]:
+        body, _, agent = robot.steps
+        assert body.child == f"body-{robot.robot}" and body.ready == f"body {robot.robot}:"
+        assert body.argv[body.argv.index("--can") + 1] == CAN_URL
+        assert body.argv[body.argv.index("--base-can") + 1] == BASE_CAN_URL
+        assert "--interface" not in body.argv
+        assert agent.argv[:3] == ("-m", "youbot_hil.tools", "agent")
+    assert CAN_URL != BASE_CAN_URL and "port=" in BASE_CAN_URL  # their own port (Linux)
+    with pytest.raises(ConfigError, match="robot bus 'usb'"):
+        deployment(load_scenario(), SKEW_S, "usb")
 
 
 def test_each_robot_host_gets_its_own_cpus_when_there_are_enough() -> None:
@@ -252,7 +271,7 @@ def test_each_robot_host_gets_its_own_cpus_when_there_are_enough() -> None:
     loose = dataclasses.replace(pinned, cpus=())
     assert "taskset" not in lan.command(loose, ["python3"])
     if len(os.sched_getaffinity(0)) >= 2:
-        hosts = deployment(load_scenario(), SKEW_S, ethercat=True)
+        hosts = deployment(load_scenario(), SKEW_S, "ethercat")
         robots = [h.cpus for h in hosts if h.role == "robot"]
         assert all(robots) and not set(robots[0]) & set(robots[1])
         assert all(h.cpus == () for h in hosts if h.role != "robot")
@@ -277,7 +296,7 @@ def ethercat_rehearsal(
     real pysoem against its body's emulated chain."""
     if importlib.util.find_spec("pysoem") is None:
         pytest.skip("pysoem is not installed (pip install 'youbot-hil[ethercat]')")
-    return _rehearse(tmp_path_factory, "deployment-ethercat", ethercat=True)
+    return _rehearse(tmp_path_factory, "deployment-ethercat", robot_bus="ethercat")
 
 
 def test_ethercat_rehearsal_moves_the_group_over_the_emulated_chains(
@@ -323,7 +342,9 @@ def test_ethercat_rehearsal_times_the_agents_ticks_phase_by_phase(
             assert n > 0 and all(figures[p]["n"] == n for p in (*parts, "rest"))
             total = sum(figures[p]["mean_us"] for p in (*parts, "rest"))
             assert total == pytest.approx(figures["tick"]["mean_us"], rel=1e-6)
-        assert phases["arm_tick"]["tick"]["n"] > 4 * phases["base_tick"]["tick"]["n"]
+        # 250 Hz against 50 Hz; on the wall clock a late arm loop skips ticks (a loaded CI
+        # machine: 1133 against 294), so only more, not the rates' ratio
+        assert phases["arm_tick"]["tick"]["n"] > phases["base_tick"]["tick"]["n"] > 0
         rt = results["realtime"][name]
         assert set(rt) == {"applied", "refused"} and rt["applied"] + rt["refused"]
 
@@ -335,6 +356,42 @@ def test_ethercat_rehearsal_removes_everything(
     listing = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True)
     assert prefix not in listing.stdout
     assert not list(folder.glob("*.key"))
+
+
+@pytest.fixture(scope="module")
+def can_rehearsal(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path, str]:
+    """6 s of ``rehearse --robot-bus can``: each robot's agent on its CAN transport against
+    its body's simulated controllers in another process, over udp_multicast on the robot
+    host's loopback (``bench agent --backend can-udp``)."""
+    return _rehearse(tmp_path_factory, "deployment-can", robot_bus="can")
+
+
+def test_can_rehearsal_moves_the_group_over_each_robots_own_can_buses(
+    can_rehearsal: tuple[dict[str, Any], Path, str],
+) -> None:
+    results, folder, prefix = can_rehearsal
+    assert results["run"]["robot_bus"] == "can" and results["run"]["backend"] == "can-udp"
+    assert "ethercat" not in results
+    clean = assert_ran_clean_or_stopped_for_a_stall(results)
+    moved = 2.5 - results["final_object_error_m"]  # the body's truth: the group moved
+    assert moved > 0.3 if clean else moved > -0.01
+    assert results["max_grasp_error_m"] < (0.05 if clean else STOPPED_GRASP_M)
+    for name in ("a", "b"):
+        text = (folder / f"robot-{name}.toml").read_text()
+        assert 'transport = "can"' in text
+        assert f'bus = "{CAN_URL}"' in text and f'base_bus = "{BASE_CAN_URL}"' in text
+        driver = results["can"][name]["driver"]  # the agent's CAN transports' counters
+        assert driver["frames_sent"] > 1000 and driver["frames_received"] > 1000
+        assert driver["decode_errors"] == 0 and driver["bus_errors"] == 0
+        out = (folder / f"body-{name}.out").read_text()
+        assert f"on {CAN_URL} (wheels on {BASE_CAN_URL}); ready" in out
+        stopped = re.search(r"stopped; frames in (\d+) out (\d+) decode errors 0", out)
+        assert stopped is not None and int(stopped.group(2)) > 1000, out
+        phases = results["phases"][name]  # the agent's --profile-phases, as for EtherCAT
+        assert phases["arm_tick"]["tick"]["n"] > phases["base_tick"]["tick"]["n"] > 0  # as above
+        assert results["mocap"][name]["fixes"] > 0
+    listing = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, check=True)
+    assert prefix not in listing.stdout
 
 
 def _flags(argv: list[str] | tuple[str, ...]) -> set[str]:
@@ -365,7 +422,7 @@ def test_rehearsal_runs_the_procedures_commands() -> None:
     unit = (root / "deploy" / "youbot-hil-agent.service").read_text(encoding="utf-8")
     exec_start = re.search(r"^ExecStart=\S+/youbot-hil (.*)$", unit, re.M)
     assert exec_start is not None
-    hosts = {h.name: h for h in deployment(load_scenario(), SKEW_S, ethercat=True)}
+    hosts = {h.name: h for h in deployment(load_scenario(), SKEW_S, "ethercat")}
     coordinator = hosts["coordinator"].steps[0].argv
     calibrate, agent = (s.argv for s in hosts["robot-a"].steps[1:])
     twins = [  # (rehearsal argv after the module, the procedure's words, the extra flags)

@@ -36,13 +36,16 @@ from youbot_hil.tools.rehearse.netns import NotPermittedError
 LOCKSTEP_BACKENDS = ("direct", "can-virtual")
 """In-process backends timed in lockstep (tools.demo.world): the firmware below the CAN
 framing, and CAN frames on a python-can virtual bus."""
-BACKENDS = (*LOCKSTEP_BACKENDS, "ethercat")
-"""``ethercat``: the deployment rehearsed on this machine (``youbot-hil rehearse``: every
-host in its own network namespace, each robot's agent on real pysoem against its emulated
-EtherCAT chain in another process, on the wall clock, with the robot config's real-time
-settings) with ``youbot-hil agent --profile-phases``; the ticks of robot ``a`` while it is
-ACTIVE are timed. Needs root (namespaces) and pysoem: skipped with the reason otherwise.
-CAN across processes is not timed: no deployment carries the robot's bus over a network."""
+REHEARSED_BACKENDS = {"can-udp": "can", "ethercat": "ethercat"}
+"""Backends timed in a rehearsal (``youbot-hil rehearse --robot-bus BUS``): every host in
+its own network namespace, on the wall clock, each robot's own agent command with the robot
+config's real-time settings and ``--profile-phases``; the ticks of robot ``a`` while it is
+ACTIVE are timed. ``can-udp``: CAN across processes, the agent's CAN transport against the
+robot's simulated controllers in their own process, over udp_multicast routed to the robot
+host's loopback. ``ethercat``: the agent on real pysoem against the robot's emulated
+EtherCAT chain in another process. Need root (namespaces; ethercat also pysoem): skipped
+with the reason otherwise."""
+BACKENDS = (*LOCKSTEP_BACKENDS, *REHEARSED_BACKENDS)
 
 
 def run(duration_s: float = 8.0, skip_s: float = 1.0, backend: str = "direct") -> dict[str, Any]:
@@ -87,18 +90,21 @@ def run(duration_s: float = 8.0, skip_s: float = 1.0, backend: str = "direct") -
     }
 
 
-def run_ethercat(duration_s: float = 8.0) -> dict[str, Any]:
-    """Robot ``a``'s ticks, phase by phase, in a rehearsal of the seed scenario over
-    EtherCAT lasting ``duration_s`` [s] of wall time after the start-up (see
-    :data:`BACKENDS`). Raises NotPermittedError (namespaces) or ConfigError (no pysoem)."""
+def run_rehearsed(duration_s: float = 8.0, backend: str = "ethercat") -> dict[str, Any]:
+    """Robot ``a``'s ticks, phase by phase, in a rehearsal of the seed scenario with the
+    robot bus of ``backend`` (:data:`REHEARSED_BACKENDS`) lasting ``duration_s`` [s] of wall
+    time after the start-up. Raises NotPermittedError (namespaces) or ConfigError (ethercat
+    without pysoem)."""
     from youbot_hil.common.optional import require
     from youbot_hil.tools.demo.scenario import load_scenario
     from youbot_hil.tools.rehearse.run import run_rehearsal
 
-    require("pysoem", "ethercat")
+    bus = REHEARSED_BACKENDS[backend]
+    if bus == "ethercat":
+        require("pysoem", "ethercat")
     scenario = load_scenario(None)
     args = argparse.Namespace(clock_skew=0.0, seed=0, quiet=True, duration=duration_s,
-                              robot_bus="ethercat", profile_phases=True)  # fmt: skip
+                              robot_bus=bus, profile_phases=True)  # fmt: skip
     wall0 = time.perf_counter()
     results = run_rehearsal(scenario, args)
     phases = (results.get("phases") or {}).get("a") or {}
@@ -108,7 +114,7 @@ def run_ethercat(duration_s: float = 8.0) -> dict[str, Any]:
     return {
         "scenario": scenario.name,
         "agent": "a",
-        "backend": "ethercat",
+        "backend": backend,
         "duration_s": duration_s,
         "skipped_s": 0.0,
         "wall_s": time.perf_counter() - wall0,
@@ -117,7 +123,10 @@ def run_ethercat(duration_s: float = 8.0) -> dict[str, Any]:
         "arm_tick": phases["arm_tick"],
         "base_tick": phases["base_tick"],
         "simulator_step": {},
-        "realtime": {"mode": "wall clock (rehearsal, robot host a)", "settings": rt},
+        "realtime": {
+            "mode": f"wall clock (rehearsal, robot host a, robot bus {bus})",
+            "settings": rt,
+        },
         "deadline_misses": results.get("timing", {}).get("a_arm"),
     }
 
@@ -133,7 +142,7 @@ def _rows(summary: dict[str, dict[str, float]], names: tuple[str, ...]) -> list[
 
 def _print(res: dict[str, Any]) -> None:
     span = (f"{res['duration_s']:g} s wall clock (ACTIVE ticks only)"
-            if res["backend"] == "ethercat" else
+            if res["backend"] in REHEARSED_BACKENDS else
             f"{res['duration_s']:g} s simulated ({res['skipped_s']:g} s skipped)")  # fmt: skip
     print(f"agent bench: agent {res['agent']} of {res['scenario']}, backend {res['backend']}, "
           f"{span}, {res['wall_s']:.1f} s wall")  # fmt: skip
@@ -146,6 +155,11 @@ def _print(res: dict[str, Any]) -> None:
     if s:
         print(f"simulator step (not paid on a robot): {s['median_us']:.1f} us median, "
               f"{s['p99_us']:.1f} us p99")  # fmt: skip
+    late = res.get("deadline_misses")
+    if late:
+        print(f"deadline misses of the arm loop: {late['misses']} of {late['ticks']} ticks "
+              f"({100.0 * late['miss_ratio']:.2f} %), at most {late['max_consecutive_misses']} "
+              "in a row")  # fmt: skip
     rt = res["realtime"]
     if "settings" in rt:
         got = rt["settings"] or {}
@@ -158,19 +172,29 @@ def _print(res: dict[str, Any]) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    from youbot_hil.tools.demo.processes.run import ProcessDemoError
+
     runs = {}
     skipped = {}
+    failed = {}
     for backend in BACKENDS if args.backend == "all" else (args.backend,):
-        if backend == "ethercat":
-            print("agent bench: the seed scenario rehearsed over EtherCAT (namespaces, "
-                  "pysoem; about 40 s) ...", file=sys.stderr)  # fmt: skip
+        if backend in REHEARSED_BACKENDS:
+            how = "over EtherCAT (pysoem)" if backend == "ethercat" else "over CAN (udp_multicast)"
+            print(f"agent bench: the seed scenario rehearsed {how} in namespaces (about 40 s) "
+                  "...", file=sys.stderr)  # fmt: skip
             try:
-                runs[backend] = run_ethercat(args.duration)
+                runs[backend] = run_rehearsed(args.duration, backend)
             except (NotPermittedError, ConfigError) as exc:
                 if args.backend == backend:
                     raise
                 skipped[backend] = str(exc)
-                print(f"agent bench: backend ethercat skipped: {exc}")
+                print(f"agent bench: backend {backend} skipped: {exc}")
+                continue
+            except (ProcessDemoError, BusError) as exc:  # a host failed, or no ACTIVE tick
+                if args.backend == backend:
+                    raise
+                failed[backend] = str(exc)
+                print(f"agent bench: backend {backend} FAILED: {exc}")
                 continue
         else:
             print(f"agent bench: the seed scenario in lockstep, backend {backend} ...",
@@ -184,11 +208,11 @@ def _main(args: argparse.Namespace) -> int:
             "side by side, median arm tick / base tick [us]: "
             + ", ".join(f"{b} {arm:.0f} / {base:.0f}" for b, arm, base in pairs)
         )
-    res: dict[str, Any] = {"backends": runs, "skipped": skipped}
+    res: dict[str, Any] = {"backends": runs, "skipped": skipped, "failed": failed}
     if args.json is not None:
         write_json(Path(args.json), res)
         print(f"wrote {args.json}")
-    return 0
+    return 1 if failed else 0
 
 
 def configure(p: argparse.ArgumentParser) -> None:

@@ -4,9 +4,10 @@ One network namespace per host (coordinator, Motive, one per robot) on a private
 each host on its own monotonic clock (``--clock-skew S``: host k of n runs S*(k+1)/n ahead);
 every process started with the deployment's commands and files (tools/rehearse/plan.py),
 each robot's ``tool_offset`` from ``youbot-hil calibrate grasp``; each robot host's internal
-bus is its emulated EtherCAT chain (``--robot-bus``). Prints the demo's results
-table; ``--json`` has the demo's keys plus ``hosts`` and ``calibration``. Needs root (network
-and time namespaces); without it: a message and exit 2. Exit codes as ``demo``.
+bus (``--robot-bus``) is its emulated EtherCAT chain, its CAN bus, or none (the simulated
+robot inside the agent). Prints the demo's results table; ``--json`` has the demo's keys
+plus ``hosts`` and ``calibration``. Needs root (network and time namespaces); without it: a
+message and exit 2. Exit codes as ``demo``.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from pathlib import Path
 
 from youbot_hil.tools.cli import args as cli_args
 from youbot_hil.tools.cli.demo import exit_code
+from youbot_hil.tools.rehearse.plan import CAN_URL, ROBOT_BUSES
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -45,11 +47,13 @@ def configure(p: argparse.ArgumentParser) -> None:
         help="the deployment folder (default: a temporary one, kept on failure)",
     )
     p.add_argument(
-        "--robot-bus", choices=("ethercat", "in-process"), default="ethercat",
+        "--robot-bus", choices=ROBOT_BUSES, default="ethercat",
         help="each robot host's internal bus: 'ethercat' (default: the robot's emulated "
              "EtherCAT chain on a veth pair in its namespace, in its own process, the agent "
-             "on real pysoem, as deploy/robot_*.toml configure it) or 'in-process' (the "
-             "simulated robot inside the agent's process; no pysoem needed)",
+             "on real pysoem, as deploy/robot_*.toml configure it), 'can' (the robot's "
+             "simulated CAN controllers in their own process, the agent's CAN transport, "
+             f"on the udp_multicast bus {CAN_URL} routed to the host's loopback) or "
+             "'in-process' (the simulated robot inside the agent's process; no pysoem needed)",
     )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress line")
     p.set_defaults(func=run)

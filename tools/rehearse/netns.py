@@ -148,6 +148,12 @@ class Lan:
         for ifname in (a, b):
             _ip("-n", host.netns, "link", "set", ifname, "up")
 
+    def add_loopback_route(self, host: Host, group: str) -> None:
+        """Multicast to ``group`` (one IPv4 address) stays on ``host``'s loopback: a bus
+        private to the host (its robot's CAN bus over udp_multicast), more specific than
+        the LAN's 224.0.0.0/4 route, so none of its datagrams reaches the bridge."""
+        _ip("-n", host.netns, "route", "add", f"{group}/32", "dev", "lo")
+
     def command(self, host: Host, argv: list[str]) -> list[str]:
         """``argv`` run in ``host``'s network namespace on its own monotonic clock (and on
         its CPUs, when it has some)."""

@@ -32,7 +32,7 @@ CALIBRATION_SAMPLES = 50  # MoCap frames averaged by `calibrate grasp` in the re
 BODY_PORT = 47300  # ethercat: the body hears its agent's --status-to here (loopback)
 MASTER_IF = "ecat0"  # --ethercat: the agent's EtherCAT NIC on its robot host
 EMULATOR_IF = "ecat1"  # --ethercat: the emulated chain's end of the robot host's veth pair
-ETHERCAT_RT_PRIORITY = 20  # SCHED_FIFO of the EtherCAT master thread and of the emulator
+ETHERCAT_RT_PRIORITY = 20  # SCHED_FIFO of the EtherCAT master thread and of the robot's body
 
 
 @dataclass(frozen=True)
@@ -130,11 +130,34 @@ def robot_cpus(k: int, robots: int, available: Sequence[int] | None = None) -> t
     return tuple(cpus[k * share : (k + 1) * share])
 
 
-def deployment(scenario: Scenario, skew_s: float, ethercat: bool = False) -> list[HostPlan]:
+ROBOT_BUSES = ("ethercat", "can", "in-process")
+"""Each robot host's internal bus (``rehearse --robot-bus``): its emulated EtherCAT chain,
+its CAN bus (udp_multicast on :data:`CAN_GROUP`, routed to the host's loopback), or the
+simulated robot inside the agent's process."""
+CAN_GROUP = "239.74.163.2"  # --robot-bus can: the arm's CAN bus (the host's loopback only)
+CAN_URL = f"udp_multicast:{CAN_GROUP}"
+BASE_CAN_GROUP = "239.74.163.3"  # --robot-bus can: the wheels' own CAN bus (loopback only)
+BASE_CAN_URL = f"udp_multicast:{BASE_CAN_GROUP},port=43114"
+"""Two buses, as a CAN robot with its arm on can0 and its wheels on can1 ([driver]
+``base_bus``): udp_multicast has no kernel filter, so on one bus every process would
+receive and unpack every frame of both devices (the base read would unpack five arm
+ticks of traffic). Their own port too: Linux delivers a datagram to every socket bound to
+its port that any socket of the host joined the group for."""
+
+
+def deployment(scenario: Scenario, skew_s: float, bus: str = "in-process") -> list[HostPlan]:
     """The hosts of ``scenario``'s deployment: coordinator, Motive, one per robot.
 
-    ``ethercat``: each robot host first starts its body (the robot's emulated EtherCAT chain
-    on its veth ``ecat1``, tools/demo/processes/body.py); its agent drives it on ``ecat0``."""
+    ``bus`` (:data:`ROBOT_BUSES`): with ``ethercat`` each robot host first starts its body
+    (the robot's emulated EtherCAT chain on its veth ``ecat1``, tools/demo/processes/body.py)
+    and its agent drives it on ``ecat0``; with ``can`` the body answers on the host's CAN
+    buses (:data:`CAN_URL`, the wheels on :data:`BASE_CAN_URL`) and the agent drives them
+    there. Both run the robot's own agent
+    command (``youbot-hil agent``); ``in-process`` runs the process demo's agent process,
+    the simulated robot inside it."""
+    if bus not in ROBOT_BUSES:
+        raise ConfigError(f"robot bus {bus!r}: expected one of {', '.join(ROBOT_BUSES)}")
+    body = bus != "in-process"
     n = 2 + len(scenario.robots)
     offsets = bootable(clock_offsets(n, skew_s))
     tools = ("-m", "youbot_hil.tools")
@@ -158,7 +181,7 @@ def deployment(scenario: Scenario, skew_s: float, ethercat: bool = False) -> lis
              "--joints", ",".join(f"{v!r}" for v in robot.arm), "--write"),
             (toml,), one_shot=True, phase=1,
         )  # fmt: skip
-        if ethercat:  # the robot's own command, as its systemd unit runs it
+        if body:  # the robot's own command, as its systemd unit runs it
             agent = Step(
                 robot.name,
                 (*tools, "agent", "--config", f"{{dir}}/{toml}", "--summary",
@@ -174,16 +197,18 @@ def deployment(scenario: Scenario, skew_s: float, ethercat: bool = False) -> lis
                 (toml, f"robot_{robot.name}.key", f"sim-{robot.name}.json"), phase=2,
             )  # fmt: skip
         steps: tuple[Step, ...] = (calibrate, agent)
-        if ethercat:
-            body = Step(
+        if body:
+            where = (("--interface", EMULATOR_IF) if bus == "ethercat" else
+                     ("--can", CAN_URL, "--base-can", BASE_CAN_URL))  # fmt: skip
+            body_step = Step(
                 f"body-{robot.name}",
                 ("-m", "youbot_hil.tools.demo.processes.body", "--spec",
-                 f"{{dir}}/sim-{robot.name}.json", "--interface", EMULATOR_IF,
+                 f"{{dir}}/sim-{robot.name}.json", *where,
                  "--rt-priority", str(ETHERCAT_RT_PRIORITY)),
                 (f"sim-{robot.name}.json",), ready=f"body {robot.name}:",
             )  # fmt: skip
-            steps = (body, *steps)
-        cpus = robot_cpus(k, len(scenario.robots)) if ethercat else ()
+            steps = (body_step, *steps)
+        cpus = robot_cpus(k, len(scenario.robots)) if body else ()
         hosts.append(HostPlan(f"robot-{robot.name}", "robot", robot.name, offsets[2 + k],
                               steps, cpus))  # fmt: skip
     return hosts

@@ -47,7 +47,11 @@ from youbot_hil.tools.demo.scenario import Scenario
 from youbot_hil.tools.rehearse import netns
 from youbot_hil.tools.rehearse.plan import (
     AGENT_PORT,
+    BASE_CAN_GROUP,
+    BASE_CAN_URL,
     BODY_PORT,
+    CAN_GROUP,
+    CAN_URL,
     COORDINATOR_PORT,
     EMULATOR_IF,
     ETHERCAT_RT_PRIORITY,
@@ -72,10 +76,13 @@ class Rehearsal(ProcessDemo):
         lan: the namespaces (opened by the caller; closed by the caller).
         progress, workdir, max_consecutive_misses: as ProcessDemo (the process demo's
             deadline budget by default).
-        ethercat: each robot's internal bus is its emulated EtherCAT chain (plan.deployment).
+        robot_bus: each robot host's internal bus (plan.ROBOT_BUSES, plan.deployment): its
+            emulated EtherCAT chain, its CAN bus (udp_multicast on the host's loopback), or
+            the simulated robot inside the agent's process (the default).
         profile_phases: the robots' agents time their ticks phase by phase
-            (``youbot-hil agent --profile-phases``; with ``ethercat`` only, where each robot
-            runs the deployment's own agent command); the figures are in ``results()``.
+            (``youbot-hil agent --profile-phases``; with a robot body only, ``ethercat`` or
+            ``can``, where each robot runs the deployment's own agent command); the figures
+            are in ``results()``.
     """
 
     def __init__(
@@ -87,25 +94,28 @@ class Rehearsal(ProcessDemo):
         progress: TextIO | None = None,
         workdir: Path | None = None,
         max_consecutive_misses: int = MAX_CONSECUTIVE_MISSES,
-        ethercat: bool = False,
+        robot_bus: str = "in-process",
         profile_phases: bool = False,
     ) -> None:
         super().__init__(scenario, seed=seed, progress=progress, workdir=workdir,
                          max_consecutive_misses=max_consecutive_misses)  # fmt: skip
         self._verbose = progress is not None
         self.lan = lan
-        self.ethercat = ethercat
-        if profile_phases and not ethercat:
-            raise ConfigError("phase profiling needs the robots on their EtherCAT chains")
+        self.plan: list[HostPlan] = deployment(scenario, skew_s, robot_bus)
+        self.robot_bus = robot_bus
+        self.ethercat = robot_bus == "ethercat"
+        self.body = robot_bus != "in-process"  # a body process, the robot's own agent
+        if profile_phases and not self.body:
+            raise ConfigError("phase profiling needs the robots' own agent command: "
+                              "--robot-bus ethercat or can")  # fmt: skip
         self.profile_phases = profile_phases
-        if ethercat:
-            self.backend = "ethercat"
+        if self.body:
+            self.backend = "ethercat" if self.ethercat else "can-udp"
             injected = sorted({f.kind for f in scenario.faults if f.kind == "nan_report"})
             if injected:  # the robot's own agent command injects nothing
                 raise ConfigError(f"scenario fault {injected[0]!r} is injected by the process "
                                   "demo's agent process: rehearse it with --robot-bus "
                                   "in-process")  # fmt: skip
-        self.plan: list[HostPlan] = deployment(scenario, skew_s, ethercat)
         asked = clock_offsets(len(self.plan), skew_s)
         lift = self.plan[0].clock_offset_s - asked[0]
         if lift and self._verbose:
@@ -113,10 +123,12 @@ class Rehearsal(ProcessDemo):
                   f"a host {-min(asked):.0f} s behind it: every host's clock is raised by "
                   f"{lift:.0f} s (their differences stay as asked)", file=sys.stderr)  # fmt: skip
         self.hosts = {h.name: lan.add_host(h.name, h.clock_offset_s, h.cpus) for h in self.plan}
-        if ethercat:
-            for h in self.plan:
-                if h.role == "robot":
-                    lan.add_veth(self.hosts[h.name], MASTER_IF, EMULATOR_IF)
+        for h in self.plan:
+            if h.role == "robot" and self.ethercat:
+                lan.add_veth(self.hosts[h.name], MASTER_IF, EMULATOR_IF)
+            elif h.role == "robot" and robot_bus == "can":
+                for group in (CAN_GROUP, BASE_CAN_GROUP):
+                    lan.add_loopback_route(self.hosts[h.name], group)
         self._status.close()
         self._status = lan.udp_socket()
         self.ran: dict[str, list[list[str]]] = {h.name: [] for h in self.plan}
@@ -171,6 +183,8 @@ class Rehearsal(ProcessDemo):
                 line = ("" if line.startswith("bus =") else
                         f'transport = "ethercat"\ninterface = "{MASTER_IF}"\n'
                         f"rt_priority = {ETHERCAT_RT_PRIORITY}")  # fmt: skip
+            elif self.body and line.startswith("bus ="):  # the robot host's own CAN buses
+                line = f'bus = "{CAN_URL}"\nbase_bus = "{BASE_CAN_URL}"'
             out.append(line)
         path.write_text("\n".join(out) + "\n", encoding="utf-8")
         return path
@@ -181,7 +195,7 @@ class Rehearsal(ProcessDemo):
         # the cameras see the object where this robot truly holds it (the scenario's grasp)
         spec["object"] = {"id": OBJECT_RIGID_BODY_ID,
                           "tool_offset": list(self.layout.tool_offsets[robot.name])}  # fmt: skip
-        if self.ethercat:  # the body process's loopback port on the robot's host
+        if self.body:  # the body process's loopback port on the robot's host
             spec["body"] = ["127.0.0.1", BODY_PORT]
         path.write_text(json.dumps(spec), encoding="utf-8")
         return path
@@ -212,7 +226,7 @@ class Rehearsal(ProcessDemo):
             self._robot_spec(i, robot, truth)
             step = next(s for h in self.plan for s in h.steps if s.child == robot.name)
             argv = step.command(folder)  # in-process: without --spec FILE (a new one each run)
-            self._agent_argv[robot.name] = argv if self.ethercat else argv[:-2]
+            self._agent_argv[robot.name] = argv if self.body else argv[:-2]
             if self.profile_phases:
                 self._agent_argv[robot.name].append("--profile-phases")
             if robot.name in relayed:  # the relay runs on the robot's host
@@ -232,9 +246,10 @@ class Rehearsal(ProcessDemo):
                 del self.children[step.child]  # done: not watched as a crash
 
     def _respawn(self, name: str) -> None:
-        """As the process demo's; on the emulated chain the robot's body kept running (the
-        robot stands where it stopped), so the agent's own command runs again unchanged."""
-        if not self.ethercat:
+        """As the process demo's; with a robot body (its chain or its CAN bus) the body kept
+        running (the robot stands where it stopped), so the agent's own command runs again
+        unchanged."""
+        if not self.body:
             super()._respawn(name)
             return
         self._spawn(name, self._agent_argv[name])
@@ -285,12 +300,14 @@ class Rehearsal(ProcessDemo):
         out = super().results()
         out["run"]["mode"] = "rehearse"
         out["run"]["ethercat"] = self.ethercat
-        if self.ethercat:  # each agent's EtherCAT link as its process saw it at the end
+        out["run"]["robot_bus"] = self.robot_bus
+        if self.body:  # each agent's link to its robot as its process saw it at the end
             summaries = {
                 r.name: read_json(self.dir / f"summary-{r.name}.json") or {}
                 for r in self.scenario.robots
             }
-            out["ethercat"] = {name: doc.get("ethercat") for name, doc in summaries.items()}
+            if self.ethercat:
+                out["ethercat"] = {name: doc.get("ethercat") for name, doc in summaries.items()}
             out["realtime"] = {name: doc.get("realtime") for name, doc in summaries.items()}
             if self.profile_phases:
                 out["phases"] = {name: doc.get("phases") for name, doc in summaries.items()}
@@ -333,7 +350,7 @@ def run_rehearsal(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any
                          progress=None if args.quiet else sys.stderr,
                          workdir=getattr(args, "workdir", None),
                          max_consecutive_misses=misses,
-                         ethercat=getattr(args, "robot_bus", "ethercat") == "ethercat",
+                         robot_bus=getattr(args, "robot_bus", "ethercat"),
                          profile_phases=getattr(args, "profile_phases", False))  # fmt: skip
         started = time.monotonic()
         demo.start()

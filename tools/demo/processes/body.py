@@ -1,8 +1,8 @@
-"""One robot's body behind its EtherCAT chain: the robot of each ``youbot-hil rehearse``
-robot host (``--robot-bus ethercat``, the default).
+"""One robot's body behind its EtherCAT chain or its CAN bus: the robot of each
+``youbot-hil rehearse`` robot host (``--robot-bus ethercat``, the default, or ``can``).
 
 ``python -m youbot_hil.tools.demo.processes.body --spec sim.json --interface ecat1
-[--rt-priority 20]``
+[--rt-priority 20]`` or ``... --spec sim.json --can udp_multicast:239.74.163.2``
 
 The process owns the robot's SimulatedYoubot and serves its EtherCAT chain (the youBot's
 slaves, sim_backend.ethercat) on ``--interface``: the chain's joint firmware *are* the
@@ -13,6 +13,13 @@ runs the controllers, then (``EthercatServer.after_service``) the world: it inte
 base pose (``SimulatedYoubot.step``), sends the truth and records. No second thread shares
 the interpreter lock with the one that must answer within the master's 0.5 ms; the pose
 always follows the wheels the chain turned.
+
+With ``--can URL`` the robot's motor controllers answer on that python-can bus instead (the
+simulator's own CAN firmware, ``SimulatedYoubot``): in the rehearsal a udp_multicast group
+routed to the robot host's loopback, so the frames never leave the host (``--base-can``:
+the wheels on a second bus, as the robot config's ``base_bus``). One thread again:
+it waits for a frame or a status datagram (``select``), then steps the simulator to the
+wall clock (every queued frame answered, the pose integrated) and runs the world.
 
 What the world sees comes from here, as SimHost does it in the process demo's agent process
 (tools/demo/processes/agent.py: :class:`GroundTruth`): the MoCap truth datagram every IDLE_S,
@@ -28,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import select
 import signal
 import socket
 import sys
@@ -37,7 +45,9 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from youbot_hil.common.threads import freeze_heap
+import can
+
+from youbot_hil.common.threads import freeze_heap, set_thread_fifo
 from youbot_hil.driver.bus import open_bus
 from youbot_hil.driver.mecanum import Pose2D
 from youbot_hil.sim_backend.ethercat import ChainSpec, EmulatedChain, EthercatServer, build_chain
@@ -49,10 +59,15 @@ IDLE_S = 0.004  # truth period while no agent tick arrives [s] (the agent's arm 
 FLUSH_AFTER_S = 0.2  # samples are flushed after this long without an agent tick [s]
 
 
-def make_sim(spec: dict[str, Any], now: float) -> SimulatedYoubot:
-    """The robot of ``spec`` (base pose, arm angles, seed); its CAN bus stays unused."""
+def make_sim(spec: dict[str, Any], now: float, bus: can.BusABC | None = None,
+             base_bus: can.BusABC | None = None) -> SimulatedYoubot:  # fmt: skip
+    """The robot of ``spec`` (base pose, arm angles, seed) on ``bus`` (and the wheels on
+    ``base_bus`` when given; it owns both); default a private virtual bus that stays unused
+    (the EtherCAT chain carries the firmware)."""
     x, y, yaw = spec["base_pose"]
-    return SimulatedYoubot(open_bus(f"virtual:body-{spec['name']}"), arm_angles=spec["arm"],
+    if bus is None:
+        bus = open_bus(f"virtual:body-{spec['name']}")
+    return SimulatedYoubot(bus, base_bus=base_bus, arm_angles=spec["arm"],
                            base_pose=Pose2D(x, y, yaw), seed=int(spec.get("seed", 0)),
                            now=now, owns_bus=True)  # fmt: skip
 
@@ -102,25 +117,78 @@ class World:
             self.flushed = True
 
 
+def _on_signals(stop: threading.Event) -> None:
+    def on_signal(_signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+
+
+def _views(spec: dict[str, Any]) -> socket.socket:
+    """The socket of the agent's status datagrams (``spec["body"]``), non-blocking."""
+    views = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    views.bind((str(spec["body"][0]), int(spec["body"][1])))
+    views.setblocking(False)
+    return views
+
+
+def serve_can(spec: dict[str, Any], url: str, rt_priority: int = 0,
+              base_url: str | None = None) -> int:  # fmt: skip
+    """Serve the robot's controllers on the python-can bus ``url`` (the wheels on
+    ``base_url`` when given) until SIGTERM/SIGINT; 2 when a bus failed, else 0."""
+    now = time.monotonic()
+    buses = [open_bus(url)]
+    if base_url is not None:
+        buses.append(open_bus(base_url))
+    sim = make_sim(spec, now, *buses)
+    truth = GroundTruth(sim, spec, str(spec["name"]), int(spec["agent_id"]))
+    views = _views(spec)
+    world = World(sim, truth, views, now)
+    stop = threading.Event()
+    _on_signals(stop)
+    error: BaseException | None = None
+    freeze_heap()
+    try:
+        set_thread_fifo(rt_priority, f"body {spec['name']}")
+        waits = [*(b.fileno() for b in buses), views.fileno()]
+        where = url if base_url is None else f"{url} (wheels on {base_url})"
+        print(f"body {spec['name']}: CAN controllers {','.join(map(str, sim.nodes))} on "
+              f"{where}; ready", flush=True)  # fmt: skip
+        while not stop.is_set():
+            try:
+                select.select(waits, [], [], IDLE_S)
+            except InterruptedError:
+                continue
+            now = time.monotonic()
+            sim.step(now)  # every frame queued on the bus answered
+            world.step(now)
+    except (OSError, ValueError) as exc:  # the bus or the socket failed under us
+        error = exc
+    finally:
+        truth.close()
+        views.close()
+        sim.close()
+    st = sim.stats
+    print(f"body {spec['name']}: stopped; frames in {st.frames_in} out {st.frames_out} "
+          f"decode errors {st.decode_errors} send errors {st.send_errors}", flush=True)  # fmt: skip
+    if error is not None:
+        print(f"body {spec['name']}: the CAN bus failed: {error!r}", file=sys.stderr, flush=True)
+    return 2 if error is not None else 0
+
+
 def serve(spec: dict[str, Any], interface: str, rt_priority: int = 0) -> int:
     """Serve until SIGTERM/SIGINT; 2 when the EtherCAT server failed, else 0."""
     now = time.monotonic()
     sim = make_sim(spec, now)
     chain = chain_of(sim)
     truth = GroundTruth(sim, spec, str(spec["name"]), int(spec["agent_id"]))
-    views = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    views.bind((str(spec["body"][0]), int(spec["body"][1])))
-    views.setblocking(False)
+    views = _views(spec)
     world = World(sim, truth, views, now)
     server = EthercatServer(interface, chain, rt_priority=rt_priority,
                             after_service=world.step)  # fmt: skip
     stop = threading.Event()
-
-    def on_signal(_signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    _on_signals(stop)
     freeze_heap()  # no collection pause over the start-up objects while serving
     try:
         with server:
@@ -143,12 +211,21 @@ def serve(spec: dict[str, Any], interface: str, rt_priority: int = 0) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point."""
-    ap = argparse.ArgumentParser(description="one robot's body behind its EtherCAT chain")
+    ap = argparse.ArgumentParser(description="one robot's body behind its EtherCAT chain "
+                                             "or its CAN bus")  # fmt: skip
     ap.add_argument("--spec", type=Path, required=True, help="simulated robot spec (JSON)")
-    ap.add_argument("--interface", required=True, help="serve the chain on this interface")
+    where = ap.add_mutually_exclusive_group(required=True)
+    where.add_argument("--interface", help="serve the EtherCAT chain on this interface")
+    where.add_argument("--can", metavar="URL", help="answer on this python-can bus")
+    ap.add_argument("--base-can", metavar="URL", default=None,
+                    help="with --can: the wheels' own bus (default: --can)")  # fmt: skip
     ap.add_argument("--rt-priority", type=int, default=0, help="SCHED_FIFO priority (0: none)")
     args = ap.parse_args(argv)
     spec = json.loads(args.spec.read_text(encoding="utf-8"))
+    if args.can:
+        return serve_can(spec, args.can, args.rt_priority, args.base_can)
+    if args.base_can:
+        ap.error("--base-can needs --can")
     return serve(spec, args.interface, args.rt_priority)
 
 
