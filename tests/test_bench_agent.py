@@ -25,6 +25,10 @@ def test_bench_agent_writes_every_phase(tmp_path: Path, backend: str) -> None:
     assert set(runs) == {backend}
     _check(runs[backend], backend)
     assert runs[backend]["simulator_step"]["n"] >= runs[backend]["arm_tick"]["tick"]["n"]
+    logged = runs[backend]["telemetry"]  # the world's logging, once per kept base tick
+    assert logged["n"] == runs[backend]["base_tick"]["tick"]["n"]
+    assert logged["logged"] > 0 and logged["dropped"] == 0
+    assert 0.0 < logged["median_us"] <= logged["max_us"]
 
 
 @pytest.mark.parametrize("backend", sorted(REHEARSED_BACKENDS))

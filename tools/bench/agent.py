@@ -6,15 +6,20 @@ the call the agent makes (the wrappers are put on that agent's objects only, so 
 the agent's code changes):
 
 - arm tick (``fast_tick``, the arm rate): bus read (``arm.read``), TPIK2 (``ctrl.tpik2``),
-  bus write (``arm.write``, the driver's limits and the frames out), the rest (the MoCap
-  poll, watchdogs, bookkeeping) = tick - the phases;
+  limits (the driver shaping the commands through its limits), bus write (the output
+  images onto the bus), the rest (the MoCap poll, watchdogs, bookkeeping) = tick - the
+  phases;
 - base tick (``slow_tick``, the base rate): bus read (``base.read``), estimator (odometry
   and MoCap fusion), link (``link.poll`` + ``link.report``), TPIK (``ctrl.tpik1``: the
-  non-cooperative and the cooperative solve), bus write (``base.write``), the rest.
+  non-cooperative and the cooperative solve), limits, bus write, the rest.
 
-Also reported: the simulator's step (``sim.step``: the simulated firmware and its bus end),
-which a real robot does not pay, and the real-time settings in force (none in lockstep: the
-GC is the interpreter's default). Figures: median / p99 / max [us] over the ticks after the
+Also reported: the telemetry (in lockstep the world logs both robots, the coordinator and
+the object once per base tick into a Rerun recording, as ``youbot-hil demo`` does; its
+writer thread writes the file after the run, so that it takes no interpreter time from the
+ticks; the agent's own tick logs nothing, tools.bench.phases),
+the simulator's step (``sim.step``: the simulated firmware and its bus end), which a real
+robot does not pay, and the real-time settings in force (none in lockstep: the GC is the
+interpreter's default). Figures: median / p99 / max [us] over the ticks after the
 first ``--skip`` seconds (start-up and compile excluded).
 """
 
@@ -23,6 +28,7 @@ from __future__ import annotations
 import argparse
 import gc
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -48,40 +54,60 @@ with the reason otherwise."""
 BACKENDS = (*LOCKSTEP_BACKENDS, *REHEARSED_BACKENDS)
 
 
+RECORDS_PER_BASE_TICK = 40
+"""Room in the bench's telemetry queue per base tick (the seed scenario logs about 18)."""
+
+
 def run(duration_s: float = 8.0, skip_s: float = 1.0, backend: str = "direct") -> dict[str, Any]:
     """Measure agent ``a`` of the seed scenario over ``duration_s`` simulated seconds, its
     driver reaching the simulated firmware through ``backend`` (tools.demo.world.BACKENDS)."""
     from youbot_hil.tools.demo.lockstep import LockstepDemo
     from youbot_hil.tools.demo.scenario import load_scenario
+    from youbot_hil.tools.telemetry import Telemetry, TelemetryOutputs
 
-    demo = LockstepDemo(load_scenario(None), seed=0, backend=backend)
-    member = demo.members[0]
-    agent, sim = member.agent, member.rig.sim
+    scenario = load_scenario(None)
+    with tempfile.TemporaryDirectory(prefix="youbot-bench-") as folder:
+        # the writer thread sleeps until close() (records do not wake it): it writes the
+        # recording after the run, so the ticks' figures are the agent's alone, as on a
+        # robot, whose agent logs no recording; room for every record of the run
+        records = int(RECORDS_PER_BASE_TICK * scenario.base_rate_hz * (duration_s + 1.0))
+        tel = Telemetry("youbot-hil-bench", TelemetryOutputs(save=Path(folder) / "bench.rrd"),
+                        agents=[r.name for r in scenario.robots],
+                        queue_size=max(65536, records), poll_interval=duration_s + 3600.0,
+                        close_timeout=120.0)  # fmt: skip
+        demo = LockstepDemo(scenario, seed=0, backend=backend, telemetry=tel)
+        member = demo.members[0]
+        agent, sim = member.agent, member.rig.sim
 
-    def keep() -> bool:
-        return demo.clock.now() >= skip_s
+        def keep() -> bool:
+            return demo.clock.now() >= skip_s
 
-    arm, base = instrument(agent, keep)
-    sim_step = Phases(())
-    sim.step = sim_step.tick(sim.step, keep)  # type: ignore[method-assign]
-    wall0 = time.perf_counter()
-    try:
-        demo.start()
-        demo.run(duration_s)
-    finally:
-        demo.close()
+        arm, base = instrument(agent, keep)
+        sim_step, logging = Phases(()), Phases(())
+        sim.step = sim_step.tick(sim.step, keep)  # type: ignore[method-assign]
+        demo._telemetry = logging.tick(demo._telemetry, keep)  # type: ignore[method-assign]
+        wall0 = time.perf_counter()
+        try:
+            demo.start()
+            demo.run(duration_s)
+        finally:
+            demo.close()
+            tel.close()
+        wall = time.perf_counter() - wall0
     return {
         "scenario": demo.scenario.name,
         "agent": member.name,
         "backend": member.rig.backend,
         "duration_s": duration_s,
         "skipped_s": skip_s,
-        "wall_s": time.perf_counter() - wall0,
+        "wall_s": wall,
         "arm_rate_hz": demo.scenario.arm_rate_hz,
         "base_rate_hz": demo.scenario.base_rate_hz,
         "arm_tick": arm.summary(),
         "base_tick": base.summary(),
         "simulator_step": sim_step.summary().get("tick", {}),
+        "telemetry": logging.summary().get("tick", {})
+        | {"logged": tel.stats.logged, "dropped": tel.stats.dropped},
         "realtime": {
             "mode": "lockstep (virtual clock)",
             "gc_enabled": gc.isenabled(),
@@ -151,6 +177,14 @@ def _print(res: dict[str, Any]) -> None:
     print(table(heads, _rows(res["arm_tick"], ARM_PHASES)))
     print(f"base tick ({res['base_rate_hz']:g} Hz):")
     print(table(heads, _rows(res["base_tick"], BASE_PHASES)))
+    logged = res.get("telemetry") or {}
+    if "median_us" in logged:
+        print(f"telemetry (the world's, per base tick, into a Rerun recording; not in the "
+              f"agent's tick): {logged['median_us']:.1f} us median, {logged['p99_us']:.1f} us "
+              f"p99; {logged['logged']} records logged, {logged['dropped']} dropped")  # fmt: skip
+    elif res["backend"] in REHEARSED_BACKENDS:
+        print("telemetry: none on the robot host (the agent logs no recording; its status "
+              "datagram to the body is in the base tick's rest)")  # fmt: skip
     s = res["simulator_step"]
     if s:
         print(f"simulator step (not paid on a robot): {s['median_us']:.1f} us median, "

@@ -3,12 +3,19 @@
 :func:`instrument` wraps the calls an agent makes in its ticks with ``perf_counter`` (on that
 agent's own objects: nothing of the agent's code changes, other agents are untouched):
 
-- arm tick (``fast_tick``): bus read (``arm.read``), TPIK2 (``ctrl.tpik2``), bus write
-  (``arm.write``: the driver's limits and the output images), the rest (the MoCap poll,
-  watchdogs, bookkeeping) = tick - the phases;
+- arm tick (``fast_tick``): bus read (``arm.read``), TPIK2 (``ctrl.tpik2``), limits (the
+  driver shaping the commands through its limits: velocity, acceleration, position
+  brake, watchdog ramps; ``Device._compute_commands``), bus write (the output images onto
+  the bus, ``transport.send_commands``), the rest (the MoCap poll, watchdogs,
+  bookkeeping) = tick - the phases;
 - base tick (``slow_tick``): bus read (``base.read``), estimator (odometry and MoCap
-  fusion), link (``link.poll`` + ``link.report``), TPIK (``ctrl.tpik1``), bus write
-  (``base.write``), the rest.
+  fusion), link (``link.poll`` + ``link.report``), TPIK (``ctrl.tpik1``), limits, bus
+  write (as the arm's), the rest.
+
+Telemetry is not a phase of an agent's tick: the agent fills its sample record in the tick
+(in the rest), and its host logs it (the lockstep world after each base tick, the process
+demo's agent host before the next one, a background thread writing the recording); ``bench
+agent`` times that logging on its own (``telemetry``).
 
 Used by ``youbot-hil bench agent`` in lockstep and by ``youbot-hil agent --profile-phases``
 (a real-time agent, e.g. on a rehearsal's robot host over EtherCAT). The samples are kept in
@@ -23,8 +30,8 @@ from typing import Any
 
 from youbot_hil.tools.bench.stats import summarize
 
-ARM_PHASES = ("bus_read", "tpik2", "bus_write")
-BASE_PHASES = ("bus_read", "estimator", "link", "tpik1", "bus_write")
+ARM_PHASES = ("bus_read", "tpik2", "limits", "bus_write")
+BASE_PHASES = ("bus_read", "estimator", "link", "tpik1", "limits", "bus_write")
 
 
 class Phases:
@@ -124,10 +131,14 @@ def instrument(agent: Any, keep: Callable[[], bool]) -> tuple[Phases, Phases]:
     """Time ``agent``'s arm and base ticks phase by phase (module docstring); ticks count
     while ``keep()`` is true. Returns the (arm, base) phases."""
     arm, base = Phases(ARM_PHASES), Phases(BASE_PHASES)
-    agent.arm.read = arm.timed("bus_read", agent.arm.read)
-    agent.arm.write = arm.timed("bus_write", agent.arm.write)
-    agent.base.read = base.timed("bus_read", agent.base.read)
-    agent.base.write = base.timed("bus_write", agent.base.write)
+    for device, phases in ((agent.arm, arm), (agent.base, base)):
+        device.read = phases.timed("bus_read", device.read)
+        device._compute_commands = phases.timed("limits", device._compute_commands)
+    # one transport may carry both devices (EtherCAT): each tick's wrapper records only
+    # inside its own tick, the other passes the call through
+    for device, phases in ((agent.arm, arm), (agent.base, base)):
+        t = device.transport
+        t.send_commands = phases.timed("bus_write", t.send_commands)
     ctrl = agent.ctrl
     # TPIK2 runs in the arm tick, TPIK1 in the base tick: one wrapper each
     ctrl.tpik2 = arm.timed("tpik2", ctrl.tpik2)
