@@ -101,6 +101,8 @@ def test_base_bus_puts_the_wheels_on_their_own_can_bus() -> None:
     assert DriverConfig(bus="virtual:one").bus_of("base") == "virtual:one"
     with pytest.raises(ConfigError, match="device 'gripper'"):
         cfg.bus_of("gripper")
+    with pytest.raises(ConfigError, match=r"\[driver\] base_bus: bus 'can1'"):
+        DriverConfig(bus="socketcan:can0", base_bus="can1")  # no INTERFACE: refused early
     arm_end = can.Bus(interface="virtual", channel="cfg-arm")
     base_end = can.Bus(interface="virtual", channel="cfg-base")
     arm, base = open_transport(cfg), open_transport(cfg, device="base")

@@ -103,6 +103,15 @@ class DriverConfig:
             raise ConfigError('[driver] transport "ethercat" needs interface = "ethX"')
         if self.transport == "can" and not self.bus:
             raise ConfigError('[driver] transport "can" needs bus = "INTERFACE:CHANNEL"')
+        if self.transport == "can":  # a typo is refused here, not when the bus is opened
+            from youbot_hil.driver.bus import parse_bus_url
+
+            for name, url in (("bus", self.bus), ("base_bus", self.base_bus)):
+                if url:
+                    try:
+                        parse_bus_url(url)
+                    except ConfigError as exc:
+                        raise ConfigError(f"[driver] {name}: {exc}") from None
         self.layout()  # node numbers and presence
         for key in SECTION.keys:
             if key.kind in ("int", "float"):
