@@ -252,7 +252,7 @@ def test_plan_with_can_serves_each_robots_buses_from_its_body() -> None:
         assert body.child == f"body-{robot.robot}" and body.ready == f"body {robot.robot}:"
         assert body.argv[body.argv.index("--can") + 1] == CAN_URL
         assert body.argv[body.argv.index("--base-can") + 1] == BASE_CAN_URL
-        assert "--interface" not in body.argv
+        assert "--interface" not in body.argv and "--rt-priority" not in body.argv
         assert agent.argv[:3] == ("-m", "youbot_hil.tools", "agent")
     assert CAN_URL != BASE_CAN_URL and "port=" in BASE_CAN_URL  # their own port (Linux)
     with pytest.raises(ConfigError, match="robot bus 'usb'"):

@@ -198,13 +198,19 @@ def deployment(scenario: Scenario, skew_s: float, bus: str = "in-process") -> li
             )  # fmt: skip
         steps: tuple[Step, ...] = (calibrate, agent)
         if body:
-            where = (("--interface", EMULATOR_IF) if bus == "ethercat" else
-                     ("--can", CAN_URL, "--base-can", BASE_CAN_URL))  # fmt: skip
+            # EtherCAT: the chain's serving thread above the loops (it must answer each
+            # 1 kHz frame within 0.5 ms); CAN: the body's one thread at the loops' priority
+            # (the parent's, as every process of the run), so it answers the agent's frames
+            # when the agent's tick is done instead of preempting it at every frame
+            where = (
+                ("--interface", EMULATOR_IF, "--rt-priority", str(ETHERCAT_RT_PRIORITY))
+                if bus == "ethercat"
+                else ("--can", CAN_URL, "--base-can", BASE_CAN_URL)
+            )
             body_step = Step(
                 f"body-{robot.name}",
                 ("-m", "youbot_hil.tools.demo.processes.body", "--spec",
-                 f"{{dir}}/sim-{robot.name}.json", *where,
-                 "--rt-priority", str(ETHERCAT_RT_PRIORITY)),
+                 f"{{dir}}/sim-{robot.name}.json", *where),
                 (f"sim-{robot.name}.json",), ready=f"body {robot.name}:",
             )  # fmt: skip
             steps = (body_step, *steps)
