@@ -53,8 +53,10 @@ def test_bench_agent_rehearsed_reports_the_robots_phases(
 
     def rehearsal(scenario: Any, args: Any) -> dict[str, Any]:
         seen.update(vars(args))
+        fault = {"source": "agent a", "code": "DEADLINE", "reason": "4 late"}
         return {"phases": {"a": summaries(arm, base)},
-                "realtime": {"a": {"applied": ["SCHED_FIFO 80"], "refused": []}}}  # fmt: skip
+                "realtime": {"a": {"applied": ["SCHED_FIFO 80"], "refused": []}},
+                "run": {"end": "stopped"}, "faults": [fault]}  # fmt: skip
 
     monkeypatch.setattr(rehearse_run, "run_rehearsal", rehearsal)
     res = run_rehearsed(3.0, backend)
@@ -70,6 +72,7 @@ def test_bench_agent_rehearsed_reports_the_robots_phases(
         "SCHED_FIFO 80" in out
     )
     assert "3 s wall clock (ACTIVE ticks only)" in out
+    assert "rehearsal: ended by stopped; faults: agent a: DEADLINE: 4 late" in out
 
     def no_tick(scenario: Any, args: Any) -> dict[str, Any]:
         return {"phases": {"a": None}}

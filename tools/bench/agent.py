@@ -154,6 +154,11 @@ def run_rehearsed(duration_s: float = 8.0, backend: str = "ethercat") -> dict[st
             "settings": rt,
         },
         "deadline_misses": results.get("timing", {}).get("a_arm"),
+        "faults": [
+            f"{f.get('source')}: {f.get('code')}: {f.get('reason')}"
+            for f in results.get("faults") or []
+        ],
+        "end": (results.get("run") or {}).get("end"),
     }
 
 
@@ -194,6 +199,9 @@ def _print(res: dict[str, Any]) -> None:
         print(f"deadline misses of the arm loop: {late['misses']} of {late['ticks']} ticks "
               f"({100.0 * late['miss_ratio']:.2f} %), at most {late['max_consecutive_misses']} "
               "in a row")  # fmt: skip
+    if "faults" in res:
+        print(f"rehearsal: ended by {res.get('end')}; faults: "
+              + ("; ".join(res["faults"]) if res["faults"] else "none"))  # fmt: skip
     rt = res["realtime"]
     if "settings" in rt:
         got = rt["settings"] or {}
