@@ -482,3 +482,19 @@ def test_a_stop_passes_as_the_machines_only_with_measured_lateness() -> None:
     ):  # fmt: skip
         with pytest.raises(AssertionError):
             assert_ran_clean_or_stopped_for_a_stall(bad)
+
+
+def test_a_body_whose_can_bus_cannot_be_opened_says_so_and_exits_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``body --can URL``: a malformed bus URL is a message naming the robot, exit 2 (the
+    rehearsal then reports the body's exit), never a traceback."""
+    from youbot_hil.tools.demo.processes import body
+
+    spec = tmp_path / "sim-a.json"
+    spec.write_text(json.dumps({"name": "a", "agent_id": 1, "base_pose": [0, 0, 0],
+                                "arm": [0.0] * 5, "body": ["127.0.0.1", 0]}))  # fmt: skip
+    for bad in (["--can", "nosuch:bus"], ["--can", "virtual:ok", "--base-can", "broken"]):
+        assert body.main(["--spec", str(spec), *bad]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith("body a: bus ") and "Traceback" not in err

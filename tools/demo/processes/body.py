@@ -47,6 +47,7 @@ from typing import Any
 
 import can
 
+from youbot_hil.common.errors import YoubotHilError
 from youbot_hil.common.threads import freeze_heap, set_thread_fifo
 from youbot_hil.driver.bus import open_bus
 from youbot_hil.driver.mecanum import Pose2D
@@ -138,9 +139,15 @@ def serve_can(spec: dict[str, Any], url: str, rt_priority: int = 0,
     """Serve the robot's controllers on the python-can bus ``url`` (the wheels on
     ``base_url`` when given) until SIGTERM/SIGINT; 2 when a bus failed, else 0."""
     now = time.monotonic()
-    buses = [open_bus(url)]
-    if base_url is not None:
-        buses.append(open_bus(base_url))
+    buses: list[can.BusABC] = []
+    try:
+        for where in (url,) if base_url is None else (url, base_url):
+            buses.append(open_bus(where))
+    except YoubotHilError as exc:  # a malformed URL, or a bus that cannot be opened
+        for bus in buses:
+            bus.shutdown()
+        print(f"body {spec['name']}: {exc}", file=sys.stderr, flush=True)
+        return 2
     sim = make_sim(spec, now, *buses)
     truth = GroundTruth(sim, spec, str(spec["name"]), int(spec["agent_id"]))
     views = _views(spec)
