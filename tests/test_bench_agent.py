@@ -82,6 +82,44 @@ def test_bench_agent_rehearsed_reports_the_robots_phases(
         run_rehearsed(3.0, backend)
 
 
+def test_a_failed_rehearsed_backend_is_reported_and_the_others_still_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``bench agent`` (every backend): a rehearsal that fails (a host exited) is listed
+    under ``failed`` with its reason and the command exits 1; one that cannot run here is
+    ``skipped``; the lockstep backends' figures are still written."""
+    import youbot_hil.tools.rehearse.run as rehearse_run
+    from youbot_hil.tools.demo.processes.run import ProcessDemoError
+    from youbot_hil.tools.rehearse.netns import NotPermittedError
+
+    tick = {"tick": {"median_us": 1.0, "p99_us": 1.0, "max_us": 1.0, "mean_us": 1.0, "n": 1}}
+    lockstep = {"arm_tick": tick, "base_tick": tick}  # what a lockstep run reports, in short
+
+    def fake_run(duration_s: float, skip_s: float, backend: str) -> dict[str, Any]:
+        return {"scenario": "seed", "agent": "a", "backend": backend, "duration_s": 1.0,
+                "skipped_s": 0.0, "wall_s": 0.1, "arm_rate_hz": 250.0, "base_rate_hz": 50.0,
+                "simulator_step": {}, "realtime": {"mode": "lockstep", "gc_enabled": True},
+                **lockstep}  # fmt: skip
+
+    def rehearsal(scenario: Any, args: Any) -> dict[str, Any]:
+        if args.robot_bus == "can":
+            raise ProcessDemoError("body-a exited with code 2")
+        raise NotPermittedError("needs root")
+
+    monkeypatch.setattr(agent_bench, "run", fake_run)
+    monkeypatch.setattr(rehearse_run, "run_rehearsal", rehearsal)
+    monkeypatch.setitem(__import__("sys").modules, "pysoem", object())
+    out = tmp_path / "all.json"
+    assert main(["bench", "agent", "--json", str(out)]) == 1
+    res = json.loads(out.read_text())
+    assert set(res["backends"]) == set(LOCKSTEP_BACKENDS)
+    assert res["failed"] == {"can-udp": "body-a exited with code 2"}
+    assert res["skipped"] == {"ethercat": "needs root"}
+    printed = capsys.readouterr().out
+    assert "backend can-udp FAILED: body-a exited with code 2" in printed
+    assert "backend ethercat skipped: needs root" in printed
+
+
 def _check(res: dict[str, Any], backend: str) -> None:
     for key, phases in (("arm_tick", ARM_PHASES), ("base_tick", BASE_PHASES)):
         figures = res[key]
