@@ -498,3 +498,46 @@ def test_a_body_whose_can_bus_cannot_be_opened_says_so_and_exits_2(
         assert body.main(["--spec", str(spec), *bad]) == 2
         err = capsys.readouterr().err
         assert err.startswith("body a: bus ") and "Traceback" not in err
+
+
+def test_a_scenario_the_robot_bus_cannot_carry_is_refused_before_anything_is_made() -> None:
+    """CAN frame faults on EtherCAT (no CAN frame there), an injected NaN report with the
+    robot's own agent command (it injects nothing), phase profiling of the process demo's
+    agent: each a ConfigError saying what to use, raised before any namespace, folder or
+    socket exists (the LAN here is never opened)."""
+    from youbot_hil.tools.demo.scenario import FaultSpec
+
+    root = Path(__file__).resolve().parents[1] / "tools" / "scenarios"
+    lossy = load_scenario(root / "lossy-can.toml")
+    nan = dataclasses.replace(load_scenario(), faults=(FaultSpec("nan_report", 1.0, "a"),))
+    cases = [(lossy, "ethercat", False, "garbles CAN frames.*--robot-bus can or in-process"),
+             (nan, "can", False, "'nan_report'.*--robot-bus in-process"),
+             (load_scenario(), "in-process", True, "phase profiling.*ethercat or can")]  # fmt: skip
+    for scenario, bus, profile, message in cases:
+        lan = netns.Lan(prefix="ybrefuse")
+        with pytest.raises(ConfigError, match=message):
+            Rehearsal(scenario, lan, robot_bus=bus, profile_phases=profile)
+        assert lan.hosts == [] and lan.made == []
+
+
+def test_a_can_body_faults_its_frames_as_the_scenario_says() -> None:
+    """``--robot-bus can``: the body's simulated controllers apply the spec's CAN faults
+    (the scenario's noise), as the process demo's agent process does; the EtherCAT body's
+    unused bus applies none."""
+    import can
+
+    from youbot_hil.sim_backend.faults import FaultConfig
+    from youbot_hil.tools.demo.processes.body import make_sim
+
+    noise = {"drop": 0.1, "delay": 0.0, "duplicate": 0.0, "corrupt": 0.02}
+    spec = {"name": "a", "base_pose": [0.0, 0.0, 0.0], "arm": [0.0] * 5, "can_faults": noise}
+    sim = make_sim(spec, 0.0, can.Bus(interface="virtual", channel="body-faults"))
+    try:
+        assert sim.faults == FaultConfig(drop=0.1, corrupt=0.02)
+    finally:
+        sim.close()
+    unused = make_sim(spec, 0.0)
+    try:
+        assert not unused.faults.per_frame
+    finally:
+        unused.close()

@@ -97,25 +97,18 @@ class Rehearsal(ProcessDemo):
         robot_bus: str = "in-process",
         profile_phases: bool = False,
     ) -> None:
+        self.plan: list[HostPlan] = deployment(scenario, skew_s, robot_bus)
+        _check_robot_bus(scenario, robot_bus, profile_phases)  # before anything is made
         super().__init__(scenario, seed=seed, progress=progress, workdir=workdir,
                          max_consecutive_misses=max_consecutive_misses)  # fmt: skip
         self._verbose = progress is not None
         self.lan = lan
-        self.plan: list[HostPlan] = deployment(scenario, skew_s, robot_bus)
         self.robot_bus = robot_bus
         self.ethercat = robot_bus == "ethercat"
         self.body = robot_bus != "in-process"  # a body process, the robot's own agent
-        if profile_phases and not self.body:
-            raise ConfigError("phase profiling needs the robots' own agent command: "
-                              "--robot-bus ethercat or can")  # fmt: skip
         self.profile_phases = profile_phases
         if self.body:
             self.backend = "ethercat" if self.ethercat else "can-udp"
-            injected = sorted({f.kind for f in scenario.faults if f.kind == "nan_report"})
-            if injected:  # the robot's own agent command injects nothing
-                raise ConfigError(f"scenario fault {injected[0]!r} is injected by the process "
-                                  "demo's agent process: rehearse it with --robot-bus "
-                                  "in-process")  # fmt: skip
         asked = clock_offsets(len(self.plan), skew_s)
         lift = self.plan[0].clock_offset_s - asked[0]
         if lift and self._verbose:
@@ -327,6 +320,22 @@ class Rehearsal(ProcessDemo):
             for name, off in self.calibration.items()
         }  # fmt: skip
         return out
+
+
+def _check_robot_bus(scenario: Scenario, robot_bus: str, profile_phases: bool) -> None:
+    """ConfigError when ``scenario`` cannot be rehearsed on ``robot_bus`` as asked."""
+    body = robot_bus != "in-process"
+    if profile_phases and not body:
+        raise ConfigError("phase profiling needs the robots' own agent command: "
+                          "--robot-bus ethercat or can")  # fmt: skip
+    if robot_bus == "ethercat" and world.can_faults(scenario).per_frame:
+        raise ConfigError(f"scenario {scenario.name!r} drops, delays or garbles CAN frames: "
+                          "the EtherCAT chain carries none; rehearse it with --robot-bus can "
+                          "or in-process")  # fmt: skip
+    injected = sorted({f.kind for f in scenario.faults if f.kind == "nan_report"})
+    if body and injected:  # the robot's own agent command injects nothing
+        raise ConfigError(f"scenario fault {injected[0]!r} is injected by the process demo's "
+                          "agent process: rehearse it with --robot-bus in-process")  # fmt: skip
 
 
 def run_rehearsal(scenario: Scenario, args: argparse.Namespace) -> dict[str, Any]:

@@ -52,6 +52,7 @@ from youbot_hil.common.threads import freeze_heap, set_thread_fifo
 from youbot_hil.driver.bus import open_bus
 from youbot_hil.driver.mecanum import Pose2D
 from youbot_hil.sim_backend.ethercat import ChainSpec, EmulatedChain, EthercatServer, build_chain
+from youbot_hil.sim_backend.faults import FaultConfig
 from youbot_hil.sim_backend.youbot_sim import SimulatedYoubot
 from youbot_hil.tools.cli.agent import decode_status
 from youbot_hil.tools.demo.processes.agent import GroundTruth
@@ -63,14 +64,16 @@ FLUSH_AFTER_S = 0.2  # samples are flushed after this long without an agent tick
 def make_sim(spec: dict[str, Any], now: float, bus: can.BusABC | None = None,
              base_bus: can.BusABC | None = None) -> SimulatedYoubot:  # fmt: skip
     """The robot of ``spec`` (base pose, arm angles, seed) on ``bus`` (and the wheels on
-    ``base_bus`` when given; it owns both); default a private virtual bus that stays unused
-    (the EtherCAT chain carries the firmware)."""
+    ``base_bus`` when given; it owns both), its frames faulted as the spec's ``can_faults``
+    say (the scenario's CAN noise); default a private virtual bus that stays unused (the
+    EtherCAT chain carries the firmware, no CAN fault applies)."""
     x, y, yaw = spec["base_pose"]
+    faults = FaultConfig(**spec.get("can_faults", {})) if bus is not None else None
     if bus is None:
         bus = open_bus(f"virtual:body-{spec['name']}")
     return SimulatedYoubot(bus, base_bus=base_bus, arm_angles=spec["arm"],
                            base_pose=Pose2D(x, y, yaw), seed=int(spec.get("seed", 0)),
-                           now=now, owns_bus=True)  # fmt: skip
+                           faults=faults, now=now, owns_bus=True)  # fmt: skip
 
 
 def chain_of(sim: SimulatedYoubot) -> EmulatedChain:
