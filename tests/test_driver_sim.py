@@ -19,10 +19,11 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 
+import can
 import pytest
 
 from youbot_hil.common.clock import WallClock
-from youbot_hil.common.errors import CommandError
+from youbot_hil.common.errors import CommandError, DeviceFault
 from youbot_hil.driver.bus import open_bus
 from youbot_hil.driver.can_transport import CanTransport
 from youbot_hil.driver.devices import (
@@ -33,6 +34,7 @@ from youbot_hil.driver.devices import (
     DeviceState,
     HomingMethod,
     StopKind,
+    clear_timeouts,
 )
 from youbot_hil.driver.process_image import ControllerMode
 from youbot_hil.driver.specs import ARM_JOINTS, BASE_WHEELS
@@ -449,3 +451,54 @@ def test_print_figures() -> None:
     for key, value in sorted(FIGURES.items()):
         print(f"{key}: {value:.4f}")
     assert all(math.isfinite(v) for v in FIGURES.values())
+
+
+def _clear_requests(recorder: can.BusABC) -> list[int]:
+    """The nodes of the SAP 158 (clear timeout flag) requests seen on the bus, in order."""
+    nodes = []
+    while (msg := recorder.recv(0.0)) is not None:
+        if msg.arbitration_id & ~0x7F == 0x600 and bytes(msg.data[:2]) == bytes([5, 158]):
+            nodes.append(msg.arbitration_id & 0x7F)
+    return nodes
+
+
+def test_a_lost_clear_reply_clears_every_node_again_from_the_first() -> None:
+    """``clear_timeouts``: a clear re-arms a controller's timeout, so when one reply is lost
+    the nodes cleared before it would time out while it is waited for; the pass starts over
+    from the first node, and the one that gets through clears them all (seed 6 loses the
+    reply to the arm's last node in the first pass). The mailbox timeout (0.5 s) is far
+    above a reply's time even on a loaded machine."""
+    url = "virtual:clear-timeouts-lost"
+    sim = SimulatedYoubot(open_bus(url), base=False, faults=FaultConfig(drop=0.15), seed=6,
+                          owns_bus=True)  # fmt: skip
+    recorder = can.Bus(interface="virtual", channel="clear-timeouts-lost")
+    arm = Arm(CanTransport(open_bus(url)), config=DeviceConfig(mailbox_timeout=0.5))
+    sim.start()
+    try:
+        clear_timeouts([arm])
+    finally:
+        sim.close()
+        arm.transport.close()
+    nodes = _clear_requests(recorder)
+    recorder.shutdown()
+    order = list(arm.nodes)
+    assert len(nodes) >= 2 * len(order)  # a pass restarted
+    starts = [i for i, n in enumerate(nodes) if n == order[0]]
+    passes = [nodes[a:b] for a, b in zip(starts, [*starts[1:], len(nodes)], strict=True)]
+    assert starts[0] == 0 and all(p == order[: len(p)] for p in passes)  # node order
+    assert passes[-1] == order  # the last pass cleared every node
+
+
+def test_a_node_that_never_answers_its_clear_faults_naming_it() -> None:
+    url = "virtual:clear-timeouts-silent"
+    silent = FaultConfig(silent_nodes=frozenset({7}))
+    sim = SimulatedYoubot(open_bus(url), base=False, faults=silent, owns_bus=True)
+    arm = Arm(CanTransport(open_bus(url)), config=DeviceConfig(mailbox_timeout=0.05))
+    sim.start()
+    try:
+        with pytest.raises(DeviceFault, match=r"arm: mailbox failed .*3 passes") as exc:
+            clear_timeouts([arm])
+        assert exc.value.node == 7
+    finally:
+        sim.close()
+        arm.transport.close()

@@ -80,7 +80,7 @@ from youbot_hil.control.solvers.hqp import HqpSolver
 from youbot_hil.control.tasks import Hemisphere
 from youbot_hil.control.tasks.carried import ObjectShape
 from youbot_hil.control.tasks.stack import DefaultStack, default_stack
-from youbot_hil.driver.devices import Arm, Base, DeviceState
+from youbot_hil.driver.devices import Arm, Base, DeviceState, clear_timeouts
 from youbot_hil.driver.mecanum import Pose2D
 from youbot_hil.mocap.client import NatNetClient, RigidBodyPose
 from youbot_hil.mocap.estimator import OdometryIncrement, PoseEstimator, between
@@ -365,9 +365,14 @@ class Agent:
 
         Enabling comes later, in the first slow tick that has every status and a MoCap fix,
         and only after :meth:`premotion_problem` found the MoCap pose of the base consistent
-        with the robot (else a STARTUP fault: nothing is enabled)."""
-        self.arm.configure()
-        self.base.configure()
+        with the robot (else a STARTUP fault: nothing is enabled).
+
+        The controllers' timeout flags are cleared last, for both devices in one pass
+        (``clear_timeouts``): a clear re-arms a node's timeout, and the loop that commands
+        the nodes starts right after."""
+        self.arm.configure(clear=False)
+        self.base.configure(clear=False)
+        clear_timeouts([self.arm, self.base])
 
     @property
     def moving_allowed(self) -> bool:

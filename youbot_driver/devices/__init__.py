@@ -15,7 +15,7 @@ Typical use, on the wall clock or in lockstep with a simulation::
 """
 
 from youbot_hil.driver.devices.arm import Arm
-from youbot_hil.driver.devices.device import MotorDevice, TargetKind
+from youbot_hil.driver.devices.device import MotorDevice, TargetKind, clear_timeouts
 from youbot_hil.driver.devices.gripper import Gripper
 from youbot_hil.driver.devices.homing import HomingMethod
 from youbot_hil.driver.devices.mobile_base import BASE_CONFIG, Base
@@ -40,4 +40,5 @@ __all__ = [
     "MotorDevice",
     "StopKind",
     "TargetKind",
+    "clear_timeouts",
 ]

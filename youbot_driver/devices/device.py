@@ -235,9 +235,13 @@ class MotorDevice:
             at[i] = now
 
     # --- lifecycle ---------------------------------------------------------------------
-    def configure(self) -> None:
+    def configure(self, clear: bool = True) -> None:
         """Read each controller's firmware, set its communication timeout (TMCL 90) and
         clear its latched timeout flag (TMCL 158). CONNECTED/CONFIGURED -> CONFIGURED.
+
+        ``clear`` False leaves the clearing to the caller: :func:`clear_timeouts` over
+        every device it runs, right before its loop commands them (a clear re-arms the
+        node's timeout; see there).
 
         Raises:
             DeviceStateError: called while ENABLED, STOPPING or FAULT.
@@ -253,7 +257,8 @@ class MotorDevice:
             self.firmware[node] = self._read_firmware(node)
             if timeout_ms > 0:
                 self._mailbox(node, set_param(TmclParam.MOTOR_CONTROLLER_TIMEOUT, timeout_ms))
-            self._mailbox(node, clear_timeout_flag())
+        if clear:
+            clear_timeouts([self])
         self._reset_runtime()
         self._state = DeviceState.CONFIGURED
         log.info("%s: configured nodes %s", self.name, self.nodes)
@@ -330,8 +335,7 @@ class MotorDevice:
         """
         if self._state is not DeviceState.FAULT:
             raise DeviceStateError(self._state_message("reset_fault()", DeviceState.FAULT))
-        for node in self.nodes:
-            self._mailbox(node, clear_timeout_flag())
+        clear_timeouts([self])
         self._fault = None
         self._reset_runtime()
         self._state = DeviceState.CONFIGURED
@@ -669,3 +673,46 @@ class MotorDevice:
 
     def _after_read(self, now: float, fresh: dict[int, JointStatus]) -> None:
         """Hook for subclasses (odometry, homing); called after every ``read()``."""
+
+
+def clear_timeouts(devices: Sequence[MotorDevice]) -> None:
+    """Clear the latched communication timeout (TMCL 158) of every node of ``devices``, in
+    one pass (device by device, node by node) that no lost frame interrupted.
+
+    A clear also re-arms the node's timeout (TMCL 90): from then on the node waits at most
+    ``controller_timeout`` for its next COMMAND, then brakes and latches the flag again. A
+    lost request or reply costs one ``mailbox_timeout`` (100 ms by default, as long as the
+    controllers' own timeout), in which the nodes cleared before it would time out again.
+    So a pass in which a reply times out starts over from the first node, up to
+    ``mailbox_attempts`` passes: the pass that gets through clears every node within a few
+    round trips, and the caller's loop commands them from then on (the CONFIGURED state
+    sends zero-velocity commands). On EtherCAT the process data keeps every node commanded
+    anyway; on a lossy CAN bus a clear per node with its own retries let the nodes cleared
+    first time out while a later node's reply was waited for (``rehearse --robot-bus can``
+    with ``tools/scenarios/lossy-can.toml``). A refusal or any other error is not retried.
+
+    Raises:
+        DeviceFault: a node's clear failed, or timed out in every pass (the fault names
+            the device and the node).
+    """
+    if not devices:
+        return
+    passes = max(d.config.mailbox_attempts for d in devices)
+    for k in range(1, passes + 1):
+        device, node = devices[0], -1  # the one being cleared when a mailbox call fails
+        try:
+            for device in devices:
+                for node in device.nodes:
+                    device.transport.mailbox(
+                        node, clear_timeout_flag(), device.config.mailbox_timeout
+                    )
+            return
+        except MailboxTimeout as exc:
+            if k == passes:
+                raise DeviceFault(
+                    f"{device.name}: mailbox failed ({exc}; {passes} passes)", node
+                ) from exc
+            log.warning("%s: %s; clearing every node's timeout again (pass %d of %d)",
+                        device.name, exc, k + 1, passes)  # fmt: skip
+        except (MailboxError, BusError) as exc:
+            raise DeviceFault(f"{device.name}: mailbox failed ({exc})", node) from exc
