@@ -107,7 +107,7 @@ def open_hardware(args: argparse.Namespace) -> Iterator[Hardware]:
         check_ethercat_interface(cfg.interface)
     if args.with_sim and cfg.transport != "can":
         raise ConfigError("--with-sim needs a CAN bus (the simulated youBot speaks CAN)")
-    split = cfg.transport == "can" and bool(cfg.base_bus) and cfg.base_bus != cfg.bus
+    split = cfg.transport == "can" and cfg.bus_of("base") != cfg.bus_of("arm")
     sim = None
     if args.with_sim:
         sim = SimulatedYoubot(open_bus(cfg.bus), owns_bus=True,

@@ -145,6 +145,12 @@ ticks of traffic). Their own port too: Linux delivers a datagram to every socket
 its port that any socket of the host joined the group for."""
 
 
+def has_body(bus: str) -> bool:
+    """True when robot bus ``bus`` (:data:`ROBOT_BUSES`) puts each robot in a body process
+    of its own host, driven by the robot's own agent command (``ethercat``, ``can``)."""
+    return bus != "in-process"
+
+
 def deployment(scenario: Scenario, skew_s: float, bus: str = "in-process") -> list[HostPlan]:
     """The hosts of ``scenario``'s deployment: coordinator, Motive, one per robot.
 
@@ -152,12 +158,11 @@ def deployment(scenario: Scenario, skew_s: float, bus: str = "in-process") -> li
     (the robot's emulated EtherCAT chain on its veth ``ecat1``, tools/demo/processes/body.py)
     and its agent drives it on ``ecat0``; with ``can`` the body answers on the host's CAN
     buses (:data:`CAN_URL`, the wheels on :data:`BASE_CAN_URL`) and the agent drives them
-    there. Both run the robot's own agent
-    command (``youbot-hil agent``); ``in-process`` runs the process demo's agent process,
-    the simulated robot inside it."""
+    there. Both run the robot's own agent command (``youbot-hil agent``); ``in-process``
+    runs the process demo's agent process, the simulated robot inside it."""
     if bus not in ROBOT_BUSES:
         raise ConfigError(f"robot bus {bus!r}: expected one of {', '.join(ROBOT_BUSES)}")
-    body = bus != "in-process"
+    body = has_body(bus)
     n = 2 + len(scenario.robots)
     offsets = bootable(clock_offsets(n, skew_s))
     tools = ("-m", "youbot_hil.tools")

@@ -61,6 +61,7 @@ from youbot_hil.tools.rehearse.plan import (
     HostPlan,
     clock_offsets,
     deployment,
+    has_body,
 )
 
 CALIBRATION_TIMEOUT_S = 60.0  # `calibrate grasp` on one host finishes within this [s]
@@ -105,7 +106,7 @@ class Rehearsal(ProcessDemo):
         self.lan = lan
         self.robot_bus = robot_bus
         self.ethercat = robot_bus == "ethercat"
-        self.body = robot_bus != "in-process"  # a body process, the robot's own agent
+        self.body = has_body(robot_bus)  # a body process, the robot's own agent
         self.profile_phases = profile_phases
         if self.body:
             self.backend = "ethercat" if self.ethercat else "can-udp"
@@ -324,7 +325,7 @@ class Rehearsal(ProcessDemo):
 
 def _check_robot_bus(scenario: Scenario, robot_bus: str, profile_phases: bool) -> None:
     """ConfigError when ``scenario`` cannot be rehearsed on ``robot_bus`` as asked."""
-    body = robot_bus != "in-process"
+    body = has_body(robot_bus)
     if profile_phases and not body:
         raise ConfigError("phase profiling needs the robots' own agent command: "
                           "--robot-bus ethercat or can")  # fmt: skip

@@ -85,11 +85,16 @@ def chain_of(sim: SimulatedYoubot) -> EmulatedChain:
 class World:
     """The robot's world, run by the serving thread after each frame's firmware
     (:meth:`step`): the agent's status datagrams (one per arm tick) each give a truth, a
-    sample on a base tick and the status; without them, the truth every IDLE_S."""
+    sample on a base tick and the status; without them, the truth every IDLE_S.
+
+    ``steps_sim``: step the simulator to ``now`` before each truth (the EtherCAT body,
+    whose chain runs only the firmware); False when the caller stepped it to ``now`` just
+    before (the CAN body's loop)."""
 
     def __init__(self, sim: SimulatedYoubot, truth: GroundTruth, views: socket.socket,
-                 now: float) -> None:  # fmt: skip
+                 now: float, steps_sim: bool = True) -> None:  # fmt: skip
         self.sim = sim
+        self.steps_sim = steps_sim
         self.truth = truth
         self.views = views
         self.last_view = now
@@ -108,12 +113,14 @@ class World:
                 view = decode_status(data)
             except ValueError:
                 continue  # not the agent's status datagram: nothing recorded from it
-            self.sim.step(now)
+            if self.steps_sim:
+                self.sim.step(now)
             self.truth.tick(*view)
             self.last_view, self.last_truth, self.flushed, took = now, now, False, True
         if took or now - self.last_truth < IDLE_S:
             return
-        self.sim.step(now)
+        if self.steps_sim:
+            self.sim.step(now)
         self.truth.send_truth(now)
         self.last_truth = now
         if not self.flushed and now - self.last_view > FLUSH_AFTER_S:
@@ -154,7 +161,7 @@ def serve_can(spec: dict[str, Any], url: str, rt_priority: int = 0,
     sim = make_sim(spec, now, *buses)
     truth = GroundTruth(sim, spec, str(spec["name"]), int(spec["agent_id"]))
     views = _views(spec)
-    world = World(sim, truth, views, now)
+    world = World(sim, truth, views, now, steps_sim=False)  # the loop below steps it
     stop = threading.Event()
     _on_signals(stop)
     error: BaseException | None = None
